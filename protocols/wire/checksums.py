@@ -1,13 +1,14 @@
 """Checksums and CRCs the devices use.  Each takes bytes, returns an int."""
 from __future__ import annotations
 
+import binascii
+from functools import reduce
+from operator import xor
+
 
 def xor8(data: bytes) -> int:
     """NMEA 0183 checksum: XOR of every byte between '$' and '*' (NMEA 0183 v4.10 §5.3.1)."""
-    c = 0
-    for b in data:
-        c ^= b
-    return c
+    return reduce(xor, data, 0)
 
 
 def sum8(data: bytes) -> int:
@@ -36,6 +37,11 @@ _T1021 = _crc16_table(0x1021)
 def crc16_ccitt(data: bytes, init: int = 0xFFFF) -> int:
     """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no xorout.
     Check value of b"123456789" is 0x29B1 (Williams, "A painless guide to CRC")."""
+    return binascii.crc_hqx(data, init)     # the same CRC (poly 0x1021, MSB first), in C
+
+
+def _crc16_ccitt_table(data: bytes, init: int = 0xFFFF) -> int:
+    """The table-driven reference of crc16_ccitt (tests compare the two)."""
     c = init
     t = _T1021
     for b in data:

@@ -12,8 +12,10 @@ commands, a linear ``mix``.
 from __future__ import annotations
 
 import math
+import re
 import struct
 from dataclasses import dataclass
+from functools import cached_property
 
 from . import checksums, textfmt
 from .errors import ProfileError, WireError
@@ -65,8 +67,8 @@ class WireField:
     # binary
     btype: str | None = None
 
-    @property
-    def integer(self) -> bool:
+    @cached_property
+    def integer(self) -> bool:   # computed once the field is built (btype / fmt set)
         if self.btype is not None:
             return self.btype[0] in "ui"
         return bool(self.fmt and self.fmt.integer)
@@ -189,73 +191,98 @@ class Message:
         if np.linalg.matrix_rank(self.mix_m) < len(self.mix_in):
             raise ProfileError(f"{where}: mix matrix has rank below {len(self.mix_in)}; inputs cannot be recovered")
         self.mix_pinv = np.linalg.pinv(self.mix_m)
+        # the same matrices as rows of Python floats: a 4x3 product costs less in
+        # plain Python than a NumPy call on every message
+        self._mix_rows = tuple(tuple(float(c) for c in r) for r in self.mix_m)
+        self._pinv_rows = tuple(tuple(float(c) for c in r) for r in self.mix_pinv)
 
     # -- sample mapping ----------------------------------------------------
     def from_sample(self, sample: dict, ctx: dict | None = None) -> dict:
         """Wire values from sample fields (SI) and context values ($name).
         Values beyond a field's limits are saturated, as the device would."""
         ctx = ctx or {}
-        src = dict(sample)
+        src = sample
         if self.mix_m is not None:
+            src = dict(sample)
             try:
                 vin = [float(src[n]) for n in self.mix_in]
             except KeyError as e:
                 raise WireError("malformed", f"sample has no {e.args[0]!r} for the mix", self.name) from None
-            vout = self.mix_m @ vin
-            for n, v in zip(self.mix_out, vout):
-                src[n] = float(v)
+            for n, row in zip(self.mix_out, self._mix_rows):
+                src[n] = math.fsum(c * x for c, x in zip(row, vin))
         out = {}
-        for f in self.fields:
-            if f.const is not None:
-                out[f.name] = f.const
+        plan = self.__dict__.get("_fplan") or self._from_plan()
+        for name, const, key, in_ctx, text_ok, scale, offset, wrap, lo, hi, integer in plan:
+            if const is not None:
+                out[name] = const
                 continue
-            if f.sample is None:
-                raise WireError("malformed", "field has no sample mapping and no constant", self.name, f.name)
-            if f.sample.startswith("$"):
-                if f.sample[1:] not in ctx:
-                    raise WireError("malformed", f"no context value {f.sample!r}", self.name, f.name)
-                v = ctx[f.sample[1:]]
-            elif f.sample in src:
-                v = src[f.sample]
+            if key is None:
+                raise WireError("malformed", "field has no sample mapping and no constant", self.name, name)
+            if in_ctx:
+                if key not in ctx:
+                    raise WireError("malformed", f"no context value {'$' + key!r}", self.name, name)
+                v = ctx[key]
+            elif key in src:
+                v = src[key]
             else:
-                raise WireError("malformed", f"sample has no field {f.sample!r}", self.name, f.name)
+                raise WireError("malformed", f"sample has no field {key!r}", self.name, name)
             if isinstance(v, str):
-                if not (isinstance(f.fmt, textfmt.Enum) and f.fmt.text):
-                    raise WireError("non_numeric", f"{v!r} is text, the field is numeric", self.name, f.name)
-                out[f.name] = v
+                if not text_ok:
+                    raise WireError("non_numeric", f"{v!r} is text, the field is numeric", self.name, name)
+                out[name] = v
                 continue
-            v = float(v) * f.scale + f.offset
-            if not math.isfinite(v):
-                raise WireError("non_numeric", f"value {v!r} is not finite", self.name, f.name)
-            if f.wrap:
-                v = v % f.wrap
-            if f.min is not None and v < f.min:
-                v = f.min
-            if f.max is not None and v > f.max:
-                v = f.max
-            if f.integer:
+            v = float(v) * scale + offset
+            if v - v != 0.0:                         # NaN or an infinity
+                raise WireError("non_numeric", f"value {v!r} is not finite", self.name, name)
+            if wrap:
+                v = v % wrap
+            if lo is not None and v < lo:
+                v = lo
+            if hi is not None and v > hi:
+                v = hi
+            if integer:
                 v = int(round(v))
-                if f.min is not None and v < f.min:
-                    v = math.ceil(f.min)
-                if f.max is not None and v > f.max:
-                    v = math.floor(f.max)
-            out[f.name] = v
+                if lo is not None and v < lo:
+                    v = math.ceil(lo)
+                if hi is not None and v > hi:
+                    v = math.floor(hi)
+            out[name] = v
         return out
+
+    def _from_plan(self) -> list:
+        """Each field's mapping as one tuple (built on first use, after the fields are final)."""
+        plan = []
+        for f in self.fields:
+            key = f.sample
+            in_ctx = key is not None and key.startswith("$")
+            plan.append((f.name, f.const, key[1:] if in_ctx else key, in_ctx,
+                         isinstance(f.fmt, textfmt.Enum) and f.fmt.text, f.scale, f.offset, f.wrap,
+                         f.min, f.max, f.integer))
+        self.__dict__["_fplan"] = plan
+        return plan
+
+    def _to_plan(self) -> list:
+        """(wire name, sample field, offset, scale) of the fields a sample gets (first one wins)."""
+        plan, seen = [], set()
+        for f in self.fields:
+            if f.sample is None or f.sample.startswith("$") or f.sample in seen:
+                continue
+            seen.add(f.sample)
+            plan.append((f.name, f.sample, f.offset, f.scale))
+        self.__dict__["_tplan"] = plan
+        return plan
 
     def to_sample(self, wire: dict) -> dict:
         """Sample fields (SI) from decoded wire values; mix inputs recovered by least squares."""
         out = {}
-        for f in self.fields:
-            if f.sample is None or f.sample.startswith("$") or f.sample in out:
-                continue
-            v = wire[f.name]
-            out[f.sample] = v if isinstance(v, str) else (v - f.offset) / f.scale
+        plan = self.__dict__.get("_tplan") or self._to_plan()
+        for name, key, offset, scale in plan:
+            v = wire[name]
+            out[key] = v if isinstance(v, str) else (v - offset) / scale
         if self.mix_m is not None:
-            import numpy as np
-
-            vout = np.array([out.pop(n) for n in self.mix_out], dtype=float)
-            for n, v in zip(self.mix_in, self.mix_pinv @ vout):
-                out[n] = float(v)
+            vout = [float(out.pop(n)) for n in self.mix_out]
+            for n, row in zip(self.mix_in, self._pinv_rows):
+                out[n] = math.fsum(c * x for c, x in zip(row, vout))
         for k, v in out.items():
             kind = self.sample_kinds.get(k, "float")
             if isinstance(v, str):
@@ -275,6 +302,13 @@ class Message:
 
     def _check_value(self, f: WireField, v):
         if f.const is not None:
+            return
+        tv = type(v)
+        if tv is float or tv is int:            # the common case, in a few operations
+            if tv is float and v - v != 0.0:
+                raise WireError("non_numeric", f"{v!r} is not finite", self.name, f.name)
+            if f.min is not None and v < f.min or f.max is not None and v > f.max:
+                f.check_range(v, self.name)
             return
         if isinstance(v, str) and isinstance(f.fmt, textfmt.Enum) and f.fmt.text:
             f.fmt.encode(v)
@@ -318,12 +352,18 @@ class AsciiMessage(Message):
         if not self.sep:
             head += self.fields[0].prefix
         self.ident = head.encode("ascii")
+        self._fast = _AsciiFast.build(self)
 
     def _cs(self, body: bytes) -> str:
         fn, _ = checksums.ALGORITHMS[self.checksum]
         return f"{fn(body):02X}"
 
     def encode(self, values: dict) -> bytes:
+        fast = self._fast
+        if fast is not None:
+            data = fast.encode(values)
+            if data is not None:
+                return data
         self.wire_values_ok(values)
         toks = []
         for f in self.fields:
@@ -346,6 +386,11 @@ class AsciiMessage(Message):
         return (self.start + text + self.end).encode("ascii")
 
     def decode(self, data: bytes) -> dict:
+        fast = self._fast
+        if fast is not None:
+            out = fast.decode(data)
+            if out is not None:
+                return out
         n = self.name
         if len(data) > self.max_length:
             raise WireError("oversized", f"{len(data)} bytes, at most {self.max_length}", n)
@@ -423,6 +468,137 @@ class AsciiMessage(Message):
         return out
 
 
+# --- the ASCII fast path -------------------------------------------------------
+_NUM_CHARS = set("0123456789+-.eE ")
+_TOKEN_RE = {"int": rb" *([+-]?\d+) *", "uint": rb" *(\+?\d+) *",
+             "float": rb" *([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?) *"}
+
+
+class _AsciiFast:
+    """One message's ASCII codec as a single regular expression (decode) and a
+    single printf format (encode), for the common message: a separator, every
+    field a numeric printf conversion or a constant, no field prefixes.
+
+    It only ever *accepts*: anything it does not take at once (a syntax error,
+    a value out of its limits, a missing field...) returns None and the message's
+    generic code decides, and raises the WireError that names the field.  So
+    the results are the generic code's, only faster
+    (tests/unit/test_wire_fast_path.py holds the two to the same outcomes)."""
+
+    __slots__ = ("m", "rx", "fmt", "head", "fields", "consts", "cs", "cs_prefix", "end", "start",
+                 "max_length", "lo", "hi")
+
+    @classmethod
+    def build(cls, m: "AsciiMessage"):
+        if not m.sep or (m.checksum != "none" and not m.cs_prefix):
+            return None
+        for delim in (m.sep, m.start, m.end, m.cs_prefix if m.checksum != "none" else ""):
+            if set(delim) & _NUM_CHARS:
+                return None          # a delimiter a number could contain: the generic code splits
+        if set(m.tag) & _NUM_CHARS and m.tag:
+            return None
+        rx = [re.escape((m.start + m.tag + (m.sep if m.tag else "")).encode("ascii"))]
+        fmt = [(m.start + m.tag + (m.sep if m.tag else "")).replace("%", "%%")]
+        fields, consts = [], {}
+        for i, f in enumerate(m.fields):
+            if f.prefix:
+                return None
+            sep_rx = re.escape(m.sep.encode("ascii")) if i else b""
+            sep_fmt = m.sep.replace("%", "%%") if i else ""
+            if f.const is not None:
+                tok = [str(f.const)] if f.fmt is None else f.fmt.encode(f.const)
+                if len(tok) != 1:
+                    return None
+                rx.append(sep_rx + re.escape(tok[0].encode("ascii")))
+                fmt.append(sep_fmt + tok[0].replace("%", "%%"))
+                consts[f.name] = f.const
+                continue
+            fm = f.fmt
+            if not isinstance(fm, textfmt.Printf) or fm.conv in "xXs":
+                return None
+            kind = "float" if not fm.integer else ("uint" if fm.conv == "u" else "int")
+            rx.append(sep_rx + _TOKEN_RE[kind])
+            fmt.append(sep_fmt + (fm._ispec if fm.integer else fm.spec))
+            fields.append((f.name, kind, fm.unsigned))
+        self = cls()
+        self.m = m
+        self.head = (m.start + m.tag + (m.sep if m.tag else "")).encode("ascii")
+        self.start = m.start
+        self.end = m.end
+        self.max_length = m.max_length
+        self.cs = checksums.ALGORITHMS[m.checksum][0] if m.checksum != "none" else None
+        self.cs_prefix = m.cs_prefix
+        tail = b""
+        if self.cs is not None:
+            tail += re.escape(m.cs_prefix.encode("ascii")) + rb"([0-9A-Fa-f]{2})"
+        tail += re.escape(m.end.encode("ascii"))
+        self.rx = re.compile(b"".join(rx) + tail, re.DOTALL)
+        self.fmt = "".join(fmt)
+        self.fields = fields
+        self.consts = consts
+        by = m.by_name
+        self.lo = [by[n].min for n, _, _ in fields]
+        self.hi = [by[n].max for n, _, _ in fields]
+        return self
+
+    def decode(self, data):
+        if type(data) is not bytes or len(data) > self.max_length:
+            return None
+        mt = self.rx.fullmatch(data)
+        if mt is None:
+            return None
+        g = mt.groups()
+        if self.cs is not None:
+            body = data[len(self.start):mt.start(len(g)) - len(self.cs_prefix)]
+            if int(g[-1], 16) != self.cs(body):
+                return None
+        out = dict(self.consts) if self.consts else {}
+        lo, hi = self.lo, self.hi
+        for i, (name, kind, _) in enumerate(self.fields):
+            if kind == "float":
+                v = float(g[i])
+                if v - v != 0.0:
+                    return None
+            else:
+                v = int(g[i])
+            a, b = lo[i], hi[i]
+            if a is not None and v < a or b is not None and v > b:
+                return None
+            out[name] = v
+        if self.consts:     # in the message's field order, as the generic decoder builds it
+            out = {f.name: out[f.name] for f in self.m.fields}
+        return out
+
+    def encode(self, values: dict):
+        vals = []
+        lo, hi = self.lo, self.hi
+        try:
+            for i, (name, kind, unsigned) in enumerate(self.fields):
+                v = values[name]
+                tv = type(v)
+                if tv is not float and tv is not int:
+                    return None
+                if tv is float and v - v != 0.0:
+                    return None
+                a, b = lo[i], hi[i]
+                if a is not None and v < a or b is not None and v > b:
+                    return None
+                if kind != "float":
+                    v = int(round(v))
+                    if unsigned and v < 0:
+                        return None
+                else:
+                    v = float(v)
+                vals.append(v)
+        except KeyError:
+            return None
+        text = self.fmt % tuple(vals)
+        if self.cs is not None:
+            b = text.encode("ascii")
+            text += f"{self.cs_prefix}{self.cs(b[len(self.start):]):02X}"
+        return (text + self.end).encode("ascii")
+
+
 class BinaryMessage(Message):
     """Binary frame: ``sync | fields (struct layout) | checksum``; fixed length."""
 
@@ -471,7 +647,42 @@ class BinaryMessage(Message):
         if not self.ident and self.kind == "binary":
             raise ProfileError(f"{where}: a binary message needs 'sync' bytes or a leading constant field")
 
+    def _bplan(self) -> list:
+        plan = [(f, f.name, f.const, f.integer, f.min, f.max) for f in self.fields]
+        self.__dict__["_bplan_"] = plan
+        return plan
+
     def encode(self, values: dict) -> bytes:
+        plan = self.__dict__.get("_bplan_") or self._bplan()
+        vals = []
+        try:
+            for f, name, const, integer, lo, hi in plan:     # the common case, in a few operations
+                if const is not None:
+                    vals.append(const)
+                    continue
+                v = values[name]
+                tv = type(v)
+                if tv is int or (tv is float and v - v == 0.0 and (not integer or v == int(v))):
+                    if lo is not None and v < lo or hi is not None and v > hi:
+                        raise LookupError
+                    vals.append(int(v) if integer else v)
+                else:
+                    raise LookupError
+        except LookupError:       # a missing field or a value to judge: the field by field checks
+            vals = None
+        if vals is None:
+            vals = self._encode_checked(values)
+        try:
+            body = self.body.pack(*vals)
+        except (struct.error, OverflowError) as e:
+            raise WireError("out_of_range", str(e), self.name) from None
+        frame = self.sync + body
+        if self.cs_width:
+            fn, _ = checksums.ALGORITHMS[self.checksum]
+            frame += self.cs_struct.pack(fn(frame if self.cs_covers_sync else body))
+        return frame
+
+    def _encode_checked(self, values: dict) -> list:
         self.wire_values_ok(values)
         vals = []
         for f in self.fields:
@@ -483,15 +694,7 @@ class BinaryMessage(Message):
                         raise WireError("out_of_range", f"{v!r} is not an integer ({f.btype})", self.name, f.name)
                     v = int(v)
             vals.append(v)
-        try:
-            body = self.body.pack(*vals)
-        except (struct.error, OverflowError) as e:
-            raise WireError("out_of_range", str(e), self.name) from None
-        frame = self.sync + body
-        if self.cs_width:
-            fn, _ = checksums.ALGORITHMS[self.checksum]
-            frame += self.cs_struct.pack(fn(frame if self.cs_covers_sync else body))
-        return frame
+        return vals
 
     def decode(self, data: bytes) -> dict:
         n = self.name
@@ -512,7 +715,11 @@ class BinaryMessage(Message):
                 raise WireError("checksum", f"{self.checksum} {got:#06x} != computed {want:#06x}", n)
         vals = self.body.unpack(body)
         out = {}
-        for f, v in zip(self.fields, vals):
+        plan = self.__dict__.get("_bplan_") or self._bplan()
+        for (f, name, const, integer, lo, hi), v in zip(plan, vals):
+            if const is None and (integer or v - v == 0.0) and not (lo is not None and v < lo or hi is not None and v > hi):
+                out[name] = v                          # the common case
+                continue
             if f.const is not None:
                 if v != f.const:
                     raise WireError("malformed", f"{v!r} is not the constant {f.const!r}", n, f.name)

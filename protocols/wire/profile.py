@@ -122,9 +122,14 @@ class Profile:
     def decode(self, endpoint: str, data: bytes, direction: str = "receive") -> tuple[Message, dict]:
         """Identify and decode one message arriving at ``endpoint``.
         ``direction`` is "receive" for the testbench, "send" for the controller side."""
-        e = self.endpoints[endpoint]
-        names = e.receive if direction == "receive" else e.send
-        msgs = [self.messages[n] for n in names]
+        cache = self.__dict__.setdefault("_decode_msgs", {})
+        msgs = cache.get((endpoint, direction))
+        if msgs is None:
+            e = self.endpoints[endpoint]
+            names = e.receive if direction == "receive" else e.send
+            msgs = [self.messages[n] for n in names]
+            if msgs:
+                cache[(endpoint, direction)] = msgs
         if not msgs:
             raise WireError("unknown_message", f"endpoint {endpoint!r} takes no messages this way")
         m = identify(msgs, bytes(data))
@@ -144,6 +149,7 @@ class Profile:
             if merged.get("remote") is None:
                 merged.pop("remote")
             self.endpoints[name] = Endpoint.from_table(name, merged, "override")
+        self.__dict__.pop("_decode_msgs", None)     # endpoints changed: identify afresh
         return self
 
 

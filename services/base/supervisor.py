@@ -272,6 +272,7 @@ class Supervisor:
         result = None
         t0 = time.monotonic()
         node = None
+        hsub = None
         alive_end: set[str] = set()
         try:
             node = Node(role="supervisor", vehicle=d.vehicle, zenoh=mesh.options("supervisor"),
@@ -341,6 +342,17 @@ class Supervisor:
             for p in self.procs.values():
                 if p.exit_code is None:
                     p.exit_code = p.popen.returncode
+            if hsub is not None:
+                # each role publishes its final counters as it closes: take them for the report
+                # (a periodic sample after the end of the run may not have come)
+                t_stop = time.monotonic()
+                final: set[str] = set()
+                want = {r for r in self.procs if r != "base"}
+                while time.monotonic() - t_stop < 0.5 and not want <= final:
+                    for item in hsub.drain_items():
+                        self._on_health(item)
+                        final.add(item.key.split("/")[2])
+                    time.sleep(0.02)
             if node is not None:
                 node.close()
             for s, h in old.items():

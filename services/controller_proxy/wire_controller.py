@@ -85,6 +85,7 @@ class WireController:
         self.serial: dict[str, tuple] = {}
         self.seq = 0
         self.cycles = 0
+        self._inbox_order: list | None = None
         for name, e in profile.endpoints.items():
             peer = peers.get(name)
             if peer is None:
@@ -129,26 +130,40 @@ class WireController:
             self.est.update(tp, a.sample)
         return False
 
+    def _order(self) -> list:
+        """The UDP inboxes, sensors first (they were sent before the tick), the tick's last."""
+        if self._inbox_order is None:
+            tick = self.act_endpoint_name()
+            self._inbox_order = sorted(self.inboxes.values(), key=lambda ib: ib.endpoint == tick)
+            self._inbox_fds = {ib.transport.fileno(): ib for ib in self._inbox_order}
+        return self._inbox_order
+
+    def _poll_ready(self, inboxes) -> int:
+        """Read the inboxes whose socket holds a datagram (one select, no read of an
+        empty socket); returns the ticks among what was read."""
+        ready = set(select.select([ib.transport.fileno() for ib in inboxes], [], [], 0)[0])
+        ticks = 0
+        for ib in inboxes:
+            if ib.transport.fileno() in ready:
+                for a in ib.poll():
+                    ticks += self._handle(a)
+        return ticks
+
     def service(self) -> int:
         """Read everything waiting; run one control cycle per tick. Returns cycles run."""
         ticks = 0
-        # sensors first (they were sent before the tick), the tick endpoint last
-        order = sorted(self.inboxes.items(), key=lambda kv: kv[0] == self.act_endpoint_name())
+        order = self._order()
         for name, (port, fr, ib) in self.serial.items():
             data = port.read(4096)
             for frame in fr.feed(data) if data else ():
                 a = ib.accept(frame)
                 if a is not None:
                     ticks += self._handle(a)
-        for _, ib in order:
-            for a in ib.poll():
-                ticks += self._handle(a)
-        if ticks:
+        ticks += self._poll_ready(order)
+        if ticks and len(order) > 1:
             # what was sent before the tick is in its socket by now (loopback delivers
-            # within sendto): read it again, so that the cycle uses the step's sensors
-            for _, ib in order[:-1]:
-                for a in ib.poll():
-                    ticks += self._handle(a)
+            # within sendto): look again, so that the cycle uses the step's sensors
+            ticks += self._poll_ready(order[:-1])
         for _ in range(ticks):
             self.cycle()
         return ticks

@@ -89,6 +89,7 @@ class WireProxy:
         self.active_cmd: dict | None = None
         self.command_repeat = command_repeat
         self.t_cmd_sent: float | None = None
+        self._time_ctx: tuple[float, dict] | None = None
         # HIL_WIRE_TRACE=FILE: every message sent and accepted, one line each (k, direction, endpoint, bytes)
         tr = os.environ.get("HIL_WIRE_TRACE")
         self.trace = open(tr, "w") if tr else None
@@ -99,7 +100,10 @@ class WireProxy:
         f = self.profile.messages[name].seq_field
         mod = int(f.max) + 1 if f is not None and f.max is not None else 1 << 16
         self.seq[name] = (s + 1) % mod
-        c = self.profile.time_context(t)
+        tc = self._time_ctx
+        if tc is None or tc[0] != t:          # one date-time computation per step, not per message
+            tc = self._time_ctx = (t, self.profile.time_context(t))
+        c = dict(tc[1])
         c.update(seq=s, temperature=self.temperature, k=self.k if self.k is not None else 0)
         return c
 
@@ -115,9 +119,30 @@ class WireProxy:
             self.trace.write(f"{self.k} > {endpoint} {data!r}\n")
         return tr.send(data) if isinstance(tr, UdpEndpoint) else tr.write(data)
 
+    def topics_in(self) -> list[str]:
+        """The topics the profile's outbound messages are built from (the tick's too)."""
+        out: list[str] = []
+        for e in self.profile.endpoints.values():
+            for mn in e.send:
+                for tp in self.profile.messages[mn].topics:
+                    if tp not in out:
+                        out.append(tp)
+        return out
+
     def on_sample(self, suffix: str, sample: dict) -> int:
         """A sample from the bus; returns how many messages went out."""
         self.cache[suffix] = sample
+        return self._route(suffix, sample)
+
+    def on_samples(self, batch: list[tuple[str, dict]]) -> int:
+        """A step's samples, taken together: every one is cached first, so that a
+        message built from several topics carries this step's value of each, then
+        each is routed in order.  Returns how many messages went out."""
+        for suffix, sample in batch:
+            self.cache[suffix] = sample
+        return sum(self._route(suffix, sample) for suffix, sample in batch)
+
+    def _route(self, suffix: str, sample: dict) -> int:
         n = 0
         t = float(sample.get("t", self.t or 0.0))
         for endpoint, m in self.routes.get(suffix, ()):
@@ -127,9 +152,10 @@ class WireProxy:
                 continue
             merged = {}
             for tp in reversed(m.topics):
-                if tp not in self.cache:
+                part = sample if tp == suffix else self.cache.get(tp)
+                if part is None:
                     break
-                merged.update(self.cache[tp])
+                merged.update(part)
             else:
                 if self._send(endpoint, m, merged, t):
                     self.last_t[key] = t
@@ -378,8 +404,20 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
     from services.base.common import PresenceLog
 
     presence = PresenceLog(node, log_)
-    sub = node.subscribe(f"hil/{d.vehicle}/simulator/**", maxlen=100000)
     from_platform = {n for n, v in (sources or {}).items() if v == "platform"}
+    # One wake-up per step: the role blocks on the clock only.  The simulator publishes
+    # a step's samples before its clock sample, over one session, so they are in their
+    # subscriptions' channels by the time the clock is; they are taken then, together.
+    # Only the topics the profile's messages are built from are subscribed to.
+    clock_sub = node.subscribe(topics.CLOCK, maxlen=10000)
+    data_subs = []
+    for suffix in proxy.topics_in():
+        tp = topics.REGISTRY.topics.get(suffix)
+        if tp is None or tp.role != "simulator" or tp is topics.CLOCK:
+            continue
+        if suffix.startswith("simulator/sensors/") and suffix.rsplit("/", 1)[-1] in from_platform:
+            continue                            # that sensor is the platform's real one
+        data_subs.append((suffix, node.subscribe(tp, maxlen=10000)))
     psub = node.subscribe(f"hil/{d.vehicle}/platform/sensors/**", maxlen=10000) if from_platform else None
     op_sub = node.subscribe(topics.COMMAND, maxlen=256)
     pub = node.publisher(topics.ACTUATOR_CMD, block=True)
@@ -390,28 +428,23 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
     rejected_seen = 0
     n = 0
     child_gone = False
-    clock_suffix = topics.CLOCK.suffix
     while not stopper.stop:
-        items = sub.drain_items()
-        if not items:
-            it = sub.get_item(timeout=0.01)
-            items = [it] if it is not None else []
-        tick = None
+        clocks = clock_sub.drain_items()
+        if not clocks:
+            it = clock_sub.get_item(timeout=0.01)
+            clocks = [it] if it is not None else []
+        tick = clocks[-1].sample if clocks else None
+        batch = []
         if psub is not None:                    # the platform's real sensors stand for the simulated ones
             for it in psub.drain_items():
                 name = it.key.rsplit("/", 1)[-1]
                 if name in from_platform:
-                    proxy.on_sample(f"simulator/sensors/{name}", it.sample)
-        for it in items:
-            suffix = it.key.split("/", 2)[2] if it.key.count("/") >= 2 else it.key
-            if suffix == clock_suffix:
-                tick = it.sample
-            elif suffix.endswith("/health"):
-                continue
-            elif suffix.startswith("simulator/sensors/") and suffix.rsplit("/", 1)[-1] in from_platform:
-                continue
-            else:
-                proxy.on_sample(suffix, it.sample)
+                    batch.append((f"simulator/sensors/{name}", it.sample))
+        for suffix, s in data_subs:
+            for it in s.drain_items():
+                batch.append((suffix, it.sample))
+        if batch:
+            proxy.on_samples(batch)
         for c in op_sub.drain():
             ident = tuple(sorted((k, v) for k, v in c.items() if k != "seq"))
             if ident in seen:

@@ -2,16 +2,20 @@
 
 Same accept/reject rules as ``protocols.schema.encode`` / ``decode`` (the one
 declaration of every topic); this adds a fast path for the common case — the
-sample has exactly the declared fields, each of the exact Python type of its
-kind, no NaN in a non-optional float — checked with a few C-level operations.
-Anything else goes through ``schema.validate``, which normalises (int -> float,
-numpy scalars) or raises ``SampleError`` naming the topic and field.
+sample has exactly the declared fields, each of its kind, no NaN or infinity
+in a float — checked in C by msgspec against a Struct made from the
+declaration.  Anything else goes through ``schema.validate``, which normalises
+(int -> float, numpy scalars) or raises ``SampleError`` naming the topic and
+field.  The declared path is the arbiter: the fast path only ever accepts a
+subset of what it accepts, with the same result
+(tests/unit/test_runtime_decoder_equivalence.py).
 """
 from __future__ import annotations
 
+import sys
 from itertools import compress
 from operator import itemgetter
-from typing import Any, Mapping
+from typing import Annotated, Any, Mapping
 
 import msgpack
 import msgspec
@@ -77,100 +81,111 @@ def encode(topic: Topic, sample: Mapping[str, Any]) -> bytes:
     return msgpack.packb(validate(topic, sample), use_bin_type=True)
 
 
-class Encoder:
-    """``encode`` for one topic, for one thread (a publisher): the topic's plan
-    looked up once and a reused ``msgpack.Packer`` (``packb`` builds a new one,
-    with its buffer, on every call)."""
+_KIND_TYPES = {"float": float, "int": int, "bool": bool, "str": str}
+# A finite float, checked in C: a NaN or an infinity fails the bounds and goes to the
+# declared path, which rejects NaN and accepts the infinities.
+_FINITE = Annotated[float, msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info.max)]
+_MS_ERRORS = MS_ERRORS = (msgspec.ValidationError, msgspec.DecodeError)
+_STRUCTS: dict[int, tuple[Topic, Any]] = {}
 
-    __slots__ = ("topic", "_plan", "_pack")
+
+def _struct_type(topic: Topic):
+    """The topic's declaration as a msgspec Struct (declared field order, header first;
+    no unknown field; finite floats), or None for a topic with optional fields,
+    which always takes the declared path."""
+    hit = _STRUCTS.get(id(topic))
+    if hit is not None and hit[0] is topic:
+        return hit[1]
+    st = None
+    if not any(f.optional for f in topic.fields):
+        kinds = dict(_KIND_TYPES, float=_FINITE)
+        st = msgspec.defstruct(f"Sample_{topic.role}_{topic.name}".replace("/", "_"),
+                               [(f.name, kinds[f.kind]) for f in topic.fields],
+                               forbid_unknown_fields=True, gc=False)
+    _STRUCTS[id(topic)] = (topic, st)
+    return st
+
+
+def _pack_error(topic: Topic, e: Exception) -> SampleError:
+    return SampleError(f"{topic.suffix}: cannot be packed as msgpack ({e})")
+
+
+class Encoder:
+    """``encode`` for one topic, for one thread (a publisher).
+
+    The hot path checks the sample against the declaration in C (``msgspec.convert``
+    to the topic's Struct: exactly the declared fields, each of its kind, floats
+    finite) and packs it in C, in the declared field order.  Anything the check
+    refuses goes through ``topic.validate``, which normalises (numpy scalars, an
+    infinity) or raises the ``SampleError`` that names topic and field; nothing
+    is packed then.  The bytes are those of ``encode`` (msgpack, floats as
+    doubles)."""
+
+    __slots__ = ("topic", "_st", "_enc", "fast")
 
     def __init__(self, topic: Topic):
         self.topic = topic
-        self._plan = _plan(topic)
-        self._pack = msgpack.Packer(use_bin_type=True, autoreset=True).pack
+        self._st = _struct_type(topic)
+        self._enc = msgspec.msgpack.Encoder().encode
+        #: (Struct type, packer) of the C path, or None: the put loop may inline it,
+        #: sending everything it refuses (msgspec.ValidationError) through __call__
+        self.fast = (self._st, self._enc) if self._st is not None else None
 
-    def __call__(self, sample: dict) -> bytes:
-        p = self._plan
-        if p is not None and type(sample) is dict and _fast_ok(p, sample):
-            return self._pack(sample)
-        return self._pack(self.topic.validate(sample))
-
-
-_KIND_TYPES = {"float": float, "int": int, "bool": bool, "str": str}
-_MS_ERRORS = (msgspec.ValidationError, msgspec.DecodeError)
-
-
-def _compiled_decoder(topic: Topic):
-    """A msgspec decoder that unpacks *and* type-checks the declared fields in C
-    (a TypedDict of the declaration), for topics without optional fields."""
-    from typing import TypedDict
-
-    ann = {f.name: _KIND_TYPES[f.kind] for f in topic.fields}
-    return msgspec.msgpack.Decoder(TypedDict(f"Sample_{topic.role}_{topic.name}".replace("/", "_"), ann))
-
-
-def _map_len(payload) -> int:
-    """Number of entries of the msgpack map ``payload`` starts with (-1: not a map)."""
-    b0 = payload[0] if payload else 0
-    if 0x80 <= b0 <= 0x8F:
-        return b0 & 0x0F
-    if b0 == 0xDE:
-        return (payload[1] << 8) | payload[2]
-    if b0 == 0xDF:
-        return int.from_bytes(payload[1:5], "big")
-    return -1
+    def __call__(self, sample) -> bytes:
+        st = self._st
+        if st is not None:
+            try:
+                return self._enc(_convert(sample, st))
+            except msgspec.ValidationError:
+                pass
+            except (OverflowError, TypeError) as e:
+                raise _pack_error(self.topic, e) from None
+        clean = self.topic.validate(sample)
+        try:
+            return self._enc(clean)
+        except (OverflowError, TypeError) as e:
+            raise _pack_error(self.topic, e) from None
 
 
 class Decoder:
-    """``decode`` for one topic with its plan looked up once (any thread).
+    """``decode`` for one topic (any thread).
 
-    The hot path decodes with msgspec against the declaration (C); it accepts
-    only what the declared path accepts: a sample it takes must also have as
-    many map entries as declared fields (unknown keys would be dropped silently
-    by a TypedDict) and no NaN.  Anything else goes to the declared path, which
-    accepts it or raises the SampleError that names topic and field."""
+    The hot path unpacks into the topic's Struct with msgspec, which checks in C
+    what the declaration asks (every field present, no unknown one, each of its
+    kind, floats finite), and returns it as a dict in the declared order.  A
+    payload it refuses goes to the declared path, which accepts it (an int for a
+    float, an infinity) or raises the SampleError that names topic and field."""
 
-    __slots__ = ("topic", "_plan", "_ms")
+    __slots__ = ("topic", "_plan", "_ms", "fast")
 
     def __init__(self, topic: Topic):
         self.topic = topic
         self._plan = _plan(topic)
-        self._ms = _compiled_decoder(topic) if self._plan is not None else None
+        st = _struct_type(topic)
+        self._ms = msgspec.msgpack.Decoder(st).decode if st is not None else None
+        #: the C path (payload -> Struct; asdict it), or None: a receive loop may
+        #: inline it, sending everything it refuses (MS_ERRORS) through __call__
+        self.fast = self._ms
 
     def __call__(self, payload) -> dict:
         ms = self._ms
         if ms is not None:
             try:
-                obj = ms.decode(payload)
+                return _asdict(ms(payload))
             except _MS_ERRORS:
-                obj = None
-            if obj is not None and len(obj) == self._plan.n and _map_len(payload) == self._plan.n:
-                fm = self._plan.fmask
-                if fm is None:
-                    return obj
-                s = sum(compress(self._plan.get(obj), fm))
-                if s == s:
-                    return obj
+                pass
         try:
             obj = _unpackb(payload, **_UNPACK_KW)
         except Exception as e:
             raise SampleError(f"{self.topic.suffix}: payload is not valid msgpack ({e})") from None
         p = self._plan
-        # _fast_ok inlined (the hot path of every received sample)
-        if p is not None and type(obj) is dict and len(obj) == p.n:
-            try:
-                vals = p.get(obj)
-            except KeyError:
-                vals = None
-            if vals is not None and tuple(map(type, vals)) == p.types:
-                if p.fmask is None:
-                    return obj
-                s = sum(compress(vals, p.fmask))
-                if s == s:
-                    return obj
+        if p is not None and type(obj) is dict and _fast_ok(p, obj):
+            return obj
         return self.topic.validate(obj)
 
 
+_convert = msgspec.convert
+_asdict = msgspec.structs.asdict
 _unpackb = msgpack.unpackb
 # raw=False and strict_map_key=True are msgpack >= 1.0's defaults: passing no keywords is cheaper
 _UNPACK_KW = {} if msgpack.version >= (1, 0) else {"raw": False, "strict_map_key": True}

@@ -16,6 +16,7 @@ import time
 import weakref
 from typing import Any, Callable, Iterable, NamedTuple
 
+import msgspec
 import zenoh
 
 from protocols import topics
@@ -48,6 +49,13 @@ class Received(NamedTuple):
     key: str
     sample: dict
     t_rx: float  # time.perf_counter() at decode
+
+
+_convert = msgspec.convert
+_asdict = msgspec.structs.asdict
+_MS_ERRORS = codec.MS_ERRORS
+_received = tuple.__new__      # Received without the namedtuple's Python-level __new__
+_pc = time.perf_counter
 
 
 class RawSample(NamedTuple):
@@ -105,14 +113,21 @@ class Publisher:
         self._pub = node.session.declare_publisher(self.key, congestion_control=cc, express=express)
         self._encode = codec.Encoder(topic)
         self._put = self._pub.put
+        self._fast = self._encode.fast   # (struct type, packer) of the C path, or None
 
     def put(self, fields: dict, t: float) -> int:
         seq = self.seq
-        sample = {"t": t, "seq": seq}   # header first on the wire, for readers
-        sample.update(fields)
-        sample["t"] = t
-        sample["seq"] = seq
-        self._put(self._encode(sample))  # the encoder raises SampleError: nothing sent
+        # packed in the declared order (header first); the encoder raises SampleError: nothing sent
+        sample = {**fields, "t": t, "seq": seq}
+        fast = self._fast
+        if fast is not None:          # Encoder.__call__'s C path, inlined (the hot path of every put)
+            try:
+                payload = fast[1](_convert(sample, fast[0]))
+            except msgspec.ValidationError:
+                payload = self._encode(sample)
+        else:
+            payload = self._encode(sample)
+        self._put(payload)
         self.seq = seq + 1
         self.sent += 1
         return seq
@@ -341,7 +356,14 @@ class Subscriber:
                 key = self.key
                 topic = self.topic
             try:
-                sample = dec(b)
+                fast = dec.fast          # Decoder.__call__'s C path, inlined (every received sample)
+                if fast is not None:
+                    try:
+                        sample = _asdict(fast(b))
+                    except _MS_ERRORS:
+                        sample = dec(b)
+                else:
+                    sample = dec(b)
             except SampleError as e:
                 msg = str(e)
                 pre = topic.suffix + ": "
@@ -360,7 +382,7 @@ class Subscriber:
                     self._resets += 1
             self._overflow = False
             self._last_seq[key] = seq
-            return Received(key, sample, time.perf_counter())
+            return _received(Received, (key, sample, _pc()))
         except Exception as e:  # never let an error vanish silently
             self._reject(f"{self.key}: error handling a sample: {type(e).__name__}: {e}")
             return None

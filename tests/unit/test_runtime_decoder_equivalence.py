@@ -77,3 +77,41 @@ def test_decoder_rejects_nan_and_unknown_keys_like_the_declaration():
             raise AssertionError(f"accepted {bad}")
     # an int in a float field is accepted (as a float), as the declaration does
     assert dec(msgpack.packb({**s, "delta_r": 1}))["delta_r"] == 1.0
+
+
+def _enc_outcome(fn, sample):
+    try:
+        return ("ok", fn(sample))
+    except schema.SampleError as e:
+        return ("err", str(e))
+    except (OverflowError, TypeError, ValueError) as e:   # msgpack refuses a value the declaration let through
+        return ("unpackable", type(e).__name__)
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.data())
+def test_encoder_agrees_with_the_declaration(data):
+    """The compiled Encoder refuses what the declaration refuses, with its message,
+    and otherwise packs the very bytes of schema.encode."""
+    from services.runtime.codec import Encoder
+
+    topic = data.draw(st.sampled_from([STATE, ACTUATOR_CMD]))
+    sample = data.draw(near_samples(topic))
+    got = _enc_outcome(Encoder(topic), dict(sample))
+    want = _enc_outcome(lambda s: schema.encode(topic, s), dict(sample))
+    if want[0] == "unpackable":
+        assert got[0] == "err" and "cannot be packed" in got[1], got
+    else:
+        assert got == want, (got, want)
+
+
+def test_encoder_takes_numpy_scalars_and_infinity_by_the_declared_path():
+    import numpy as np
+
+    from services.runtime.codec import Encoder
+
+    s = _good(ACTUATOR_CMD)
+    for v in (np.float64(0.25), np.float32(0.5), np.int64(2), float("inf")):
+        x = {**s, "delta_r": v}
+        assert Encoder(ACTUATOR_CMD)(x) == schema.encode(ACTUATOR_CMD, x)
+        assert Decoder(ACTUATOR_CMD)(Encoder(ACTUATOR_CMD)(x))["delta_r"] == float(v)

@@ -382,3 +382,13 @@ def test_encoding_any_sample_only_raises_wire_error(where, data):
     except WireError:
         return
     m.decode(out)      # what it built is a valid message of its own kind
+
+
+@given(st.binary(max_size=300), st.sampled_from([0x0000, 0xFFFF, 0x1D0F]))
+def test_the_c_crc_is_the_table_driven_crc(data, init):
+    """binascii.crc_hqx stands for the table-driven CRC-16/CCITT; xor8 for the byte loop."""
+    assert checksums.crc16_ccitt(data, init) == checksums._crc16_ccitt_table(data, init)
+    x = 0
+    for b in data:
+        x ^= b
+    assert xor8(data) == x

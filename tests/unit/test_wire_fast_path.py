@@ -1,0 +1,175 @@
+"""The ASCII fast path (one regular expression, one printf format per message)
+gives the generic codec's results and nothing else: whatever it accepts, the
+generic code accepts with the same values or bytes; whatever it refuses goes
+to the generic code, which raises the WireError that names the field."""
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from protocols.wire import WireError, codec, load_profile
+
+PROF = load_profile("pirajuba")
+FASTMSGS = sorted(n for n, m in PROF.messages.items() if getattr(m, "_fast", None) is not None)
+CFG = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def _generic(m, fn, arg):
+    fast, m._fast = m._fast, None
+    try:
+        return _outcome(fn, arg)
+    finally:
+        m._fast = fast
+
+
+def _outcome(fn, arg):
+    try:
+        return ("ok", fn(arg))
+    except WireError as e:
+        return ("err", e.kind, str(e))
+
+
+def test_the_hot_messages_take_the_fast_path():
+    # the actuator node's and the analog node's messages are on every step of the HIL loop
+    assert {"act_cmd", "act_status", "ana"} <= set(FASTMSGS)
+    # NMEA positions, the compass's prefixed fields and enumerations keep the generic code
+    assert not {"gpgga", "tcm2", "cmd"} & set(FASTMSGS)
+
+
+def _ctx():
+    return dict(PROF.time_context(12.5), seq=7, temperature=20.0, k=3, status=0)
+
+
+_NUM = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10 ** 6, 10 ** 6),
+                 st.booleans(), st.text(max_size=3), st.none())
+
+
+@pytest.mark.parametrize("name", FASTMSGS)
+def test_fast_encode_is_the_generic_encode(name):
+    m = PROF.messages[name]
+
+    @CFG
+    @given(st.data())
+    def check(data):
+        values = {}
+        for f in m.fields:
+            if f.const is not None:
+                continue
+            lo = -1e5 if f.min is None else f.min
+            hi = 1e5 if f.max is None else f.max
+            span = (hi - lo) or 1.0
+            values[f.name] = data.draw(st.one_of(
+                st.floats(lo - 0.1 * span, hi + 0.1 * span, allow_nan=False),
+                st.integers(math.floor(lo) - 2, math.ceil(hi) + 2), _NUM), label=f.name)
+        if data.draw(st.booleans()) and values:
+            values.pop(data.draw(st.sampled_from(sorted(values))))
+        assert _outcome(m.encode, dict(values)) == _generic(m, m.encode, dict(values))
+    check()
+
+
+@pytest.mark.parametrize("name", FASTMSGS)
+def test_fast_decode_is_the_generic_decode(name):
+    m = PROF.messages[name]
+    samples = {"act_cmd": dict(delta_r=0.1, delta_e=-0.05, delta_a=0.01, prop_rps=14.0),
+               "act_status": dict(delta_1=0.1, delta_2=-0.2, delta_3=0.3, delta_4=-0.4, prop_rps=-10.0,
+                                  failsafe=False),
+               "ana": dict(depth=2.5, i_fin_1=0.2, i_fin_2=0.2, i_fin_3=0.2, i_fin_4=0.2, i_motor=2.0, leak=False),
+               "cmd": dict(mode="auto", heading=1.0, depth=5.0, speed=1.0, delta_r=0.0, delta_e=0.0, prop_rps=0.0)}
+    good = m.encode(m.from_sample(samples[name], _ctx()))
+
+    @CFG
+    @given(st.data())
+    def check(data):
+        b = bytearray(good)
+        for _ in range(data.draw(st.integers(0, 3))):
+            op = data.draw(st.sampled_from(["flip", "insert", "delete"]))
+            i = data.draw(st.integers(0, max(0, len(b) - 1)))
+            c = data.draw(st.sampled_from(list(b"0123456789+-., *#\r\nAEe") + [0xFF]))
+            if op == "flip" and b:
+                b[i] = c
+            elif op == "insert":
+                b.insert(i, c)
+            elif b:
+                del b[i]
+        payload = bytes(b)
+        assert _outcome(m.decode, payload) == _generic(m, m.decode, payload)
+        # the same mutation with its checksum made right again: the fields' syntax and
+        # limits are what decide then
+        resealed = _reseal(m, payload)
+        if resealed is not None:
+            assert _outcome(m.decode, resealed) == _generic(m, m.decode, resealed)
+    check()
+    assert m.decode(good) == _generic(m, m.decode, good)[1]
+
+
+def _reseal(m, payload: bytes):
+    """``payload`` with the checksum of what lies between its start and its last '*'."""
+    text = payload.decode("latin-1")
+    j = text.rfind(m.cs_prefix)
+    if m.checksum == "none" or j < len(m.start) or not text.startswith(m.start):
+        return None
+    body = payload[len(m.start):j]
+    fn = codec.checksums.ALGORITHMS[m.checksum][0]
+    return payload[:j + 1] + f"{fn(body):02X}".encode() + m.end.encode()
+
+
+@pytest.mark.parametrize("name", FASTMSGS)
+def test_fast_decode_of_any_encoded_message(name):
+    m = PROF.messages[name]
+
+    @CFG
+    @given(st.data())
+    def check(data):
+        def lim(f):
+            return (-1e5 if f.min is None else f.min), (1e5 if f.max is None else f.max)
+        values = {f.name: data.draw(st.integers(math.ceil(lim(f)[0]), math.floor(lim(f)[1])) if f.integer
+                                    else st.floats(*lim(f)), label=f.name)
+                  for f in m.fields if f.const is None}
+        enc = _generic(m, m.encode, values)
+        assert enc[0] == "ok", enc
+        assert _outcome(m.decode, enc[1]) == _generic(m, m.decode, enc[1])
+        assert _outcome(m.encode, values) == enc
+    check()
+
+
+BINARY = sorted(n for n, m in PROF.messages.items() if isinstance(m, codec.BinaryMessage))
+
+
+def _binary_reference(m, values):
+    """The binary encoder with every value through the field by field checks."""
+    vals = m._encode_checked(values)
+    body = m.body.pack(*vals)
+    frame = m.sync + body
+    if m.cs_width:
+        fn, _ = codec.checksums.ALGORITHMS[m.checksum]
+        frame += m.cs_struct.pack(fn(frame if m.cs_covers_sync else body))
+    return frame
+
+
+@pytest.mark.parametrize("name", BINARY)
+def test_binary_fast_encode_is_the_checked_encode(name):
+    m = PROF.messages[name]
+
+    @CFG
+    @given(st.data())
+    def check(data):
+        values = {}
+        for f in m.fields:
+            if f.const is not None:
+                continue
+            lo = -1e5 if f.min is None else f.min
+            hi = 1e5 if f.max is None else f.max
+            values[f.name] = data.draw(st.one_of(st.floats(lo - 10, hi + 10), st.integers(int(lo) - 2, int(hi) + 2),
+                                                 _NUM), label=f.name)
+        if data.draw(st.booleans()) and values:
+            values.pop(data.draw(st.sampled_from(sorted(values))))
+        got = _outcome(m.encode, dict(values))
+        want = _outcome(lambda v: _binary_reference(m, v), dict(values))
+        assert got == want
+        if got[0] == "ok":
+            assert m.decode(got[1]) == {**{f.name: f.const for f in m.fields if f.const is not None},
+                                        **m.decode(want[1])}
+    check()
