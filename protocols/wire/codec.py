@@ -672,6 +672,10 @@ class BinaryMessage(Message):
             vals = None
         if vals is None:
             vals = self._encode_checked(values)
+        return self._frame(vals)
+
+    def _frame(self, vals: list) -> bytes:
+        """sync | the packed values | checksum."""
         try:
             body = self.body.pack(*vals)
         except (struct.error, OverflowError) as e:

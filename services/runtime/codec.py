@@ -106,6 +106,24 @@ def _struct_type(topic: Topic):
     return st
 
 
+def _body_struct_type(topic: Topic):
+    """As _struct_type, with the header (t, seq) defaulted: a publisher converts the
+    caller's fields alone (no copy of them into a new dict) and sets the header."""
+    hit = _STRUCTS.get(-id(topic))
+    if hit is not None and hit[0] is topic:
+        return hit[1]
+    st = None
+    if not any(f.optional for f in topic.fields):
+        kinds = dict(_KIND_TYPES, float=_FINITE)
+        defaults = {"t": 0.0, "seq": 0}
+        st = msgspec.defstruct(f"Body_{topic.role}_{topic.name}".replace("/", "_"),
+                               [(f.name, kinds[f.kind], defaults[f.name]) if f.name in defaults
+                                else (f.name, kinds[f.kind]) for f in topic.fields],
+                               kw_only=True, forbid_unknown_fields=True, gc=False)
+    _STRUCTS[-id(topic)] = (topic, st)
+    return st
+
+
 def _pack_error(topic: Topic, e: Exception) -> SampleError:
     return SampleError(f"{topic.suffix}: cannot be packed as msgpack ({e})")
 
@@ -127,9 +145,11 @@ class Encoder:
         self.topic = topic
         self._st = _struct_type(topic)
         self._enc = msgspec.msgpack.Encoder().encode
-        #: (Struct type, packer) of the C path, or None: the put loop may inline it,
-        #: sending everything it refuses (msgspec.ValidationError) through __call__
-        self.fast = (self._st, self._enc) if self._st is not None else None
+        #: (body Struct type, packer) of the C path, or None: a publisher may convert
+        #: the fields alone to the body Struct, set ``t`` (a finite float) and ``seq``
+        #: on it and pack it, sending everything the conversion refuses
+        #: (msgspec.ValidationError) through __call__
+        self.fast = (_body_struct_type(topic), self._enc) if self._st is not None else None
 
     def __call__(self, sample) -> bytes:
         st = self._st

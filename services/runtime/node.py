@@ -118,15 +118,19 @@ class Publisher:
     def put(self, fields: dict, t: float) -> int:
         seq = self.seq
         # packed in the declared order (header first); the encoder raises SampleError: nothing sent
-        sample = {**fields, "t": t, "seq": seq}
         fast = self._fast
-        if fast is not None:          # Encoder.__call__'s C path, inlined (the hot path of every put)
+        payload = None
+        if fast is not None and type(t) is float and t - t == 0.0:   # the C path (every put)
             try:
-                payload = fast[1](_convert(sample, fast[0]))
+                obj = _convert(fields, fast[0])
             except msgspec.ValidationError:
-                payload = self._encode(sample)
-        else:
-            payload = self._encode(sample)
+                pass
+            else:
+                obj.t = t
+                obj.seq = seq
+                payload = fast[1](obj)
+        if payload is None:
+            payload = self._encode({**fields, "t": t, "seq": seq})
         self._put(payload)
         self.seq = seq + 1
         self.sent += 1

@@ -115,3 +115,31 @@ def test_encoder_takes_numpy_scalars_and_infinity_by_the_declared_path():
         x = {**s, "delta_r": v}
         assert Encoder(ACTUATOR_CMD)(x) == schema.encode(ACTUATOR_CMD, x)
         assert Decoder(ACTUATOR_CMD)(Encoder(ACTUATOR_CMD)(x))["delta_r"] == float(v)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.data())
+def test_a_publisher_packs_what_the_declaration_packs(data):
+    """Publisher.put's C path (the fields converted alone, the header set on the
+    Struct) sends the bytes of schema.encode, or refuses with its message."""
+    from services.runtime.node import Publisher
+
+    topic = data.draw(st.sampled_from([STATE, ACTUATOR_CMD]))
+    fields = data.draw(near_samples(topic))
+    t = data.draw(st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-5, 5)))
+    sent = []
+
+    class _Pub(Publisher):          # the put path without a session: capture the payload
+        def __init__(self):
+            from services.runtime import codec
+            self.topic, self.seq, self.sent = topic, 7, 0
+            self._encode = codec.Encoder(topic)
+            self._fast = self._encode.fast
+            self._put = sent.append
+
+    got = _enc_outcome(lambda f: (_Pub().put(f, t), sent[-1])[1], dict(fields))
+    want = _enc_outcome(lambda f: schema.encode(topic, {**f, "t": t, "seq": 7}), dict(fields))
+    if want[0] == "unpackable":
+        assert got[0] == "err" and "cannot be packed" in got[1], got
+    else:
+        assert got == want, (got, want)

@@ -47,6 +47,24 @@ _NUM = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10
                  st.booleans(), st.text(max_size=3), st.none())
 
 
+def _draw_values(data, m) -> dict:
+    """Wire values for ``m``: inside, at and beyond each field's limits, of any
+    kind, sometimes with a field missing."""
+    values = {}
+    for f in m.fields:
+        if f.const is not None:
+            continue
+        lo = -1e5 if f.min is None else f.min
+        hi = 1e5 if f.max is None else f.max
+        span = (hi - lo) or 1.0
+        values[f.name] = data.draw(st.one_of(
+            st.floats(lo - 0.1 * span, hi + 0.1 * span, allow_nan=False),
+            st.integers(math.floor(lo) - 2, math.ceil(hi) + 2), _NUM), label=f.name)
+    if data.draw(st.booleans()) and values:
+        values.pop(data.draw(st.sampled_from(sorted(values))))
+    return values
+
+
 @pytest.mark.parametrize("name", FASTMSGS)
 def test_fast_encode_is_the_generic_encode(name):
     m = PROF.messages[name]
@@ -54,18 +72,7 @@ def test_fast_encode_is_the_generic_encode(name):
     @CFG
     @given(st.data())
     def check(data):
-        values = {}
-        for f in m.fields:
-            if f.const is not None:
-                continue
-            lo = -1e5 if f.min is None else f.min
-            hi = 1e5 if f.max is None else f.max
-            span = (hi - lo) or 1.0
-            values[f.name] = data.draw(st.one_of(
-                st.floats(lo - 0.1 * span, hi + 0.1 * span, allow_nan=False),
-                st.integers(math.floor(lo) - 2, math.ceil(hi) + 2), _NUM), label=f.name)
-        if data.draw(st.booleans()) and values:
-            values.pop(data.draw(st.sampled_from(sorted(values))))
+        values = _draw_values(data, m)
         assert _outcome(m.encode, dict(values)) == _generic(m, m.encode, dict(values))
     check()
 
@@ -140,13 +147,7 @@ BINARY = sorted(n for n, m in PROF.messages.items() if isinstance(m, codec.Binar
 
 def _binary_reference(m, values):
     """The binary encoder with every value through the field by field checks."""
-    vals = m._encode_checked(values)
-    body = m.body.pack(*vals)
-    frame = m.sync + body
-    if m.cs_width:
-        fn, _ = codec.checksums.ALGORITHMS[m.checksum]
-        frame += m.cs_struct.pack(fn(frame if m.cs_covers_sync else body))
-    return frame
+    return m._frame(m._encode_checked(values))
 
 
 @pytest.mark.parametrize("name", BINARY)
@@ -156,16 +157,7 @@ def test_binary_fast_encode_is_the_checked_encode(name):
     @CFG
     @given(st.data())
     def check(data):
-        values = {}
-        for f in m.fields:
-            if f.const is not None:
-                continue
-            lo = -1e5 if f.min is None else f.min
-            hi = 1e5 if f.max is None else f.max
-            values[f.name] = data.draw(st.one_of(st.floats(lo - 10, hi + 10), st.integers(int(lo) - 2, int(hi) + 2),
-                                                 _NUM), label=f.name)
-        if data.draw(st.booleans()) and values:
-            values.pop(data.draw(st.sampled_from(sorted(values))))
+        values = _draw_values(data, m)
         got = _outcome(m.encode, dict(values))
         want = _outcome(lambda v: _binary_reference(m, v), dict(values))
         assert got == want
