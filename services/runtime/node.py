@@ -286,6 +286,7 @@ class Subscriber:
         self._overflow = False
         self._node = node
         self._decoder = codec.Decoder(self.topic) if self.topic is not None else None
+        self._fast_decode = self._decoder.fast if self._decoder is not None else None
         self._decoders: dict[str, codec.Decoder] = {}
         self._wake_key = None if callback is not None else _wake_key(self.key)
         if callback is not None or self._wake_key is None:
@@ -340,6 +341,23 @@ class Subscriber:
         the token (an int) of a wake-up sample."""
         try:
             b = zs.payload.to_bytes()
+            fast = self._fast_decode
+            if fast is not None and b:
+                # one topic, the C path (the hot path of every sample): as below, fewer steps
+                try:
+                    sample = _asdict(fast(b))
+                except _MS_ERRORS:
+                    pass
+                else:
+                    key = self.key
+                    seq = sample["seq"]
+                    last = self._last_seq.get(key)
+                    self._received += 1
+                    if last is not None and seq != last + 1:
+                        self._seq_jump(seq, last)
+                    self._overflow = False
+                    self._last_seq[key] = seq
+                    return _received(Received, (key, sample, _pc()))
             if not b:   # a wake-up, a DELETE (never has a payload), or an empty PUT (rejected below)
                 w = _wake_token(zs)
                 if w is not None:
@@ -376,20 +394,24 @@ class Subscriber:
             seq = sample["seq"]
             last = self._last_seq.get(key)
             self._received += 1
-            if last is not None:
-                if seq > last + 1:
-                    if self._overflow:       # the ring channel was full: lost here, not upstream
-                        self._dropped += seq - last - 1
-                    else:
-                        self._gaps += seq - last - 1
-                elif seq <= last:
-                    self._resets += 1
+            if last is not None and seq != last + 1:
+                self._seq_jump(seq, last)
             self._overflow = False
             self._last_seq[key] = seq
             return _received(Received, (key, sample, _pc()))
         except Exception as e:  # never let an error vanish silently
             self._reject(f"{self.key}: error handling a sample: {type(e).__name__}: {e}")
             return None
+
+    def _seq_jump(self, seq: int, last: int) -> None:
+        """Count a sequence number that does not follow the last one."""
+        if seq > last + 1:
+            if self._overflow:       # the ring channel was full: lost here, not upstream
+                self._dropped += seq - last - 1
+            else:
+                self._gaps += seq - last - 1
+        else:
+            self._resets += 1
 
     def _on_sample(self, zs) -> None:        # callback mode, on Zenoh's thread
         with self._lock:
