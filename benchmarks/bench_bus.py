@@ -137,6 +137,22 @@ def _stats(xs) -> dict:
             "mean_us": float(a.mean()), "max_us": float(a.max())}
 
 
+def _paired_ratio(runtime: list, raw: list, block: int) -> dict | None:
+    """The runtime / raw ratio of medians block by block (block j of each path was
+    sent in the same cycle of the interleave, within a fraction of a second of the
+    other), and the median and quartiles of those ratios.  Robust where the
+    pooled p50 is not: on a machine whose latency is bimodal, the pooled median
+    of each path can land in different clusters."""
+    nb = min(len(runtime), len(raw)) // block
+    if nb < 4 or len(runtime) != len(raw):
+        return None
+    a = np.asarray(runtime[:nb * block]).reshape(nb, block)
+    b = np.asarray(raw[:nb * block]).reshape(nb, block)
+    q = np.median(a, axis=1) / np.median(b, axis=1)
+    return {"blocks": int(nb), "median": float(np.median(q)), "p25": float(np.percentile(q, 25)),
+            "p75": float(np.percentile(q, 75))}
+
+
 def run(n: int = 2000, rate: float = 500.0, block: int = 50) -> dict:
     """n samples per path (raw/runtime x command/state), interleaved in blocks."""
     import zenoh
@@ -211,7 +227,7 @@ def run(n: int = 2000, rate: float = 500.0, block: int = 50) -> dict:
             child.kill()
             child.wait()
     res = json.loads(outb.decode().strip().splitlines()[-1])
-    out = {"rate_hz": rate, "link_up_s": t_linked, "sent": sent, "payload_bytes": sizes,
+    out = {"rate_hz": rate, "block": block, "link_up_s": t_linked, "sent": sent, "payload_bytes": sizes,
            "rejected": res["rejected"], "gaps": res["gaps"]}
     for name in PATHS:
         r = {k: _stats(res["lat"][f"{k}_{name}"]) for k in ("raw", "raw_loop", "msgpack", "runtime", "runtime_cb")}
@@ -225,6 +241,9 @@ def run(n: int = 2000, rate: float = 500.0, block: int = 50) -> dict:
                 r["ratio_loop_p99"] = r["runtime"]["p99_us"] / r["raw_loop"]["p99_us"]
             if r["msgpack"].get("n"):
                 r["ratio_msgpack_p50"] = r["runtime"]["p50_us"] / r["msgpack"]["p50_us"]
+            paired = _paired_ratio(res["lat"][f"runtime_{name}"], res["lat"][f"raw_{name}"], block)
+            if paired is not None:
+                r["ratio_paired_p50"] = paired
         out[name] = r
     return out
 
@@ -251,6 +270,10 @@ def format_result(r: dict) -> str:
             lines.append(f"  runtime / raw: p50 {rr['ratio_p50']:.2f}x (+{rr['overhead_p50_us']:.1f} us)  "
                          f"p99 {rr['ratio_p99']:.2f}x   goal <= 1.2x"
                          + (f";  runtime / msgpack p50 {rr['ratio_msgpack_p50']:.2f}x" if "ratio_msgpack_p50" in rr else ""))
+        if "ratio_paired_p50" in rr:
+            pr = rr["ratio_paired_p50"]
+            lines.append(f"  runtime / raw block by block ({pr['blocks']} pairs of {r.get('block', 50)} samples sent "
+                         f"in the same cycle): median {pr['median']:.2f}x (quartiles {pr['p25']:.2f}-{pr['p75']:.2f})")
         if "ratio_loop_p50" in rr:
             lines.append(f"  runtime / raw_loop (both to a loop thread): p50 {rr['ratio_loop_p50']:.2f}x  "
                          f"p99 {rr['ratio_loop_p99']:.2f}x")
