@@ -209,7 +209,7 @@ class Message:
             except KeyError as e:
                 raise WireError("malformed", f"sample has no {e.args[0]!r} for the mix", self.name) from None
             for n, row in zip(self.mix_out, self._mix_rows):
-                src[n] = math.fsum(c * x for c, x in zip(row, vin))
+                src[n] = sum([c * x for c, x in zip(row, vin)])   # an overflow is inf, judged below
         out = {}
         plan = self.__dict__.get("_fplan") or self._from_plan()
         for name, const, key, in_ctx, text_ok, scale, offset, wrap, lo, hi, integer in plan:
@@ -282,7 +282,7 @@ class Message:
         if self.mix_m is not None:
             vout = [float(out.pop(n)) for n in self.mix_out]
             for n, row in zip(self.mix_in, self._pinv_rows):
-                out[n] = math.fsum(c * x for c, x in zip(row, vout))
+                out[n] = sum([c * x for c, x in zip(row, vout)])
         for k, v in out.items():
             kind = self.sample_kinds.get(k, "float")
             if isinstance(v, str):
@@ -507,8 +507,8 @@ class _AsciiFast:
             sep_fmt = m.sep.replace("%", "%%") if i else ""
             if f.const is not None:
                 tok = [str(f.const)] if f.fmt is None else f.fmt.encode(f.const)
-                if len(tok) != 1:
-                    return None
+                if len(tok) != 1 or any(d and d in tok[0] for d in (m.sep, m.start, m.end, m.cs_prefix)):
+                    return None      # a constant the generic code splits or refuses: it decides
                 rx.append(sep_rx + re.escape(tok[0].encode("ascii")))
                 fmt.append(sep_fmt + tok[0].replace("%", "%%"))
                 consts[f.name] = f.const
@@ -658,6 +658,8 @@ class BinaryMessage(Message):
         try:
             for f, name, const, integer, lo, hi in plan:     # the common case, in a few operations
                 if const is not None:
+                    if integer and type(const) is not int:
+                        raise LookupError     # a float constant of an integer field: the checks convert it
                     vals.append(const)
                     continue
                 v = values[name]

@@ -348,10 +348,16 @@ class Supervisor:
                 t_stop = time.monotonic()
                 final: set[str] = set()
                 want = {r for r in self.procs if r != "base"}
-                while time.monotonic() - t_stop < 0.5 and not want <= final:
+                # every role has exited, so its closing sample is sent: wait a moment for it to
+                # arrive (a periodic one already queued must not count as the last), then
+                # until each role's has come, at most 0.5 s
+                while True:
                     for item in hsub.drain_items():
                         self._on_health(item)
                         final.add(item.key.split("/")[2])
+                    waited = time.monotonic() - t_stop
+                    if waited >= 0.5 or (waited >= 0.1 and want <= final):
+                        break
                     time.sleep(0.02)
             if node is not None:
                 node.close()

@@ -33,7 +33,7 @@ import signal
 import sys
 import time
 
-from protocols.wire import ProfileError, load_profile
+from protocols.wire import ProfileError, WireError, load_profile
 from services.controller_proxy.reference import Gains, ReferenceController, Setpoints, wrap_pi
 from services.controller_proxy.wire_io import Counters, Inbox, RateLimitedLog, StreamFramer, UdpEndpoint
 
@@ -182,7 +182,13 @@ class WireController:
         ep, m = self.act
         ctx = {"seq": self.seq}
         self.seq = (self.seq + 1) % 65536
-        ep.send(m.encode(m.from_sample(cmd, ctx)))
+        try:
+            data = m.encode(m.from_sample(cmd, ctx))
+        except WireError as e:           # a command the message cannot carry: nothing half sent
+            self.counters.add("encode_error")
+            self.log.warn("encode_error", f"cannot encode {m.name!r} from the law's command {cmd}: {e}")
+            return
+        ep.send(data)
         self.cycles += 1
 
     def close(self) -> None:

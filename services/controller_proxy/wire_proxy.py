@@ -28,6 +28,7 @@ embedded computer at the addresses of the profile (or the config's
 """
 from __future__ import annotations
 
+import bisect
 import json
 import logging
 import math
@@ -394,6 +395,26 @@ def run_wire(args, d, log_, rc_cfg: dict) -> int:
         proxy.close()
 
 
+PENDING_MAX = 10000
+
+
+def split_by_step(items: list[tuple[str, dict]], clock_ts: list[float]):
+    """Group (topic, sample) items by the step they belong to: the first clock time
+    at or after the sample's ``t`` (a sensor's t is its measurement time, never
+    after its step's).  Returns the groups in step order (empty ones left out)
+    and the items later than every clock, in their order."""
+    cts = sorted(float(t) for t in clock_ts)
+    groups: list[list] = [[] for _ in cts]
+    rest = []
+    for item in items:
+        i = bisect.bisect_left(cts, float(item[1].get("t", 0.0)) - 1e-9)
+        if i < len(cts):
+            groups[i].append(item)
+        else:
+            rest.append(item)
+    return [g for g in groups if g], rest
+
+
 def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_,
           retick_after: float = 1.0, sources: dict | None = None) -> int:
     """One tick per simulator step; a step re-sent by the simulator is ticked
@@ -428,23 +449,31 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
     rejected_seen = 0
     n = 0
     child_gone = False
+    pending: list[tuple[str, dict]] = []   # simulator samples not yet routed (their step's clock not seen)
     while not stopper.stop:
         clocks = clock_sub.drain_items()
         if not clocks:
             it = clock_sub.get_item(timeout=0.01)
             clocks = [it] if it is not None else []
         tick = clocks[-1].sample if clocks else None
-        batch = []
         if psub is not None:                    # the platform's real sensors stand for the simulated ones
-            for it in psub.drain_items():
-                name = it.key.rsplit("/", 1)[-1]
-                if name in from_platform:
-                    batch.append((f"simulator/sensors/{name}", it.sample))
+            real = [(f"simulator/sensors/{it.key.rsplit('/', 1)[-1]}", it.sample) for it in psub.drain_items()
+                    if it.key.rsplit("/", 1)[-1] in from_platform]
+            if real:
+                proxy.on_samples(real)
         for suffix, s in data_subs:
             for it in s.drain_items():
-                batch.append((suffix, it.sample))
-        if batch:
-            proxy.on_samples(batch)
+                pending.append((suffix, it.sample))
+        if clocks and pending:
+            # step by step: a message never carries a later step's value, and what
+            # arrived after the latest clock waits for its own
+            groups, pending = split_by_step(pending, [c.sample["t"] for c in clocks])
+            for g in groups:
+                proxy.on_samples(g)
+        if len(pending) > PENDING_MAX:          # no clock for a long while: keep the newest
+            log_.warning(f"{len(pending) - PENDING_MAX} simulator samples without a clock step dropped")
+            proxy.counters.add("dropped", len(pending) - PENDING_MAX)
+            pending = pending[-PENDING_MAX:]
         for c in op_sub.drain():
             ident = tuple(sorted((k, v) for k, v in c.items() if k != "seq"))
             if ident in seen:

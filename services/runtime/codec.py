@@ -134,10 +134,12 @@ class Encoder:
     The hot path checks the sample against the declaration in C (``msgspec.convert``
     to the topic's Struct: exactly the declared fields, each of its kind, floats
     finite) and packs it in C, in the declared field order.  Anything the check
-    refuses goes through ``topic.validate``, which normalises (numpy scalars, an
-    infinity) or raises the ``SampleError`` that names topic and field; nothing
-    is packed then.  The bytes are those of ``encode`` (msgpack, floats as
-    doubles)."""
+    refuses (or cannot pack) goes through ``topic.validate``, which normalises
+    (numpy scalars, an infinity) or raises the ``SampleError`` that names topic
+    and field, and msgpack then packs it as ``schema.encode`` does; a value
+    msgpack cannot pack either is a ``SampleError`` too, never a bare
+    OverflowError.  The bytes are those of ``schema.encode`` (msgpack, floats as
+    doubles), header first."""
 
     __slots__ = ("topic", "_st", "_enc", "fast")
 
@@ -148,7 +150,7 @@ class Encoder:
         #: (body Struct type, packer) of the C path, or None: a publisher may convert
         #: the fields alone to the body Struct, set ``t`` (a finite float) and ``seq``
         #: on it and pack it, sending everything the conversion refuses
-        #: (msgspec.ValidationError) through __call__
+        #: (msgspec.ValidationError) or cannot pack (TypeError, OverflowError) through __call__
         self.fast = (_body_struct_type(topic), self._enc) if self._st is not None else None
 
     def __call__(self, sample) -> bytes:
@@ -156,14 +158,12 @@ class Encoder:
         if st is not None:
             try:
                 return self._enc(_convert(sample, st))
-            except msgspec.ValidationError:
-                pass
-            except (OverflowError, TypeError) as e:
-                raise _pack_error(self.topic, e) from None
+            except (msgspec.ValidationError, OverflowError, TypeError):
+                pass     # (a str subclass converts but does not pack): the declared path decides
         clean = self.topic.validate(sample)
         try:
-            return self._enc(clean)
-        except (OverflowError, TypeError) as e:
+            return msgpack.packb(clean, use_bin_type=True)   # the bytes of schema.encode
+        except (OverflowError, TypeError, ValueError) as e:
             raise _pack_error(self.topic, e) from None
 
 

@@ -123,12 +123,11 @@ class Publisher:
         if fast is not None and type(t) is float and t - t == 0.0:   # the C path (every put)
             try:
                 obj = _convert(fields, fast[0])
-            except msgspec.ValidationError:
-                pass
-            else:
                 obj.t = t
                 obj.seq = seq
                 payload = fast[1](obj)
+            except (msgspec.ValidationError, OverflowError, TypeError):
+                payload = None           # the declared path decides (Encoder.__call__)
         if payload is None:
             payload = self._encode({**fields, "t": t, "seq": seq})
         self._put(payload)

@@ -115,6 +115,22 @@ def test_encoder_takes_numpy_scalars_and_infinity_by_the_declared_path():
         x = {**s, "delta_r": v}
         assert Encoder(ACTUATOR_CMD)(x) == schema.encode(ACTUATOR_CMD, x)
         assert Decoder(ACTUATOR_CMD)(Encoder(ACTUATOR_CMD)(x))["delta_r"] == float(v)
+    # a str subclass converts in C but does not pack there: the declared path packs it
+    x = {**s, "source": np.str_("wire")}
+    assert Encoder(ACTUATOR_CMD)(x) == schema.encode(ACTUATOR_CMD, x)
+    from services.runtime.node import Publisher
+
+    sent = []
+
+    class _Pub(Publisher):
+        def __init__(self):
+            self.topic, self.seq, self.sent = ACTUATOR_CMD, 0, 0
+            self._encode = Encoder(ACTUATOR_CMD)
+            self._fast = self._encode.fast
+            self._put = sent.append
+    fields = {k: v for k, v in x.items() if k not in ("t", "seq")}
+    _Pub().put(fields, 1.5)
+    assert sent[-1] == schema.encode(ACTUATOR_CMD, {**fields, "t": 1.5, "seq": 0})
 
 
 @settings(max_examples=200, deadline=None)

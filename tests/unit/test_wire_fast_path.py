@@ -165,3 +165,38 @@ def test_binary_fast_encode_is_the_checked_encode(name):
             assert m.decode(got[1]) == {**{f.name: f.const for f in m.fields if f.const is not None},
                                         **m.decode(want[1])}
     check()
+
+
+def test_a_constant_with_a_delimiter_keeps_the_generic_code():
+    for const, fmt in (("A,B", None), ("A*B", None), ("A,B", "%s")):
+        ft = {"name": "u", "const": const}
+        if fmt:
+            ft["format"] = fmt
+        m = codec.build_message("x", {"kind": "ascii", "start": "$", "tag": "XX", "checksum": "nmea",
+                                      "fields": [{"name": "a", "format": "%d"}, ft]}, "test")
+        assert m._fast is None           # the generic code splits it, and refuses it
+        with pytest.raises(WireError):
+            m.decode(b"$XX,5," + const.encode() + b"*00\r\n")
+        if fmt:
+            with pytest.raises(WireError, match="delimiter"):
+                m.encode({"a": 5})
+
+
+def test_a_float_constant_of_an_integer_binary_field_is_packed_as_the_checks_pack_it():
+    b = codec.build_message("b", {"kind": "binary", "sync": "A5 5A",
+                                  "fields": [{"name": "v", "type": "i16"}, {"name": "tail", "type": "u8", "const": 3.0}]},
+                            "test")
+    assert b.encode({"v": 7}) == b"\xa5\x5a\x07\x00\x03"
+    b2 = codec.build_message("b", {"kind": "binary", "sync": "A5 5A",
+                                   "fields": [{"name": "v", "type": "i16"}, {"name": "tail", "type": "u8", "const": 1.5}]},
+                             "test")
+    with pytest.raises(WireError, match="field 'tail'"):
+        b2.encode({"v": 7})
+
+
+def test_an_overflowing_mix_is_a_wire_error():
+    m = PROF.messages["act_cmd"]
+    for dr, da in ((1e308, 1e308), (math.inf, -math.inf)):
+        with pytest.raises(WireError) as e:
+            m.from_sample(dict(delta_r=dr, delta_e=0.0, delta_a=da, prop_rps=1.0), {"seq": 1})
+        assert e.value.kind == "non_numeric"
