@@ -211,8 +211,7 @@ class Message:
             for n, row in zip(self.mix_out, self._mix_rows):
                 src[n] = sum([c * x for c, x in zip(row, vin)])   # an overflow is inf, judged below
         out = {}
-        plan = self.__dict__.get("_fplan") or self._from_plan()
-        for name, const, key, in_ctx, text_ok, scale, offset, wrap, lo, hi, integer in plan:
+        for name, const, key, in_ctx, text_ok, scale, offset, wrap, lo, hi, integer in self._from_plan:
             if const is not None:
                 out[name] = const
                 continue
@@ -249,6 +248,7 @@ class Message:
             out[name] = v
         return out
 
+    @cached_property
     def _from_plan(self) -> list:
         """Each field's mapping as one tuple (built on first use, after the fields are final)."""
         plan = []
@@ -258,9 +258,9 @@ class Message:
             plan.append((f.name, f.const, key[1:] if in_ctx else key, in_ctx,
                          isinstance(f.fmt, textfmt.Enum) and f.fmt.text, f.scale, f.offset, f.wrap,
                          f.min, f.max, f.integer))
-        self.__dict__["_fplan"] = plan
         return plan
 
+    @cached_property
     def _to_plan(self) -> list:
         """(wire name, sample field, offset, scale) of the fields a sample gets (first one wins)."""
         plan, seen = [], set()
@@ -269,14 +269,12 @@ class Message:
                 continue
             seen.add(f.sample)
             plan.append((f.name, f.sample, f.offset, f.scale))
-        self.__dict__["_tplan"] = plan
         return plan
 
     def to_sample(self, wire: dict) -> dict:
         """Sample fields (SI) from decoded wire values; mix inputs recovered by least squares."""
         out = {}
-        plan = self.__dict__.get("_tplan") or self._to_plan()
-        for name, key, offset, scale in plan:
+        for name, key, offset, scale in self._to_plan:
             v = wire[name]
             out[key] = v if isinstance(v, str) else (v - offset) / scale
         if self.mix_m is not None:
@@ -485,7 +483,7 @@ class _AsciiFast:
     the results are the generic code's, only faster
     (tests/unit/test_wire_fast_path.py holds the two to the same outcomes)."""
 
-    __slots__ = ("m", "rx", "fmt", "head", "fields", "consts", "cs", "cs_prefix", "end", "start",
+    __slots__ = ("m", "rx", "fmt", "fields", "consts", "cs", "cs_prefix", "end", "start",
                  "max_length", "lo", "hi")
 
     @classmethod
@@ -497,8 +495,9 @@ class _AsciiFast:
                 return None          # a delimiter a number could contain: the generic code splits
         if set(m.tag) & _NUM_CHARS and m.tag:
             return None
-        rx = [re.escape((m.start + m.tag + (m.sep if m.tag else "")).encode("ascii"))]
-        fmt = [(m.start + m.tag + (m.sep if m.tag else "")).replace("%", "%%")]
+        head = m.start + m.tag + (m.sep if m.tag else "")
+        rx = [re.escape(head.encode("ascii"))]
+        fmt = [head.replace("%", "%%")]
         fields, consts = [], {}
         for i, f in enumerate(m.fields):
             if f.prefix:
@@ -522,7 +521,6 @@ class _AsciiFast:
             fields.append((f.name, kind, fm.unsigned))
         self = cls()
         self.m = m
-        self.head = (m.start + m.tag + (m.sep if m.tag else "")).encode("ascii")
         self.start = m.start
         self.end = m.end
         self.max_length = m.max_length
@@ -647,13 +645,14 @@ class BinaryMessage(Message):
         if not self.ident and self.kind == "binary":
             raise ProfileError(f"{where}: a binary message needs 'sync' bytes or a leading constant field")
 
+    @cached_property
     def _bplan(self) -> list:
-        plan = [(f, f.name, f.const, f.integer, f.min, f.max) for f in self.fields]
-        self.__dict__["_bplan_"] = plan
-        return plan
+        """(field, name, const, integer, min, max) of each field (built on first use,
+        after the f32 limits are widened)."""
+        return [(f, f.name, f.const, f.integer, f.min, f.max) for f in self.fields]
 
     def encode(self, values: dict) -> bytes:
-        plan = self.__dict__.get("_bplan_") or self._bplan()
+        plan = self._bplan
         vals = []
         try:
             for f, name, const, integer, lo, hi in plan:     # the common case, in a few operations
@@ -721,7 +720,7 @@ class BinaryMessage(Message):
                 raise WireError("checksum", f"{self.checksum} {got:#06x} != computed {want:#06x}", n)
         vals = self.body.unpack(body)
         out = {}
-        plan = self.__dict__.get("_bplan_") or self._bplan()
+        plan = self._bplan
         for (f, name, const, integer, lo, hi), v in zip(plan, vals):
             if const is None and (integer or v - v == 0.0) and not (lo is not None and v < lo or hi is not None and v > hi):
                 out[name] = v                          # the common case

@@ -57,12 +57,6 @@ class Printf(TextFormat):
         self.integer = self.conv in "diuxX"
         self.unsigned = self.conv in "uxX"
         self._ispec = spec.replace("u", "d").replace("i", "d")
-        # the conversion's own encoder and decoder, chosen once (the hot path of every field)
-        if self.integer:
-            self.encode = self._encode_int
-        elif self.conv != "s":
-            self.encode = self._encode_float
-            self.decode = self._decode_float
 
     def encode(self, value) -> list[str]:
         if self.integer:
@@ -73,24 +67,6 @@ class Printf(TextFormat):
         if self.conv == "s":
             return [self.spec % str(value)]
         return [self.spec % float(value)]
-
-    def _encode_int(self, value) -> list[str]:
-        v = int(round(value))
-        if self.unsigned and v < 0:
-            raise WireError("out_of_range", f"{v} is negative, format {self.spec} is unsigned")
-        return [self._ispec % v]
-
-    def _encode_float(self, value) -> list[str]:
-        return [self.spec % float(value)]
-
-    def _decode_float(self, tokens, message, field):
-        t = tokens[0].strip(" ")
-        if not _FLOAT.match(t):
-            raise _nn("non_numeric", f"{t!r} is not a number ({self.spec})", message, field)
-        v = float(t)
-        if v - v != 0.0:          # an infinity (a long run of digits); NaN cannot match _FLOAT
-            raise _nn("non_numeric", f"{t!r} is not finite", message, field)
-        return v
 
     def decode(self, tokens, message, field):
         t = tokens[0].strip(" ")

@@ -25,7 +25,7 @@ Loops (all PID-style with clamping anti-windup):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 from typing import Callable, Mapping
 
 MODES = ("idle", "auto", "manual")

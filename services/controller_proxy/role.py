@@ -21,7 +21,6 @@ import argparse
 import bisect
 import math
 import sys
-import time
 
 from protocols import topics
 from services.base.common import (PresenceLog, Stopper, add_common_args, load_config,

@@ -135,7 +135,6 @@ class WireController:
         if self._inbox_order is None:
             tick = self.act_endpoint_name()
             self._inbox_order = sorted(self.inboxes.values(), key=lambda ib: ib.endpoint == tick)
-            self._inbox_fds = {ib.transport.fileno(): ib for ib in self._inbox_order}
         return self._inbox_order
 
     def _poll_ready(self, inboxes) -> int:

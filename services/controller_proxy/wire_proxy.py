@@ -343,7 +343,7 @@ def wire_config(rc_cfg: dict, where: str) -> dict:
 def run_wire(args, d, log_, rc_cfg: dict) -> int:
     """The controller_proxy role with ``transport = "wire"`` (called by role.main)."""
     from protocols.wire import ProfileError
-    from services.base.common import PresenceLog, Stopper, zenoh_options
+    from services.base.common import Stopper, zenoh_options
     from services.runtime.node import Node
 
     try:
@@ -457,8 +457,8 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
             clocks = [it] if it is not None else []
         tick = clocks[-1].sample if clocks else None
         if psub is not None:                    # the platform's real sensors stand for the simulated ones
-            real = [(f"simulator/sensors/{it.key.rsplit('/', 1)[-1]}", it.sample) for it in psub.drain_items()
-                    if it.key.rsplit("/", 1)[-1] in from_platform]
+            named = ((it.key.rsplit("/", 1)[-1], it.sample) for it in psub.drain_items())
+            real = [(f"simulator/sensors/{name}", s) for name, s in named if name in from_platform]
             if real:
                 proxy.on_samples(real)
         for suffix, s in data_subs:

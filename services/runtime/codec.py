@@ -86,41 +86,30 @@ _KIND_TYPES = {"float": float, "int": int, "bool": bool, "str": str}
 # declared path, which rejects NaN and accepts the infinities.
 _FINITE = Annotated[float, msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info.max)]
 _MS_ERRORS = MS_ERRORS = (msgspec.ValidationError, msgspec.DecodeError)
-_STRUCTS: dict[int, tuple[Topic, Any]] = {}
 
 
-def _struct_type(topic: Topic):
+_STRUCTS: dict[tuple[int, bool], tuple[Topic, Any]] = {}
+_HEADER_DEFAULTS = {"t": 0.0, "seq": 0}
+
+
+def _struct_type(topic: Topic, header_defaults: bool = False):
     """The topic's declaration as a msgspec Struct (declared field order, header first;
     no unknown field; finite floats), or None for a topic with optional fields,
-    which always takes the declared path."""
-    hit = _STRUCTS.get(id(topic))
+    which always takes the declared path.  ``header_defaults``: t and seq have
+    defaults, so that a publisher converts the caller's fields alone (no copy of
+    them into a new dict) and sets the header on the Struct."""
+    hit = _STRUCTS.get((id(topic), header_defaults))
     if hit is not None and hit[0] is topic:
         return hit[1]
     st = None
     if not any(f.optional for f in topic.fields):
         kinds = dict(_KIND_TYPES, float=_FINITE)
-        st = msgspec.defstruct(f"Sample_{topic.role}_{topic.name}".replace("/", "_"),
-                               [(f.name, kinds[f.kind]) for f in topic.fields],
-                               forbid_unknown_fields=True, gc=False)
-    _STRUCTS[id(topic)] = (topic, st)
-    return st
-
-
-def _body_struct_type(topic: Topic):
-    """As _struct_type, with the header (t, seq) defaulted: a publisher converts the
-    caller's fields alone (no copy of them into a new dict) and sets the header."""
-    hit = _STRUCTS.get(-id(topic))
-    if hit is not None and hit[0] is topic:
-        return hit[1]
-    st = None
-    if not any(f.optional for f in topic.fields):
-        kinds = dict(_KIND_TYPES, float=_FINITE)
-        defaults = {"t": 0.0, "seq": 0}
-        st = msgspec.defstruct(f"Body_{topic.role}_{topic.name}".replace("/", "_"),
+        defaults = _HEADER_DEFAULTS if header_defaults else {}
+        st = msgspec.defstruct(f"{'Body' if header_defaults else 'Sample'}_{topic.role}_{topic.name}".replace("/", "_"),
                                [(f.name, kinds[f.kind], defaults[f.name]) if f.name in defaults
                                 else (f.name, kinds[f.kind]) for f in topic.fields],
-                               kw_only=True, forbid_unknown_fields=True, gc=False)
-    _STRUCTS[-id(topic)] = (topic, st)
+                               kw_only=header_defaults, forbid_unknown_fields=True, gc=False)
+    _STRUCTS[(id(topic), header_defaults)] = (topic, st)
     return st
 
 
@@ -151,7 +140,7 @@ class Encoder:
         #: the fields alone to the body Struct, set ``t`` (a finite float) and ``seq``
         #: on it and pack it, sending everything the conversion refuses
         #: (msgspec.ValidationError) or cannot pack (TypeError, OverflowError) through __call__
-        self.fast = (_body_struct_type(topic), self._enc) if self._st is not None else None
+        self.fast = (_struct_type(topic, header_defaults=True), self._enc) if self._st is not None else None
 
     def __call__(self, sample) -> bytes:
         st = self._st
@@ -176,19 +165,18 @@ class Decoder:
     payload it refuses goes to the declared path, which accepts it (an int for a
     float, an infinity) or raises the SampleError that names topic and field."""
 
-    __slots__ = ("topic", "_plan", "_ms", "fast")
+    __slots__ = ("topic", "_plan", "fast")
 
     def __init__(self, topic: Topic):
         self.topic = topic
         self._plan = _plan(topic)
         st = _struct_type(topic)
-        self._ms = msgspec.msgpack.Decoder(st).decode if st is not None else None
         #: the C path (payload -> Struct; asdict it), or None: a receive loop may
         #: inline it, sending everything it refuses (MS_ERRORS) through __call__
-        self.fast = self._ms
+        self.fast = msgspec.msgpack.Decoder(st).decode if st is not None else None
 
     def __call__(self, payload) -> dict:
-        ms = self._ms
+        ms = self.fast
         if ms is not None:
             try:
                 return _asdict(ms(payload))

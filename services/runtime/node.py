@@ -285,7 +285,6 @@ class Subscriber:
         self._overflow = False
         self._node = node
         self._decoder = codec.Decoder(self.topic) if self.topic is not None else None
-        self._fast_decode = self._decoder.fast if self._decoder is not None else None
         self._decoders: dict[str, codec.Decoder] = {}
         self._wake_key = None if callback is not None else _wake_key(self.key)
         if callback is not None or self._wake_key is None:
@@ -340,23 +339,6 @@ class Subscriber:
         the token (an int) of a wake-up sample."""
         try:
             b = zs.payload.to_bytes()
-            fast = self._fast_decode
-            if fast is not None and b:
-                # one topic, the C path (the hot path of every sample): as below, fewer steps
-                try:
-                    sample = _asdict(fast(b))
-                except _MS_ERRORS:
-                    pass
-                else:
-                    key = self.key
-                    seq = sample["seq"]
-                    last = self._last_seq.get(key)
-                    self._received += 1
-                    if last is not None and seq != last + 1:
-                        self._seq_jump(seq, last)
-                    self._overflow = False
-                    self._last_seq[key] = seq
-                    return _received(Received, (key, sample, _pc()))
             if not b:   # a wake-up, a DELETE (never has a payload), or an empty PUT (rejected below)
                 w = _wake_token(zs)
                 if w is not None:
