@@ -237,7 +237,9 @@ def test_replay_sensors_into_a_new_controller(spawn, mesh, tmp_path):
     # the controller's output in b is the new controller's: its seq starts at 0 and answers replayed steps
     new = [msgpack_decode(x.data) for x in gb[kc]]
     assert new and new[0]["seq"] == 0
-    replayed_k = {msgpack_decode(x.data)["k"] for x in gb[ks]}
+    # a replayed step is one whose state or clock was replayed: the recording may begin
+    # between a step's state and its clock, and the wire proxy ticks on the clock
+    replayed_k = {msgpack_decode(x.data)["k"] for x in gb[ks] + gb.get(T.CLOCK.key(V), [])}
     answered = {s["k"] for s in new}
     assert answered <= replayed_k
     assert len(answered) >= 0.8 * len(replayed_k), (len(answered), len(replayed_k))
