@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import logging
 import math
 import sys
 
@@ -43,8 +42,8 @@ def cmd_up(args) -> int:
     from services.base.scenario import ScenarioError, load_scenario
     from services.base.supervisor import EXIT_CONFIG, Supervisor
 
-    logging.basicConfig(level=logging.INFO, format="%(created).3f up %(levelname)s: %(message)s",
-                        stream=sys.stderr)
+    from services.base.common import setup_logging
+    setup_logging("up", "INFO")
     try:
         d = load_deploy(args.config)
         if args.scenario:

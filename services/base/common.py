@@ -13,9 +13,7 @@ import logging
 import queue
 import signal
 import sys
-import threading
 import time
-from typing import Callable
 
 from services.base.deploy import ConfigError, Deploy, HIL_ROLES, host_of, load_deploy
 
@@ -31,9 +29,16 @@ def add_common_args(p: argparse.ArgumentParser) -> None:
     add_zenoh_args(p)
 
 
+def log_stamp(created: float) -> str:
+    """A log record's wall time as ISO 8601 UTC with milliseconds (2026-12-13T06:22:27.123Z):
+    the logs of roles on different lab machines sort and compare as text."""
+    ms = int(created * 1000.0) % 1000
+    return time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(created)) + f".{ms:03d}Z"
+
+
 def setup_logging(role: str, level: str = "INFO") -> logging.Logger:
-    """Log lines carry the wall time (s since the epoch, ms), so that tests and
-    people can tell when a role noticed something."""
+    """Log lines carry the wall time (``log_stamp``) and the role, so that tests and
+    people can tell who noticed something, and when."""
     import faulthandler
     try:
         faulthandler.register(signal.SIGUSR1, all_threads=True)   # `kill -USR1 PID`: where is it stuck?
@@ -43,7 +48,10 @@ def setup_logging(role: str, level: str = "INFO") -> logging.Logger:
 
     class _Fmt(logging.Formatter):
         def format(self, rec):
-            return f"{rec.created:.3f} {role} {rec.levelname.lower()}: {rec.getMessage()}"
+            line = f"{log_stamp(rec.created)} {role} {rec.levelname.lower()}: {rec.getMessage()}"
+            if rec.exc_info:
+                line += "\n" + self.formatException(rec.exc_info)
+            return line
 
     h.setFormatter(_Fmt())
     root = logging.getLogger()

@@ -257,8 +257,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level, stream=sys.stderr,
-                        format="%(created).3f wire_controller %(levelname)s: %(message)s")
+    from services.base.common import setup_logging
+    setup_logging("wire_controller", args.log_level)
     try:
         prof = load_profile(args.profile)
         peers = json.loads(args.peer)

@@ -14,9 +14,7 @@ and counted (the export never stops on one).
 """
 from __future__ import annotations
 
-import math
 import sys
-import tempfile
 import tomllib
 from pathlib import Path
 
@@ -40,7 +38,6 @@ def _vehicle_of(rec: Recording):
 def export_rrd(path: str | Path, out: str | Path, *, all_fields: bool = False, flush_every: int = 20000) -> dict:
     import rerun as rr
 
-    from protocols.topics import REGISTRY
     from services.interface.dashboard import Dashboard
 
     files = recording_files(path)

@@ -61,14 +61,30 @@ def _matcher(only: Iterable[str] | None, vehicle: str) -> Callable[[str], bool]:
     return match
 
 
-def selected(msg: Msg, match: Callable[[str], bool], replace: set[str], include_recorder: bool = False) -> bool:
-    if msg.encoding != "msgpack" or not msg.topic.startswith("hil/"):
+def selected_key(topic: str, encoding: str, match: Callable[[str], bool], replace: set[str],
+                 include_recorder: bool = False) -> bool:
+    """Whether samples of this recorded channel go back on the bus."""
+    if encoding != "msgpack" or not topic.startswith("hil/"):
         return False
-    parts = msg.topic.split("/")
+    parts = topic.split("/")
     role = parts[2] if len(parts) > 2 else ""
     if role in replace or (role == "recorder" and not include_recorder):
         return False
-    return match(msg.topic)
+    return match(topic)
+
+
+def selected(msg: Msg, match: Callable[[str], bool], replace: set[str], include_recorder: bool = False) -> bool:
+    return selected_key(msg.topic, msg.encoding, match, replace, include_recorder)
+
+
+def replay_keys(files: list[Path], *, only: Iterable[str] | None = None, replace: Iterable[str] = (),
+                vehicle: str = "pirajuba", include_recorder: bool = False) -> list[str]:
+    """The keys a replay of ``files`` puts samples on (from the recordings' channels)."""
+    match = _matcher(only, vehicle)
+    rep = set(replace)
+    keys = {topic for f in files for topic, enc, _ in Recording(f).channels().values()
+            if selected_key(topic, enc, match, rep, include_recorder)}
+    return sorted(keys)
 
 
 def replay(files: list[Path], put: Callable[[str, bytes], None], *, speed: float = 1.0,
@@ -124,8 +140,20 @@ def add_replay_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wait-for", nargs="+", metavar="ROLE", default=[],
                    help="wait until these roles are alive before starting")
     p.add_argument("--wait-timeout", type=float, default=30.0)
-    p.add_argument("--settle", type=float, default=0.5,
-                   help="s to wait after opening the session, so subscribers are matched (default 0.5)")
+    p.add_argument("--settle", type=float, default=2.0,
+                   help="at most this many s to wait, before the first put, for a subscriber to match "
+                        "every replayed key (it starts as soon as all are matched; default 2)")
+
+
+def wait_matched(pubs: dict, timeout: float, stop: threading.Event, poll: float = 0.01) -> list[str]:
+    """Wait up to ``timeout`` s until every publisher in ``pubs`` (key -> zenoh
+    publisher) has a matching subscriber; the keys still without one."""
+    end = time.monotonic() + max(0.0, timeout)
+    while True:
+        left = sorted(k for k, p in pubs.items() if not p.matching_status.matching)
+        if not left or stop.is_set() or time.monotonic() >= end:
+            return left
+        stop.wait(poll)
 
 
 def cmd_replay(args) -> int:
@@ -143,6 +171,9 @@ def cmd_replay(args) -> int:
         if r not in ROLES:
             print(f"hil replay: --replace {r!r}: unknown role; expected one of {', '.join(ROLES)}", file=sys.stderr)
             return 2
+    if not (args.settle >= 0):
+        print(f"hil replay: --settle {args.settle}: expected >= 0", file=sys.stderr)
+        return 2
     if args.speed < 0:
         print(f"hil replay: --speed {args.speed}: expected >= 0", file=sys.stderr)
         return 2
@@ -174,19 +205,29 @@ def cmd_replay(args) -> int:
     node = Node("replay", vehicle=vehicle, zenoh=zopts, config={"file": str(path)})
     pubs: dict[str, object] = {}
 
-    def put(key: str, payload: bytes) -> None:
+    def put_pub(key: str):
         p = pubs.get(key)
         if p is None:
             p = pubs[key] = node.session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
-        p.put(payload)
+        return p
+
+    def put(key: str, payload: bytes) -> None:
+        put_pub(key).put(payload)
 
     try:
         if args.wait_for and not node.wait_for(args.wait_for, args.wait_timeout):
             print(f"hil replay: roles {sorted(set(args.wait_for) - node.alive())} not alive after "
                   f"{args.wait_timeout} s", file=sys.stderr)
             return 1
-        stop.wait(args.settle)
+        keys = replay_keys(files, only=args.only, replace=args.replace, vehicle=vehicle)
+        for k in keys:
+            put_pub(k)
+        unmatched = wait_matched(pubs, args.settle, stop)
+        if unmatched:
+            print(f"hil replay: no subscriber after {args.settle:g} s for {len(unmatched)} of {len(keys)} keys "
+                  f"({', '.join(unmatched[:3])}{', ...' if len(unmatched) > 3 else ''}): replaying them anyway",
+                  file=sys.stderr)
         t0 = time.perf_counter()
         st = replay(files, put, speed=args.speed, only=args.only, replace=args.replace, loop=args.loop,
                     vehicle=vehicle, stop=stop)

@@ -32,7 +32,6 @@ import mmap
 import os
 import struct
 import sys
-import threading
 import time
 from pathlib import Path
 

@@ -53,6 +53,9 @@ def add_commands(sub, bench) -> None:
     b.add_argument("--json", action="store_true")
     b.add_argument("--n", type=int, default=2000, help="samples per path")
     b.add_argument("--rate", type=float, default=500.0, help="send rate, Hz")
+    b.add_argument("--cpus", choices=("any", "same", "split"), default="any",
+                   help="any: where the OS puts them; same: sender and receiver on one CPU (no idle vCPU, "
+                        "unimodal latency); split: on two different CPUs")
     b.set_defaults(func=cmd_bench_bus)
 
     c = bench.add_parser("clock", help="realtime clock wake-up lateness at 100 Hz and 1 kHz, with and without low-latency mode")
@@ -265,7 +268,11 @@ def cmd_config(args) -> int:
 def cmd_bench_bus(args) -> int:
     from benchmarks import bench_bus
 
-    r = bench_bus.run(n=args.n, rate=args.rate)
+    try:
+        r = bench_bus.run(n=args.n, rate=args.rate, cpus=args.cpus)
+    except ValueError as e:
+        print(e, file=sys.stderr)
+        return 2
     print(json.dumps(r, indent=2) if args.json else bench_bus.format_result(r))
     return 0
 

@@ -52,14 +52,21 @@ def make_env(rho=1025.0, current_ned=(0.0, 0.0, 0.0), accel_ned=(0.0, 0.0, 0.0),
 
 
 # fin table columns
-FX, FGAM, FRCP, FAREA, FCLA, FK, FAST, FCD0, FAE, FOSW, FKD, FSIN, FCOS = range(13)
-FIN_NCOL = 13
+FX, FGAM, FRCP, FAREA, FCLA, FK, FAST, FCD0, FAE, FOSW, FKD, FSIN, FCOS, FROOT, FTIP = range(15)
+FIN_NCOL = 15
 
 
-def fin_row(x, gamma, r_cp, area, cla, k, a_stall, cd0, ae, oswald, k_delta_ratio=1.0):
+def fin_row(x, gamma, r_cp, area, cla, k, a_stall, cd0, ae, oswald, k_delta_ratio=1.0, r_root=None, r_tip=None):
+    """One fin's row of the fin table.  ``r_root``, ``r_tip``: radial extent of the
+    fin (m from the hull axis; default r_cp for both, a fin with no span to
+    pierce the surface gradually)."""
     r = np.zeros(FIN_NCOL)
-    r[[FX, FGAM, FRCP, FAREA, FCLA, FK, FAST, FCD0, FAE, FOSW, FKD]] = [
-        x, gamma, r_cp, area, cla, k, a_stall, cd0, ae, oswald, k_delta_ratio]
+    r_root = r_cp if r_root is None else r_root
+    r_tip = r_cp if r_tip is None else r_tip
+    if not r_root <= r_cp <= r_tip:
+        raise ValueError(f"fin: centre of pressure r_cp = {r_cp} m is not between root {r_root} m and tip {r_tip} m")
+    r[[FX, FGAM, FRCP, FAREA, FCLA, FK, FAST, FCD0, FAE, FOSW, FKD, FROOT, FTIP]] = [
+        x, gamma, r_cp, area, cla, k, a_stall, cd0, ae, oswald, k_delta_ratio, r_root, r_tip]
     r[FSIN], r[FCOS] = math.sin(gamma), math.cos(gamma)
     return r
 
@@ -231,6 +238,23 @@ def fin_lift_coefficient_nb(a, cla, ae, a_st):
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
+def fin_immersed_fraction(z0, dzds, r_root, r_tip):
+    """Immersed fraction of a fin's span.  A point at radius s along the span is at
+    depth z0 + dzds * s (z0: depth of the fin's station on the hull axis; dzds:
+    the span direction's vertical component, R e_span . e_z).  The depth is linear
+    along the span, so the immersed part is the share of [r_root, r_tip] below the
+    surface: continuous as the fin pierces it (for a constant chord, the share of
+    the area; a fin of no span is in or out at its centre)."""
+    d0 = z0 + dzds * r_root
+    d1 = z0 + dzds * r_tip
+    if d0 >= 0.0 and d1 >= 0.0:
+        return 1.0 if d0 + d1 > 0.0 else 0.0
+    if d0 <= 0.0 and d1 <= 0.0:
+        return 0.0
+    return max(d0, d1) / (abs(d0) + abs(d1))
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def fin_efforts(ur, vr, wr, p, q, r, zpos, R, x, F, nfin, rho):
     """The fins' part of Eqs. (7)-(8): K * C_FN_wing at each fin's hydrodynamic
     centre.  Each fin sees the local flow (v_r + w x r_f) at the inflow angle
@@ -253,9 +277,8 @@ def fin_efforts(ur, vr, wr, p, q, r, zpos, R, x, F, nfin, rho):
         V2 = ul * ul + vn * vn
         if V2 < 1e-12:
             continue
-        # immersion of the fin (pierces the surface when surfaced)
-        dz = zpos + R[6] * xf + R[7] * yf + R[8] * zf
-        imm = 1.0 if dz > 0.0 else 0.0
+        # immersion of the fin (it pierces the surface when surfaced)
+        imm = fin_immersed_fraction(zpos + R[6] * xf, R[7] * sg - R[8] * cg, F[i, FROOT], F[i, FTIP])
         Vf = math.sqrt(V2)
         a_in = math.atan2(vn, abs(ul)) if ul >= 0 else math.atan2(vn, -ul)
         dk = F[i, FKD] * x[I_FIN + i]

@@ -353,7 +353,7 @@ def _run_lockstep(node, sim, publish, cmd_sub, k_end, d, stopper, presence, log,
                 c = ls.wait(cmd_sub, k, role="controller_proxy")
                 info["wait"] = info.get("wait", 0.0) + time.perf_counter() - tw
                 break
-            except LockstepTimeout as e:
+            except LockstepTimeout:
                 waited += retry
                 presence.poll()
                 if stopper.stop:

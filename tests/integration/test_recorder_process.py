@@ -225,7 +225,7 @@ def test_replay_sensors_into_a_new_controller(spawn, mesh, tmp_path):
     m2 = mesh(["recorder", "controller_proxy", "replay"])
     b = tmp_path / "b.mcap"
     rec2 = _recorder(spawn, m2, b)
-    ctl2 = spawn.python(["-m", "services.controller_proxy", *m2.args("controller_proxy")])
+    spawn.python(["-m", "services.controller_proxy", *m2.args("controller_proxy")])
     rp = spawn.python(["-m", "services.cli", "replay", str(a), "--replace", "controller_proxy",
                        "--only", "simulator/**", "--wait-for", "recorder", "controller_proxy", "--settle", "1.0",
                        *m2.args("replay")])

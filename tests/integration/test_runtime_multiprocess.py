@@ -121,7 +121,7 @@ def test_a_frozen_process_is_noticed_within_the_lease(spawn, mesh):
 
 def test_topic_echo_and_hz_against_a_publisher(spawn, mesh):
     m = mesh(["simulator", "echo", "hz"])
-    pub = probe(spawn, m, "simulator", "--publish", "controller_proxy/actuators", "--rate", "100")
+    probe(spawn, m, "simulator", "--publish", "controller_proxy/actuators", "--rate", "100")
     echo = spawn([sys.executable, "-m", "services.cli", "topic", "echo", "controller_proxy/actuators",
                   "--count", "3", "--timeout", "30", *m.args("echo")])
     hz = spawn([sys.executable, "-m", "services.cli", "topic", "hz", "controller_proxy/actuators",
@@ -154,8 +154,13 @@ def test_bench_bus_measures_both_paths():
     from benchmarks import bench_bus
     r = bench_bus.run(n=100, rate=500.0)
     for name in bench_bus.PATHS:
-        for path in ("raw", "runtime"):
+        for path in bench_bus.RESULTS:
             s = r[name][path]
             assert s["n"] >= 90, r          # DROP may lose a few raw samples on a loaded machine
             assert 0 < s["p50_us"] <= s["p99_us"] <= s["max_us"]
+        # runtime_cb is read on the loop's thread before the loop has the sample
+        assert r[name]["runtime_cb"]["p50_us"] <= r[name]["runtime"]["p50_us"]
+        assert r[name]["vs_raw_loop"]["p50"] > 0
+        assert bench_bus.verdict(r, name).split(" (")[0] in ("met", "NOT met")
     assert r["rejected"] == 0 and r["gaps"] == 0
+    assert "goal, runtime within 1.2x of raw_loop" in bench_bus.format_result(r)

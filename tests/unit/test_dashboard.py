@@ -159,7 +159,6 @@ def test_trajectory_is_one_continuous_path(run):
     path, sent, _ = run
     strips = read_rrd(path).strips("world/trajectory")
     assert len(strips) >= 40                                    # one segment per flush
-    pts = [strips[0][1][0]]
     for (t_a, a), (t_b, b) in zip(strips, strips[1:]):
         assert np.allclose(a[-1], b[0])                         # each segment starts where the last ended
         assert t_b > t_a

@@ -6,11 +6,11 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import eig
 
-from services.simulator.model import (ENV, I_FIN, I_PROP, NX, VehicleModel, euler_from_quat, make_env,
+from services.simulator.model import (I_FIN, I_PROP, VehicleModel, euler_from_quat, make_env,
                                       quat_from_euler)
 from services.simulator.vehicle import load_vehicle
 
-from vehicle_util import pirajuba_dict, variant
+from vehicle_util import variant
 
 DT = 0.01
 
@@ -58,7 +58,6 @@ def test_energy_changes_when_damped(pirajuba):
 
 
 def test_neutral_vehicle_at_rest_stays_at_rest():
-    d = pirajuba_dict()
     model0 = VehicleModel(load_vehicle())
     rho_vol = model0.d.rho * model0.d.volume
     x_cb = model0.d.extra["x_cb_from_nose"]
@@ -322,3 +321,38 @@ def test_specific_force_at_rest_is_minus_gravity():
     x = model.initial_state(depth=30.0)
     f = model.specific_force(x, model.command(), make_env(model.d.rho))
     assert f == pytest.approx((0.0, 0.0, -9.80665), abs=1e-6)
+
+
+def test_fin_immersed_fraction_is_the_share_of_the_span_below_the_surface():
+    from services.simulator import model as M
+
+    f = M.fin_immersed_fraction
+    assert f(1.0, 1.0, 0.05, 0.17) == 1.0 and f(-1.0, 1.0, 0.05, 0.17) == 0.0
+    # span pointing up (dz/ds = -1) with the axis 0.11 m deep: root at 0.06, tip at -0.06 m
+    assert f(0.11, -1.0, 0.05, 0.17) == pytest.approx(0.5)
+    assert f(0.08, -1.0, 0.05, 0.17) == pytest.approx(0.03 / 0.12)
+    # a fin of no span is in or out at its centre (the former step)
+    assert f(0.01, -1.0, 0.1, 0.1) == 0.0 and f(0.2, -1.0, 0.1, 0.1) == 1.0
+
+
+def test_fin_forces_are_continuous_as_a_fin_pierces_the_surface(pirajuba):
+    from services.simulator import model as M
+
+    model = pirajuba
+    x = model.initial_state(depth=5.0, speed=1.5, prop_rps=0.0)
+    x[M.I_FIN:M.I_FIN + 4] = np.deg2rad(10.0)          # every fin deflected: forces from all four
+    # rolled 20 deg, so that no fin's span is level (a level fin of no thickness is wholly
+    # in or out: it enters at once, rightly)
+    x[9:13] = quat_from_euler(np.deg2rad(20.0), 0.0, 0.0)
+    R = M.rotation(*x[9:13])
+    depths = np.arange(-0.30, 0.40, 0.001)
+    E = np.array([M.fin_efforts(*x[0:6], z, R, x, model.F, 4, model.d.rho) for z in depths])
+    size = np.linalg.norm(E, axis=1)
+    assert size[0] == 0.0                                   # every fin out of the water
+    assert np.allclose(E[depths > 0.2], E[-1]) and size[-1] > 1.0   # every fin under
+    # no jump: within 1 mm the fin efforts change by at most a few % of their largest
+    step = np.linalg.norm(np.diff(E, axis=0), axis=1)
+    assert np.max(step) < 0.03 * np.max(size)
+    # and the fins enter one after another: the top one last
+    first_in = depths[np.argmax(size > 0)]
+    assert -0.17 < first_in < -0.1                         # the lowest fin's tip, under 0.17 m below the axis

@@ -1,6 +1,5 @@
 """Turning circles and zig-zags of the default vehicle, in-process, and their CLI."""
 import json
-import math
 import subprocess
 import sys
 

@@ -21,7 +21,7 @@ from protocols.schema import encode
 from services.recorder.info import info
 from services.recorder.reading import Recording, recording_files
 from services.recorder.recover import recover
-from services.recorder.replay import replay
+from services.recorder.replay import replay, replay_keys, wait_matched
 from services.recorder.scan import NotMcap, scan
 from services.recorder.writer import (BODY_FRAME, POSE_TOPIC, SCHEMA_FRAME_TRANSFORM, SCHEMA_POSE_IN_FRAME,
                                       TF_TOPIC, WORLD_FRAME, McapRecorder, run_metadata, sample_header)
@@ -310,6 +310,37 @@ def test_replay_loop_starts_again_until_stopped(tmp_path):
 
     st = replay([p], put, speed=0, loop=True, stop=stop)
     assert st.loops == 2 and len(got) == int(2.5 * n_per_pass) + (0 if (2.5 * n_per_pass).is_integer() else 1)
+
+
+def test_replay_keys_are_the_keys_a_replay_puts_on(tmp_path):
+    p = tmp_path / "run.mcap"
+    make_run(p, n=200)
+    every = []
+    replay([p], lambda k, d: every.append(k), speed=0, replace=["controller_proxy"])
+    assert replay_keys([p], replace=["controller_proxy"]) == sorted(set(every))
+    assert replay_keys([p], only=["simulator/state"]) == [K_STATE]
+    assert replay_keys([p], replace=["simulator", "controller_proxy"]) == []
+
+
+def test_wait_matched_returns_at_once_when_matched_and_names_the_rest(tmp_path):
+    import threading
+    import time
+
+    from services.runtime.node import Node
+    from services.runtime.session import Mesh
+    from tests.conftest import free_port
+
+    m = Mesh.local(["a"], ports=[free_port()])
+    with Node("a", zenoh=m.options("a"), announce=False) as node:
+        node.session.declare_subscriber("hil/test/replay/heard", lambda s: None)
+        pubs = {k: node.session.declare_publisher(k) for k in ("hil/test/replay/heard", "hil/test/replay/nobody")}
+        stop = threading.Event()
+        t0 = time.monotonic()
+        assert wait_matched(pubs, 0.3, stop) == ["hil/test/replay/nobody"]
+        assert time.monotonic() - t0 >= 0.3
+        del pubs["hil/test/replay/nobody"]
+        assert wait_matched(pubs, 30.0, stop) == []        # matched: no wait for the settle time
+        assert time.monotonic() - t0 < 10.0
 
 
 # -- Rerun export ---------------------------------------------------------------------------
