@@ -140,9 +140,12 @@ def add_replay_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wait-for", nargs="+", metavar="ROLE", default=[],
                    help="wait until these roles are alive before starting")
     p.add_argument("--wait-timeout", type=float, default=30.0)
-    p.add_argument("--settle", type=float, default=2.0,
-                   help="at most this many s to wait, before the first put, for a subscriber to match "
-                        "every replayed key (it starts as soon as all are matched; default 2)")
+    p.add_argument("--settle", type=float, default=0.5,
+                   help="s to wait once the roles are alive, so that their subscriptions reach us (a role "
+                        "is alive before it has subscribed; default 0.5)")
+    p.add_argument("--match-timeout", type=float, default=2.0,
+                   help="then at most this many s for a subscriber to match every replayed key; the keys "
+                        "still without one are named and replayed anyway (default 2)")
 
 
 def wait_matched(pubs: dict, timeout: float, stop: threading.Event, poll: float = 0.01) -> list[str]:
@@ -171,9 +174,11 @@ def cmd_replay(args) -> int:
         if r not in ROLES:
             print(f"hil replay: --replace {r!r}: unknown role; expected one of {', '.join(ROLES)}", file=sys.stderr)
             return 2
-    if not (args.settle >= 0):
-        print(f"hil replay: --settle {args.settle}: expected >= 0", file=sys.stderr)
-        return 2
+    for name in ("settle", "match_timeout"):
+        v = getattr(args, name)
+        if not (v >= 0):
+            print(f"hil replay: --{name.replace('_', '-')} {v}: expected >= 0 s", file=sys.stderr)
+            return 2
     if args.speed < 0:
         print(f"hil replay: --speed {args.speed}: expected >= 0", file=sys.stderr)
         return 2
@@ -223,9 +228,10 @@ def cmd_replay(args) -> int:
         keys = replay_keys(files, only=args.only, replace=args.replace, vehicle=vehicle)
         for k in keys:
             put_pub(k)
-        unmatched = wait_matched(pubs, args.settle, stop)
+        stop.wait(args.settle)
+        unmatched = wait_matched(pubs, args.match_timeout, stop)
         if unmatched:
-            print(f"hil replay: no subscriber after {args.settle:g} s for {len(unmatched)} of {len(keys)} keys "
+            print(f"hil replay: no subscriber for {len(unmatched)} of {len(keys)} keys "
                   f"({', '.join(unmatched[:3])}{', ...' if len(unmatched) > 3 else ''}): replaying them anyway",
                   file=sys.stderr)
         t0 = time.perf_counter()
