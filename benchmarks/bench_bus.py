@@ -308,7 +308,13 @@ def run(n: int = 2000, rate: float = 500.0, block: int = 50, cpus: str = "any") 
         order = [(kind, name) for name in PATHS for kind in KINDS]
         sent = {f"{kind}_{name}": 0 for kind, name in order}
         convert = msgspec.convert
-        for i in range(len(order) * n):
+        total = len(order) * n
+        cycle = len(order) * block
+        progress = sys.stderr.isatty()
+        for i in range(total):
+            if progress and i % cycle == 0:   # between blocks, well inside a period
+                print(f"\rbench bus: {100 * i // total:3d} % of {total} samples, "
+                      f"~{(total - i) * period:.0f} s left ", end="", file=sys.stderr, flush=True)
             kind, name = order[(i // block) % len(order)]
             t_next += period
             while time.perf_counter() < t_next:
@@ -329,6 +335,8 @@ def run(n: int = 2000, rate: float = 500.0, block: int = 50, cpus: str = "any") 
             else:
                 zp[kind, name].put(struct.pack("<d", time.perf_counter()) + pads[name])
             sent[f"{kind}_{name}"] += 1
+        if progress:
+            print("\r" + " " * 60 + "\r", end="", file=sys.stderr, flush=True)
         time.sleep(0.3)
         for name in PATHS:
             zp["raw_loop", name].put(b"end")
@@ -392,11 +400,10 @@ def verdict(r: dict, name: str) -> str:
     c = r[name]["vs_raw_loop"]
     if not c:
         return "no samples"
-    if r[name]["modes"] is None:
-        figs = [c["p50"]]
-    else:
+    figs = []
+    if r[name]["modes"] is not None:
         figs = [c[f"{m}_mode"]["ratio"] for m in ("fast", "slow") if f"{m}_mode" in c]
-    worst = max(figs)
+    worst = max(figs or [c["p50"]])   # no mode that both paths share: the pooled p50
     return f"{'met' if worst <= GOAL else 'NOT met'} (worst {worst:.2f}x, goal <= {GOAL}x)"
 
 
