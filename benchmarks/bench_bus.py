@@ -96,6 +96,27 @@ def cpu_plan(cpus: str) -> tuple[set[int] | None, set[int] | None]:
     return {have[0]}, {have[-1]}
 
 
+def pin_process(cpus: set[int]) -> None:
+    """Every thread of this process on ``cpus`` (sched_setaffinity pins one thread;
+    Zenoh's runtime threads outlive a session and would keep an older mask)."""
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), cpus)
+        except (ProcessLookupError, PermissionError, OSError):
+            pass             # a thread that ended meanwhile
+
+
+def check_args(n: int, cpus: str) -> str | None:
+    """What is wrong with these options, or None."""
+    if n < 1:
+        return f"bench bus: --n {n}: expected at least one sample per path"
+    try:
+        cpu_plan(cpus)
+    except ValueError as e:
+        return str(e)
+    return None
+
+
 # --------------------------------------------------------------------------- child
 def _child(opts_json: str, cpu: str | None) -> int:
     import msgspec
@@ -106,7 +127,7 @@ def _child(opts_json: str, cpu: str | None) -> int:
     from services.runtime.session import ZenohOptions
 
     if cpu:
-        os.sched_setaffinity(0, {int(c) for c in cpu.split(",")})
+        pin_process({int(c) for c in cpu.split(",")})
     node = Node("bench_rx", zenoh=ZenohOptions.from_json(opts_json))
     lat: dict[str, list[float]] = {f"{k}_{n}": [] for n in PATHS for k in RESULTS}
     done = threading.Event()
@@ -200,11 +221,14 @@ def otsu_threshold(x: np.ndarray, bins: int = 256) -> float:
     return float(edges[int(np.argmax(between[:-1])) + 1])
 
 
-def latency_modes(paths: dict[str, list[float]], min_share: float = 0.05, min_gap: float = 2.0) -> dict | None:
+def latency_modes(paths: dict[str, list[float]], min_share: float = 0.05, min_gap: float = 2.0,
+                  min_count: int = 30) -> dict | None:
     """The two latency modes of one sample's paths, or None when the latency is not
     bimodal: the threshold (Otsu on log latency, all paths pooled) must leave at
     least ``min_share`` of the samples on each side, with the slow side's median
-    at least ``min_gap`` times the fast side's."""
+    at least ``min_gap`` times the fast side's.  A path's p50 within a mode is
+    given (not None) only when the mode holds at least ``min_count`` and
+    ``min_share`` of that path's samples: a few outliers are not a mode."""
     arrs = [np.asarray(v) for v in paths.values() if len(v)]
     if not arrs:
         return None
@@ -222,9 +246,10 @@ def latency_modes(paths: dict[str, list[float]], min_share: float = 0.05, min_ga
         if a.size == 0:
             continue
         f, s = a[a < cut], a[a >= cut]
+        enough = max(min_count, min_share * a.size)
         out[k] = {"fast_share": float(f.size / a.size),
-                  "fast_p50_us": float(np.median(f) * 1e6) if f.size else None,
-                  "slow_p50_us": float(np.median(s) * 1e6) if s.size else None}
+                  "fast_p50_us": float(np.median(f) * 1e6) if f.size >= enough else None,
+                  "slow_p50_us": float(np.median(s) * 1e6) if s.size >= enough else None}
     return out
 
 
@@ -272,6 +297,9 @@ def run(n: int = 2000, rate: float = 500.0, block: int = 50, cpus: str = "any") 
     from services.runtime.session import Mesh, free_port
 
     tx_cpus, rx_cpus = cpu_plan(cpus)
+    if n < 1 or block < 1:
+        raise ValueError(f"bench bus: --n {n}: expected at least one sample per path")
+    n = -(-n // block) * block   # whole blocks, so that every path gets n samples
     mesh = Mesh.local(["bench_tx", "bench_rx"], ports=[free_port(), free_port()])
     t_start = time.perf_counter()
     cmd = [sys.executable, "-m", "benchmarks.bench_bus", "--child", mesh.options("bench_rx").to_json()]
@@ -281,7 +309,7 @@ def run(n: int = 2000, rate: float = 500.0, block: int = 50, cpus: str = "any") 
     child = subprocess.Popen(cmd, stdout=subprocess.PIPE, start_new_session=True)
     try:
         if tx_cpus is not None:
-            os.sched_setaffinity(0, tx_cpus)
+            pin_process(tx_cpus)
         node = Node("bench_tx", zenoh=mesh.options("bench_tx"))
         if not node.wait_for(["bench_rx"], timeout=20.0):
             raise RuntimeError("bench bus: the receiver process did not come up within 20 s")
@@ -345,12 +373,13 @@ def run(n: int = 2000, rate: float = 500.0, block: int = 50, cpus: str = "any") 
         outb, _ = child.communicate(timeout=30)
         node.close()
     finally:
-        os.sched_setaffinity(0, old_cpus)
+        if tx_cpus is not None:
+            pin_process(old_cpus)
         if child.poll() is None:
             child.kill()
             child.wait()
     res = json.loads(outb.decode().strip().splitlines()[-1])
-    out = {"rate_hz": rate, "block": block, "cpus": cpus, "link_up_s": t_linked, "sent": sent,
+    out = {"rate_hz": rate, "block": block, "n": n, "cpus": cpus, "link_up_s": t_linked, "sent": sent,
            "payload_bytes": sizes, "rejected": res["rejected"], "gaps": res["gaps"]}
     for name in PATHS:
         lat = {k: res["lat"][f"{k}_{name}"] for k in RESULTS}
@@ -435,11 +464,12 @@ def format_result(r: dict) -> str:
         lines += _ratio_line("runtime / raw (callback)               ", rr["vs_raw"], modes)
         cc, rc = rr["codec_vs_raw_loop"], rr["runtime_vs_codec"]
         if cc and rc:
-            lines.append(f"  where it goes, p50 in the {'fast mode' if modes is not None else 'run'}: "
-                         f"sample format + validation (codec - raw_loop) "
-                         f"{(cc['fast_mode']['overhead_us'] if modes is not None and 'fast_mode' in cc else cc['overhead_p50_us']):+.1f} us, "
-                         f"runtime around it (runtime - codec) "
-                         f"{(rc['fast_mode']['overhead_us'] if modes is not None and 'fast_mode' in rc else rc['overhead_p50_us']):+.1f} us")
+            in_fast = "fast_mode" in cc and "fast_mode" in rc      # one basis for both terms
+            fmt, rt = ((cc["fast_mode"]["overhead_us"], rc["fast_mode"]["overhead_us"]) if in_fast
+                       else (cc["overhead_p50_us"], rc["overhead_p50_us"]))
+            lines.append(f"  where it goes, p50 {'in the fast mode' if in_fast else 'of the run'}: "
+                         f"sample format + validation (codec - raw_loop) {fmt:+.1f} us, "
+                         f"runtime around it (runtime - codec) {rt:+.1f} us")
         mc = rr["runtime_vs_msgpack"]
         if mc:
             lines.append(f"  runtime / msgpack without validation: p50 {mc['p50']:.2f}x")
@@ -461,11 +491,11 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.child:
         return _child(a.child, a.child_cpu)
-    try:
-        r = run(a.n, a.rate, cpus=a.cpus)
-    except ValueError as e:
-        print(e, file=sys.stderr)
+    err = check_args(a.n, a.cpus)
+    if err:
+        print(err, file=sys.stderr)
         return 2
+    r = run(a.n, a.rate, cpus=a.cpus)
     print(json.dumps(r, indent=2) if a.json else format_result(r))
     return 0
 

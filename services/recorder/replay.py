@@ -141,8 +141,8 @@ def add_replay_args(p: argparse.ArgumentParser) -> None:
                    help="wait until these roles are alive before starting")
     p.add_argument("--wait-timeout", type=float, default=30.0)
     p.add_argument("--settle", type=float, default=0.5,
-                   help="s to wait once the roles are alive, so that their subscriptions reach us (a role "
-                        "is alive before it has subscribed; default 0.5)")
+                   help="s to wait before the first put (after --wait-for's roles are alive), so that "
+                        "subscriptions reach us: a role is alive before it has subscribed (default 0.5)")
     p.add_argument("--match-timeout", type=float, default=2.0,
                    help="then at most this many s for a subscriber to match every replayed key; the keys "
                         "still without one are named and replayed anyway (default 2)")
@@ -230,7 +230,7 @@ def cmd_replay(args) -> int:
             put_pub(k)
         stop.wait(args.settle)
         unmatched = wait_matched(pubs, args.match_timeout, stop)
-        if unmatched:
+        if unmatched and not stop.is_set():
             print(f"hil replay: no subscriber for {len(unmatched)} of {len(keys)} keys "
                   f"({', '.join(unmatched[:3])}{', ...' if len(unmatched) > 3 else ''}): replaying them anyway",
                   file=sys.stderr)

@@ -268,11 +268,11 @@ def cmd_config(args) -> int:
 def cmd_bench_bus(args) -> int:
     from benchmarks import bench_bus
 
-    try:
-        r = bench_bus.run(n=args.n, rate=args.rate, cpus=args.cpus)
-    except ValueError as e:
-        print(e, file=sys.stderr)
+    err = bench_bus.check_args(args.n, args.cpus)
+    if err:
+        print(err, file=sys.stderr)
         return 2
+    r = bench_bus.run(n=args.n, rate=args.rate, cpus=args.cpus)
     print(json.dumps(r, indent=2) if args.json else bench_bus.format_result(r))
     return 0
 

@@ -150,6 +150,27 @@ def test_topic_config_reads_another_process(spawn, mesh):
     assert nobody.wait(timeout=60) == 1 and "no reply from role 'base'" in nobody.log()
 
 
+def test_bench_bus_on_one_cpu_gives_every_thread_its_cpus_back():
+    import os
+
+    from benchmarks import bench_bus
+
+    def masks():
+        out = {}
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                out[tid] = os.sched_getaffinity(int(tid))
+            except OSError:
+                pass
+        return out
+    before = os.sched_getaffinity(0)
+    r = bench_bus.run(n=50, rate=500.0, cpus="same")
+    assert r["cpus"] == "same" and r["state"]["runtime"]["n"] >= 45
+    assert r["state"]["modes"] is None or "threshold_us" in r["state"]["modes"]
+    left = {tid: m for tid, m in masks().items() if m != before}
+    assert not left, left            # no thread (Zenoh's outlive the session) stays pinned
+
+
 def test_bench_bus_measures_both_paths():
     from benchmarks import bench_bus
     r = bench_bus.run(n=100, rate=500.0)

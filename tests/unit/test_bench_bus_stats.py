@@ -62,3 +62,21 @@ def test_cpu_plan_rejects_an_unknown_choice():
         bb.cpu_plan("both")
     tx, rx = bb.cpu_plan("same")
     assert tx == rx and len(tx) == 1
+
+
+def test_a_few_outliers_are_not_a_mode_of_a_path():
+    rng = np.random.default_rng(5)
+    raw = _bimodal(rng, 2000, 45.0, 230.0, 0.7)
+    runtime = list(rng.lognormal(np.log(50.0), 0.08, 1998) * 1e-6) + [900e-6, 950e-6]
+    m = bb.latency_modes({"raw_loop": raw, "runtime": runtime})
+    assert m is not None and m["runtime"]["slow_p50_us"] is None and m["raw_loop"]["slow_p50_us"] is not None
+    c = bb.compare({"raw_loop": raw, "runtime": runtime}, "runtime", "raw_loop", 50, m)
+    assert "slow_mode" not in c and c["fast_mode"]["ratio"] == pytest.approx(50.0 / 45.0, rel=0.04)
+    r = {"state": {"modes": m, "vs_raw_loop": c}}
+    assert bb.verdict(r, "state").startswith("met ")
+
+
+def test_check_args_names_the_bad_option():
+    assert bb.check_args(0, "any") == "bench bus: --n 0: expected at least one sample per path"
+    assert "--cpus 'x'" in bb.check_args(10, "x")
+    assert bb.check_args(10, "same") is None

@@ -353,6 +353,37 @@ def test_fin_forces_are_continuous_as_a_fin_pierces_the_surface(pirajuba):
     # no jump: within 1 mm the fin efforts change by at most a few % of their largest
     step = np.linalg.norm(np.diff(E, axis=0), axis=1)
     assert np.max(step) < 0.03 * np.max(size)
-    # and the fins enter one after another: the top one last
+    # the fins enter one after another, the lowest first: at z = -0.12 m only the bottom
+    # fin (gamma = 180 deg) is wetted, and it alone makes the efforts
+    bottom = [i for i in range(4) if abs(model.F[i, M.FGAM] - math.pi) < 1e-9]
+    top = [i for i in range(4) if abs(model.F[i, M.FGAM]) < 1e-9]
+    assert len(bottom) == len(top) == 1
+
+    def alone(i, z):
+        return np.array(M.fin_efforts(*x[0:6], z, R, x, model.F[i:i + 1], 1, model.d.rho))
+    e = np.array(M.fin_efforts(*x[0:6], -0.12, R, x, model.F, 4, model.d.rho))
+    assert np.linalg.norm(alone(bottom[0], -0.12)) > 0.5
+    assert np.allclose(e, alone(bottom[0], -0.12))
+    assert not np.any(alone(top[0], -0.12))
+    # its tip enters where it reaches the surface: z + r_tip cos(roll) = 0
     first_in = depths[np.argmax(size > 0)]
-    assert -0.17 < first_in < -0.1                         # the lowest fin's tip, under 0.17 m below the axis
+    assert first_in == pytest.approx(-model.F[bottom[0], M.FTIP] * math.cos(np.deg2rad(20.0)), abs=0.0015)
+
+
+def test_a_pitched_vehicle_wets_its_fins_at_their_own_depth(pirajuba):
+    from services.simulator import model as M
+
+    model = pirajuba
+    theta = np.deg2rad(10.0)                               # bow up: the fins, aft, sit deeper
+    x = model.initial_state(depth=5.0, speed=1.5, prop_rps=0.0)
+    x[M.I_FIN:M.I_FIN + 4] = np.deg2rad(10.0)
+    x[9:13] = quat_from_euler(0.0, theta, 0.0)
+    R = M.rotation(*x[9:13])
+    depths = np.arange(-0.40, 0.30, 0.0005)
+    size = np.array([np.linalg.norm(M.fin_efforts(*x[0:6], z, R, x, model.F, 4, model.d.rho)) for z in depths])
+    i = int(np.argmin(np.abs(model.F[:, M.FGAM] - math.pi)))            # the bottom fin
+    xf, r_tip = model.F[i, M.FX], model.F[i, M.FTIP]
+    assert xf < 0
+    # its tip at depth z - sin(theta) xf + cos(theta) r_tip: first wetted where that is 0
+    expected = math.sin(theta) * xf - math.cos(theta) * r_tip
+    assert depths[np.argmax(size > 0)] == pytest.approx(expected, abs=0.001)
