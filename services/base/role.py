@@ -135,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = {"scenario": scenario.name if scenario else None, "plan": "none",
            "commands": len(scenario.commands) if scenario else 0}
     try:
-        node = Node(role=ROLE, vehicle=d.vehicle, zenoh=zenoh_options(args, d, ROLE), config=cfg)
+        node = Node(role=ROLE, vehicle=d.vehicle, zenoh=zenoh_options(args, d, ROLE), config=cfg, announce="later")
     except Exception as e:
         log.error(f"cannot open the Zenoh session: {e}")
         return 2
@@ -143,6 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         presence = PresenceLog(node, log)
         states = node.subscribe(topics.STATE, maxlen=200000)
         pub = node.publisher(topics.COMMAND, block=True)
+        node.announce()      # alive once subscribed
         if scenario is not None:
             return _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout,
                                  args, show, stopper, presence, log)

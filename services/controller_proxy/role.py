@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         node = Node(role=ROLE, vehicle=d.vehicle, zenoh=zenoh_options(args, d, ROLE),
                     config={"controller": "reference", "gains": gains.__dict__, "dt": dt_nom,
-                            "operator_commands": 0})
+                            "operator_commands": 0}, announce="later")
     except Exception as e:
         log.error(f"cannot open the Zenoh session: {e}")
         return 2
@@ -120,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         state_sub = node.subscribe(topics.STATE, maxlen=4096)
         op_sub = node.subscribe(topics.COMMAND, maxlen=256)
         pub = node.publisher(topics.ACTUATOR_CMD, block=True)
+        node.announce()      # alive once subscribed
         h = node.health
         h.period = dt_nom
         sched = CommandSchedule()

@@ -383,7 +383,8 @@ def run_wire(args, d, log_, rc_cfg: dict) -> int:
                     "dt": dt, "endpoints": proxy.addresses()}
         try:
             node = Node(role="controller_proxy", vehicle=d.vehicle, zenoh=zenoh_options(args, d, "controller_proxy"),
-                        config={**base_cfg, "operator_commands": 0, "wire": dict(proxy.counters)})
+                        config={**base_cfg, "operator_commands": 0, "wire": dict(proxy.counters)},
+                        announce="later")
         except Exception as e:
             log_.error(f"cannot open the Zenoh session: {e}")
             return 2
@@ -442,6 +443,7 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
     psub = node.subscribe(f"hil/{d.vehicle}/platform/sensors/**", maxlen=10000) if from_platform else None
     op_sub = node.subscribe(topics.COMMAND, maxlen=256)
     pub = node.publisher(topics.ACTUATOR_CMD, block=True)
+    node.announce()          # alive once subscribed
     h = node.health
     h.period = 1.0 / d.rate
     seen: set = set()

@@ -271,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
         pose_every = plot_every = max(1, int(round(st["rate"] * SAVE_FLUSH_S)))
     config = {"role": ROLE, "vehicle": d.vehicle, **st, "save": args.save, "web": args.web}
     try:
-        node = Node(role=ROLE, vehicle=d.vehicle, zenoh=zenoh_options(args, d, ROLE), config=config)
+        node = Node(role=ROLE, vehicle=d.vehicle, zenoh=zenoh_options(args, d, ROLE), config=config, announce="later")
     except Exception as e:
         lg.error(f"cannot open the Zenoh session: {type(e).__name__}: {e}")
         return EXIT_CONFIG
@@ -279,6 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         subs = [node.subscribe(topics.REGISTRY[s], maxlen=4096) for s in DRAWN_TOPICS if not s.endswith("/health")]
         subs.append(node.subscribe(f"hil/{d.vehicle}/*/health", maxlen=1024))
+        node.announce()      # alive once subscribed
         presence = PresenceLog(node, lg, watch=topics.ROLES)
         node.health.period = period
         lg.info(f"drawing hil/{d.vehicle}/... at {st['rate'] / pose_every:g} Hz "

@@ -76,7 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     stopper = Stopper()
     try:
         node = Node(role=ROLE, vehicle=d.vehicle, zenoh=zenoh_options(args, d, ROLE),
-                    config={"rate": rate, "limits": lim.__dict__, "washout": wo.__dict__, "stand_in": True})
+                    config={"rate": rate, "limits": lim.__dict__, "washout": wo.__dict__, "stand_in": True},
+                    announce="later")
     except Exception as e:
         log.error(f"cannot open the Zenoh session: {e}")
         return 2
@@ -85,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         sub = node.subscribe(topics.STATE, maxlen=8192)
         imu = node.subscribe(topics.IMU, maxlen=64) if wo.tilt else None   # surge cue only for tilt
         pub = node.publisher(topics.PLATFORM_POSE)
+        node.announce()      # alive once subscribed
         link = None
         if "link" in cfg:   # [platform.link]: set-points to the platform computer, its sensors back (services/platform/link.py)
             from services.platform.link import PlatformBridge

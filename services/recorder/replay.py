@@ -140,9 +140,10 @@ def add_replay_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wait-for", nargs="+", metavar="ROLE", default=[],
                    help="wait until these roles are alive before starting")
     p.add_argument("--wait-timeout", type=float, default=30.0)
-    p.add_argument("--settle", type=float, default=0.5,
-                   help="s to wait before the first put (after --wait-for's roles are alive), so that "
-                        "subscriptions reach us: a role is alive before it has subscribed (default 0.5)")
+    p.add_argument("--settle", type=float, default=0.0,
+                   help="s to wait before the first put (after --wait-for's roles are alive); this "
+                        "testbench's roles are alive only once subscribed, so only other processes need it "
+                        "(default 0)")
     p.add_argument("--match-timeout", type=float, default=2.0,
                    help="then at most this many s for a subscriber to match every replayed key; the keys "
                         "still without one are named and replayed anyway (default 2)")

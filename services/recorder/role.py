@@ -188,7 +188,7 @@ def run(args, d, zopts, log) -> int:
     stopper = Stopper()
     key = args.key or f"hil/{vehicle}/**"
     config = {"out": str(rec.path), "key": key, "flush_interval": args.flush_interval}
-    node = Node(ROLE, vehicle=vehicle, zenoh=zopts, config=config)
+    node = Node(ROLE, vehicle=vehicle, zenoh=zopts, config=config, announce="later")
     import gc
 
     gc.freeze()                      # the objects made so far are never collected: less GC work per sample
@@ -238,6 +238,7 @@ def run(args, d, zopts, log) -> int:
             try_recv = sub.try_recv
         else:
             sub = node.session.declare_subscriber(key, on_sample)
+        node.announce()      # alive once subscribed: a run that waits for the recorder loses nothing
         log.info(f"recording {key} -> {rec.path}")
         last_house = 0.0
         from collections import deque

@@ -624,7 +624,7 @@ class Node:
     """One role's presence on the bus."""
 
     def __init__(self, role: str, vehicle: str = "pirajuba", zenoh: Any = None,
-                 config: dict | None = None, health_window: int = 1000, announce: bool = True):
+                 config: dict | None = None, health_window: int = 1000, announce: bool | str = True):
         if not role or "/" in role or "*" in role:
             raise ValueError(f"role name {role!r} must be non-empty without '/' or '*'")
         self.role = role
@@ -653,16 +653,29 @@ class Node:
             self._live_sub = self.session.liveliness().declare_subscriber(
                 prefix + "*", self._on_liveliness, history=True)
             self._token = self._queryable = None
-            if announce:  # tools (topic echo, bench) stay invisible to the presence monitor
-                # the queryable first: whoever sees the token can query at once
-                self._queryable = self.session.declare_queryable(
-                    topics.config_key(vehicle, role), self._on_config_query)
-                self._token = self.session.liveliness().declare_token(topics.alive_key(vehicle, role))
-                with self._alive_cv:
-                    self._alive.add(role)
+            if announce is True:  # tools (topic echo, bench) stay invisible to the presence monitor
+                self.announce()
+            elif announce not in (False, "later"):
+                raise ValueError(f"role {role}: announce={announce!r}: expected True, False or 'later'")
         except Exception:
             self.session.close()
             raise
+
+    def announce(self) -> None:
+        """Declare this role's config queryable and liveliness token (once).  A role
+        made with ``announce="later"`` calls this when it has declared its
+        subscriptions: whoever sees it alive may publish to it at once (Zenoh
+        delivers one session's declarations in order)."""
+        if self._token is not None:
+            return
+        if self._closed:
+            raise RuntimeError(f"role {self.role}: announce() after close()")
+        # the queryable first: whoever sees the token can query at once
+        self._queryable = self.session.declare_queryable(
+            topics.config_key(self.vehicle, self.role), self._on_config_query)
+        self._token = self.session.liveliness().declare_token(topics.alive_key(self.vehicle, self.role))
+        with self._alive_cv:
+            self._alive.add(self.role)
 
     # -- context manager ----------------------------------------------------
     def __enter__(self):

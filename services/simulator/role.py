@@ -222,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
            "command_timeout": cmd_timeout, "failsafe": {"fins": d.failsafe_fins, "propeller": d.failsafe_propeller},
            "scenario": getattr(scenario, "path", None)}
     try:
-        node = Node(role=ROLE, vehicle=d.vehicle, zenoh=zenoh_options(args, d, ROLE), config=cfg)
+        node = Node(role=ROLE, vehicle=d.vehicle, zenoh=zenoh_options(args, d, ROLE), config=cfg, announce="later")
     except Exception as e:
         log.error(f"cannot open the Zenoh session: {e}")
         return 2
@@ -239,6 +239,7 @@ def main(argv: list[str] | None = None) -> int:
                 pubs[t.suffix] = node.publisher(t, block=crit)
         cmd_sub = node.subscribe(topics.ACTUATOR_CMD, maxlen=256)
         fault_sub = node.subscribe(topics.FAULT, maxlen=64)
+        node.announce()      # alive once subscribed
         refused = Throttled(log)
 
         def faults_from_bus(t: float) -> None:

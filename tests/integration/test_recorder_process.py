@@ -227,7 +227,7 @@ def test_replay_sensors_into_a_new_controller(spawn, mesh, tmp_path):
     rec2 = _recorder(spawn, m2, b)
     spawn.python(["-m", "services.controller_proxy", *m2.args("controller_proxy")])
     rp = spawn.python(["-m", "services.cli", "replay", str(a), "--replace", "controller_proxy",
-                       "--only", "simulator/**", "--wait-for", "recorder", "controller_proxy", "--settle", "1.0",
+                       "--only", "simulator/**", "--wait-for", "recorder", "controller_proxy",
                        *m2.args("replay")])
     assert rp.wait(timeout=90) == 0, rp.log()
     time.sleep(0.5)

@@ -168,11 +168,35 @@ def test_tool_node_is_invisible(mesh):
         assert base.alive() == {"base"}
 
 
+def test_a_role_announced_later_is_subscribed_when_it_is_seen_alive(mesh):
+    m = mesh(["simulator", "controller_proxy"])
+    with Node("simulator", zenoh=m.options("simulator")) as sim, \
+            Node("controller_proxy", zenoh=m.options("controller_proxy"), config={"a": 1}, announce="later") as ctl:
+        sub = ctl.subscribe(topics.STATE)
+        time.sleep(0.3)
+        assert "controller_proxy" not in sim.alive() | ctl.alive()
+        assert sim.query_config("controller_proxy", timeout=0.3) is None
+        ctl.announce()
+        ctl.announce()                                    # once
+        assert sim.wait_for(["controller_proxy"], 10) and "controller_proxy" in ctl.alive()
+        assert sim.query_config("controller_proxy") == {"a": 1}
+        # its subscription was declared before its token: whoever sees it alive is matched at once
+        pub = sim.publisher(topics.STATE)
+        assert pub.matching
+        fields = {f.name: (0.0 if f.kind == "float" else 0 if f.kind == "int" else False if f.kind == "bool" else "")
+                  for f in topics.STATE.fields if f.name not in ("t", "seq")}
+        pub.put(fields, 1.5)
+        got = sub.get(timeout=10)
+        assert got is not None and got["t"] == 1.5 and got["seq"] == 0
+
+
 def test_bad_role_and_config_are_refused():
     with pytest.raises(ValueError, match="role name"):
         Node("a/b")
     with pytest.raises(ValueError, match="JSON"):
         Node("x", config={"f": object()}, zenoh={"listen": []})
+    with pytest.raises(ValueError, match="announce='soon'"):
+        Node("x", zenoh={"listen": []}, announce="soon")
 
 
 def test_health_of_a_role_outside_roles_decodes_on_a_wildcard(mesh):
