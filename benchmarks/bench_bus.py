@@ -102,7 +102,7 @@ def pin_process(cpus: set[int]) -> None:
     for tid in os.listdir("/proc/self/task"):
         try:
             os.sched_setaffinity(int(tid), cpus)
-        except (ProcessLookupError, PermissionError, OSError):
+        except OSError:
             pass             # a thread that ended meanwhile
 
 
@@ -296,9 +296,10 @@ def run(n: int = 2000, rate: float = 500.0, block: int = 50, cpus: str = "any") 
     from services.runtime.node import Node
     from services.runtime.session import Mesh, free_port
 
+    err = check_args(n, cpus)
+    if err:
+        raise ValueError(err)
     tx_cpus, rx_cpus = cpu_plan(cpus)
-    if n < 1 or block < 1:
-        raise ValueError(f"bench bus: --n {n}: expected at least one sample per path")
     n = -(-n // block) * block   # whole blocks, so that every path gets n samples
     mesh = Mesh.local(["bench_tx", "bench_rx"], ports=[free_port(), free_port()])
     t_start = time.perf_counter()
@@ -478,19 +479,18 @@ def format_result(r: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="hil bench bus")
+def add_args(ap: argparse.ArgumentParser) -> None:
+    """The options of ``hil bench bus`` (also ``python -m benchmarks.bench_bus``)."""
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     ap.add_argument("--n", type=int, default=2000, help="samples per path (default 2000)")
     ap.add_argument("--rate", type=float, default=500.0, help="send rate, Hz (default 500)")
     ap.add_argument("--cpus", choices=CPUS, default="any",
                     help="any: where the OS puts them; same: sender and receiver on one CPU (no idle "
                          "vCPU, unimodal latency); split: on two different CPUs")
-    ap.add_argument("--child", metavar="OPTS", help=argparse.SUPPRESS)
-    ap.add_argument("--child-cpu", help=argparse.SUPPRESS)
-    a = ap.parse_args(argv)
-    if a.child:
-        return _child(a.child, a.child_cpu)
+
+
+def run_cli(a: argparse.Namespace) -> int:
+    """Check the options, run, print; exit status 2 for a bad option."""
     err = check_args(a.n, a.cpus)
     if err:
         print(err, file=sys.stderr)
@@ -498,6 +498,17 @@ def main(argv: list[str] | None = None) -> int:
     r = run(a.n, a.rate, cpus=a.cpus)
     print(json.dumps(r, indent=2) if a.json else format_result(r))
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="hil bench bus")
+    add_args(ap)
+    ap.add_argument("--child", metavar="OPTS", help=argparse.SUPPRESS)
+    ap.add_argument("--child-cpu", help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.child:
+        return _child(a.child, a.child_cpu)
+    return run_cli(a)
 
 
 if __name__ == "__main__":

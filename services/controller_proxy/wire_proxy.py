@@ -473,7 +473,7 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
             for g in groups:
                 proxy.on_samples(g)
         if len(pending) > PENDING_MAX:          # no clock for a long while: keep the newest
-            log_.warning(f"{len(pending) - PENDING_MAX} simulator samples without a clock step dropped")
+            proxy.log.warn("dropped", f"{len(pending) - PENDING_MAX} simulator samples without a clock step dropped")
             proxy.counters.add("dropped", len(pending) - PENDING_MAX)
             pending = pending[-PENDING_MAX:]
         for c in op_sub.drain():

@@ -50,13 +50,10 @@ def add_commands(sub, bench) -> None:
     cf.set_defaults(func=cmd_config)
 
     b = bench.add_parser("bus", help="one-way latency: runtime vs raw zenoh (benchmarks/bench_bus.py)")
-    b.add_argument("--json", action="store_true")
-    b.add_argument("--n", type=int, default=2000, help="samples per path")
-    b.add_argument("--rate", type=float, default=500.0, help="send rate, Hz")
-    b.add_argument("--cpus", choices=("any", "same", "split"), default="any",
-                   help="any: where the OS puts them; same: sender and receiver on one CPU (no idle vCPU, "
-                        "unimodal latency); split: on two different CPUs")
-    b.set_defaults(func=cmd_bench_bus)
+    from benchmarks import bench_bus
+
+    bench_bus.add_args(b)
+    b.set_defaults(func=bench_bus.run_cli)
 
     c = bench.add_parser("clock", help="realtime clock wake-up lateness at 100 Hz and 1 kHz, with and without low-latency mode")
     c.add_argument("--json", action="store_true")
@@ -262,18 +259,6 @@ def cmd_config(args) -> int:
         print(f"hil topic config: no reply from role {args.role!r} within {args.timeout:g} s", file=sys.stderr)
         return 1
     print(json.dumps(cfg, indent=2))
-    return 0
-
-
-def cmd_bench_bus(args) -> int:
-    from benchmarks import bench_bus
-
-    err = bench_bus.check_args(args.n, args.cpus)
-    if err:
-        print(err, file=sys.stderr)
-        return 2
-    r = bench_bus.run(n=args.n, rate=args.rate, cpus=args.cpus)
-    print(json.dumps(r, indent=2) if args.json else bench_bus.format_result(r))
     return 0
 
 

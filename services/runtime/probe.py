@@ -64,10 +64,10 @@ def main(argv: list[str] | None = None) -> int:
     node = Node(a.role, vehicle=a.vehicle, zenoh=opts, config=config, announce="later")
     out = None
     try:
+        sub = node.subscribe(echo[0]) if echo else None
+        node.announce()              # alive once subscribed
         if echo:
-            sub = node.subscribe(echo[0])
             out = node.publisher(echo[1], block=True)
-            node.announce()          # alive once subscribed
             tmpl = blank(echo[1])
             node.health.period = 0.0
             while not stop:
@@ -81,7 +81,6 @@ def main(argv: list[str] | None = None) -> int:
                     node.health.end()
                 node.health.publish_if_due(s["t"] if s else 0.0)
         elif pub_topic is not None:
-            node.announce()
             out = node.publisher(pub_topic, block=True)
             fields = blank(pub_topic)
             clock = RealtimeClock(1.0 / a.rate, health=node.health)
@@ -97,7 +96,6 @@ def main(argv: list[str] | None = None) -> int:
             while not stop and a.count > 0:
                 time.sleep(0.05)  # keep the token up until told to stop
         else:
-            node.announce()
             while not stop:
                 time.sleep(0.05)
                 node.health.publish_if_due(0.0)

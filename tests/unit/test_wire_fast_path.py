@@ -162,8 +162,13 @@ def test_binary_fast_encode_is_the_checked_encode(name):
         want = _outcome(lambda v: _binary_reference(m, v), dict(values))
         assert got == want
         if got[0] == "ok":
-            assert m.decode(got[1]) == {**{f.name: f.const for f in m.fields if f.const is not None},
-                                        **m.decode(want[1])}
+            # what was encoded decodes back: the constants, and each value (to float32 where the field is)
+            back = m.decode(got[1])
+            for f in m.fields:
+                if f.const is not None:
+                    assert back[f.name] == f.const
+                else:
+                    assert back[f.name] == pytest.approx(values[f.name], rel=1e-6, abs=1e-30), f.name
     check()
 
 
