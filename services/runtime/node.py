@@ -189,8 +189,19 @@ class _Waker:
     A Subscriber's loop blocks in the Rust channel's recv() (no Python on
     Zenoh's threads, no second thread hop); recv() has no timeout, so at the
     deadline this thread puts an empty, session-local wake-up sample (attachment
-    ``_WAKE + token``) on a key of the subscription.  Waits that ended before
-    their deadline cost one heap entry and no wake-up.
+    ``_WAKE + token``) on a key of the subscription.
+
+    A wait does not take this thread's lock: it writes its deadline and token on
+    the Subscriber, and arms (one heap entry, under the lock) only when the
+    Subscriber has no entry due at or before that deadline (``_armed_at``).  When
+    an entry falls due, this thread reads the Subscriber's current wait: none,
+    the entry is dropped; a later deadline, the entry moves there; otherwise the
+    wait is woken.  A role waiting in a loop with the same timeout therefore arms
+    once per timeout, not once per sample.  The order that makes this safe (under
+    the GIL): a wait writes ``_deadline`` then ``_waiting`` and only then reads
+    ``_armed_at``; this thread clears ``_armed_at`` before it reads ``_waiting``
+    and ``_deadline``.  Either it sees the new wait, or the wait sees no entry and
+    arms one (a second entry is harmless: the stale one finds its wait ended).
     """
 
     def __init__(self, session):
@@ -202,12 +213,12 @@ class _Waker:
         self._thread: threading.Thread | None = None
         self._closed = False
 
-    def arm(self, deadline: float, sub: "Subscriber", token: int) -> bool:
+    def arm(self, deadline: float, sub: "Subscriber") -> bool:
+        """An entry for `sub` due at `deadline` (False once closed)."""
         with self._cv:
             if self._closed:
                 return False
-            self._n += 1
-            heapq.heappush(self._heap, (deadline, self._n, sub, token))
+            self._push(deadline, sub)
             if self._thread is None:
                 self._thread = threading.Thread(target=self._run, name="hil-runtime-waker", daemon=True)
                 self._thread.start()
@@ -215,21 +226,31 @@ class _Waker:
                 self._cv.notify()
         return True
 
+    def _push(self, deadline: float, sub: "Subscriber") -> None:   # holding the lock
+        self._n += 1
+        heapq.heappush(self._heap, (deadline, self._n, sub))
+        at = sub._armed_at
+        if at is None or deadline < at:
+            sub._armed_at = deadline
+
     def _run(self) -> None:
         cv, heap, pc = self._cv, self._heap, time.perf_counter
         with cv:
             while not self._closed:
                 now = pc()
                 fire = []
-                while heap:
-                    d, _, sub, tok = heap[0]
-                    if sub._waiting != tok:          # that wait already ended
-                        heapq.heappop(heap)
-                    elif d <= now:
-                        heapq.heappop(heap)
+                while heap and heap[0][0] <= now:
+                    d, _, sub = heapq.heappop(heap)
+                    if sub._armed_at == d:
+                        sub._armed_at = None         # before reading the wait (see the class doc)
+                    tok = sub._waiting
+                    if tok is None:                  # no wait in progress
+                        continue
+                    dl = sub._deadline
+                    if dl <= now:
                         fire.append((sub, tok))
-                    else:
-                        break
+                    else:                            # a later wait: its entry moves to its deadline
+                        self._push(dl, sub)
                 if fire:
                     cv.release()
                     try:
@@ -282,10 +303,14 @@ class Subscriber:
         self._buf: collections.deque = collections.deque()
         self._take = threading.Lock()       # one consumer of the channel at a time
         self._waiting: int | None = None    # token of the blocking wait in progress
+        self._deadline = 0.0                # its deadline (time.perf_counter()), when it has one
+        self._armed_at: float | None = None # the earliest waker entry for this subscriber (_Waker)
         self._overflow = False
         self._node = node
         self._decoder = codec.Decoder(self.topic) if self.topic is not None else None
         self._decoders: dict[str, codec.Decoder] = {}
+        #: the C path of this subscription's one topic (Decoder.fast), inlined in _decode
+        self._fast = self._decoder.fast if self._decoder is not None else None
         self._wake_key = None if callback is not None else _wake_key(self.key)
         if callback is not None or self._wake_key is None:
             # callback mode, or a key expression no wake-up key fits: decode on Zenoh's thread
@@ -337,6 +362,23 @@ class Subscriber:
     def _decode(self, zs):
         """The Received of a data sample; None when rejected (counted) or not a PUT;
         the token (an int) of a wake-up sample."""
+        fast = self._fast
+        if fast is not None:     # one topic with a C decoder: a valid sample takes these lines alone
+            try:
+                sample = _asdict(fast(zs.payload.to_bytes()))
+                seq = sample["seq"]
+            except Exception:    # empty (a wake-up, a DELETE), refused, or odd: the full path decides
+                pass
+            else:
+                key = self.key
+                last_seq = self._last_seq
+                last = last_seq.get(key)
+                self._received += 1
+                if last is not None and seq != last + 1:
+                    self._seq_jump(seq, last)
+                self._overflow = False
+                last_seq[key] = seq
+                return _received(Received, (key, sample, _pc()))
         try:
             b = zs.payload.to_bytes()
             if not b:   # a wake-up, a DELETE (never has a payload), or an empty PUT (rejected below)
@@ -359,14 +401,7 @@ class Subscriber:
                 key = self.key
                 topic = self.topic
             try:
-                fast = dec.fast          # Decoder.__call__'s C path, inlined (every received sample)
-                if fast is not None:
-                    try:
-                        sample = _asdict(fast(b))
-                    except _MS_ERRORS:
-                        sample = dec(b)
-                else:
-                    sample = dec(b)
+                sample = dec(b)
             except SampleError as e:
                 msg = str(e)
                 pre = topic.suffix + ": "
@@ -435,12 +470,14 @@ class Subscriber:
                 self._dropped += 1
         buf.append(it)
 
-    def _pump(self) -> None:
+    def _pump(self, zs=None) -> None:
+        """Take what the channel holds (after `zs`, one already taken from it)."""
         try_recv = self._try_recv
         try:
-            zs = try_recv()
             if zs is None:
-                return
+                zs = try_recv()
+                if zs is None:
+                    return
             got = []
             while zs is not None:
                 got.append(zs)
@@ -484,20 +521,28 @@ class Subscriber:
         if timeout is None:
             ok = self._take.acquire()
         else:
-            t_end = time.perf_counter() + timeout
-            ok = self._take.acquire(blocking=timeout > 0, timeout=timeout if timeout > 0 else -1)
+            t_end = _pc() + timeout
+            ok = self._take.acquire(timeout > 0, timeout if timeout > 0 else -1)
         if not ok:
             return None
         try:
-            self._pump()
+            try:
+                zs = self._try_recv()            # (_pump's first step, inlined: usually nothing)
+            except Exception:                    # the session closed: recv() below says so
+                zs = None
+            if zs is not None:
+                self._pump(zs)
             if buf:
                 return buf.popleft()
             if timeout is not None and timeout <= 0:
                 return None
             tok = next(_TOKENS)
-            self._waiting = tok
-            if timeout is not None and not self._node._waker.arm(t_end, self, tok):
-                return None
+            if timeout is not None:              # (a wait without one is not the waker's)
+                self._deadline = t_end           # then the token, then _armed_at: see _Waker
+                self._waiting = tok
+                at = self._armed_at
+                if (at is None or t_end < at) and not self._node._waker.arm(t_end, self):
+                    return None
             recv = self._recv
             while True:
                 try:

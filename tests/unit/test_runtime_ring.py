@@ -137,3 +137,42 @@ def test_encoder_and_decoder_match_the_declared_codec(sample):
         assert dec(b) == codec.decode(tp, b)
     with pytest.raises(SampleError, match="msgpack"):
         dec(b"\xc1")
+
+
+def test_waits_that_end_early_arm_the_waker_once_and_every_deadline_still_holds(pair):
+    a, b = pair
+    sub = a.subscribe(topics.ACTUATOR_CMD, maxlen=100)
+    pub = b.publisher(topics.ACTUATOR_CMD, block=True)
+    matched(pub)
+    waker = a._waker
+    # 60 waits of 0.5 s, each ended by a sample well before its deadline
+    n0 = waker._n
+    for k in range(60):
+        threading.Timer(0.002, pub.put, (cmd(k), 0.01 * k)).start()
+        got = sub.get(timeout=0.5)
+        assert got is not None and got["k"] == k
+    armed = waker._n - n0
+    assert 1 <= armed <= 3, armed            # one entry, moved along, not one per wait
+    # a shorter timeout than the entry pending for the last wait: its own deadline
+    t0 = time.perf_counter()
+    assert sub.get(timeout=0.1) is None
+    assert 0.09 <= time.perf_counter() - t0 < 0.45
+    # the same timeout again after the entry moved: ends at its deadline, not before
+    for k in range(60, 65):
+        threading.Timer(0.002, pub.put, (cmd(k), 0.01 * k)).start()
+        assert sub.get(timeout=0.3)["k"] == k
+    t0 = time.perf_counter()
+    assert sub.get(timeout=0.3) is None
+    assert 0.27 <= time.perf_counter() - t0 < 2.0
+    # a wait without a timeout is never ended by an entry left from a timed one
+    threading.Timer(0.002, pub.put, (cmd(65), 0.65)).start()
+    assert sub.get(timeout=0.2)["k"] == 65
+    out = []
+    th = threading.Thread(target=lambda: out.append(sub.get(timeout=None)), daemon=True)
+    th.start()
+    time.sleep(0.5)                          # past the 0.2 s entry's due time
+    assert th.is_alive() and out == []
+    pub.put(cmd(66), 0.66)
+    th.join(5)
+    assert not th.is_alive() and out[0]["k"] == 66
+    assert sub.received == 67 and sub.gaps == 0
