@@ -18,12 +18,16 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+# the tests' own `hil up` run files (services/runtime/runs.py): a tool in a test never
+# joins a run of the developer's, nor a developer's tool a test's
+os.environ["HIL_RUNS_DIR"] = tempfile.mkdtemp(prefix="hil-test-runs-")
 _used_ports: set[int] = set()
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import math
+import os
 import sys
 
 from services.base.deploy import HIL_ROLES
@@ -23,17 +24,45 @@ def check_run_inputs(d, scenario_path) -> str | None:
     from services.simulator.sensors import SensorSuite
     from services.simulator.vehicle import VehicleError, load_vehicle
 
+    from services.base.supervisor import check_role_args
+    from services.platform.role import settings as platform_settings
+
     sc = load_scenario(scenario_path) if scenario_path else load_scenario()
     where = scenario_path or "the default scenario"
+    own_vehicle = bool(sc.vehicle and sc.vehicle != "pirajuba")
     try:
-        veh = load_vehicle(sc.vehicle if sc.vehicle and sc.vehicle != "pirajuba" else d.vehicle_file)
+        veh = load_vehicle(sc.vehicle if own_vehicle else d.vehicle_file)
     except VehicleError as e:
-        return f"{e} (vehicle of {d.path})"
+        return f"{e} (vehicle of {where if own_vehicle else d.path})"
     try:
         Environment.from_config(sc.environment, d.seed)
         SensorSuite(veh, sc.raw, d.seed)          # its sensor tables and [[faults]]
     except (EnvError, FaultError) as e:
         return f"{where}: {e}"
+    bad = check_role_args(d)
+    if bad:
+        return bad
+    if "platform" in d.start:
+        try:
+            platform_settings(d)
+        except ValueError as e:
+            return str(e)
+    return None
+
+
+def _absolute(path: str | None) -> str | None:
+    """A path of the command line made absolute: the roles and the report agree on it."""
+    return os.path.abspath(os.path.expanduser(path)) if path else path
+
+
+def _check_writable_dir(path: str, what: str) -> str | None:
+    """Create `path` (a directory) if need be; a message when that is not possible."""
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError as e:
+        return f"{what} {path}: cannot create it ({e.strerror or e})"
+    if not os.access(path, os.W_OK):
+        return f"{what} {path}: not writable"
     return None
 
 
@@ -43,11 +72,19 @@ def cmd_up(args) -> int:
     from services.base.supervisor import EXIT_CONFIG, Supervisor
 
     from services.base.common import setup_logging
+    from services.base.scenario import parse_scenario
     setup_logging("up", "INFO")
+    for name in ("config", "scenario", "report", "run_dir", "record"):
+        setattr(args, name, _absolute(getattr(args, name)))
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        print(f"hil up: --duration {args.duration!r}: expected a positive number of seconds", file=sys.stderr)
+        return EXIT_CONFIG
     try:
         d = load_deploy(args.config)
-        if args.scenario:
-            load_scenario(args.scenario)         # fail here, with the field, not in a child
+        sc = load_scenario(args.scenario) if args.scenario else load_scenario()   # the field, not a child
+        if args.duration is not None:   # its commands and criteria must fit the shorter (or longer) run
+            parse_scenario({**sc.raw, "duration": args.duration},
+                           f"{args.scenario or 'the default scenario'} with --duration {args.duration:g}")
         bad = check_run_inputs(d, args.scenario)
     except (ConfigError, ScenarioError) as e:
         print(f"hil up: {e}", file=sys.stderr)
@@ -55,9 +92,12 @@ def cmd_up(args) -> int:
     if bad:
         print(f"hil up: {bad}", file=sys.stderr)
         return EXIT_CONFIG
-    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
-        print(f"hil up: --duration {args.duration!r}: expected a positive number of seconds", file=sys.stderr)
-        return EXIT_CONFIG
+    for path, what in ((args.run_dir, "--run-dir"), (args.record, "--record"),
+                       (args.report and os.path.dirname(args.report), "--report: the directory")):
+        bad = _check_writable_dir(path, what) if path else None
+        if bad:
+            print(f"hil up: {bad}", file=sys.stderr)
+            return EXIT_CONFIG
     if args.rate is not None:
         if not (0 < args.rate <= MAX_RATE):
             print(f"hil up: --rate {args.rate!r}: expected a number of Hz in (0, {MAX_RATE:g}]", file=sys.stderr)

@@ -97,7 +97,8 @@ def zenoh_options(args, d: Deploy, role: str):
         lab = lab_options(d, role)
         if lab is not None:
             return lab
-    return options_from_args(args, role)
+    # the recorder is also a tool (hil record): beside a hil up run, it joins it
+    return options_from_args(args, role, attach=(role == "recorder"))
 
 
 class Stopper:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -31,12 +32,36 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from services.base.deploy import Deploy, HIL_ROLES
+from services.runtime import runs
 
 REPO = Path(__file__).resolve().parents[2]
 log = logging.getLogger("hil.up")
 
 EXIT_FAILED, EXIT_CONFIG, EXIT_DIED, EXIT_NOT_UP = 1, 2, 3, 4
 LOOP_ROLES = ("simulator", "controller_proxy")   # the closed loop's critical path
+
+
+PLACEHOLDER = re.compile(r"\{([A-Za-z_][A-Za-z0-9_]*)\}")
+
+
+def fill_run_dir(arg, run_dir) -> str:
+    """A role argument of the deploy file with ``{run_dir}`` filled in; any other
+    brace is literal (a JSON argument), see check_role_args."""
+    return str(arg).replace("{run_dir}", str(run_dir))
+
+
+def check_role_args(d: Deploy) -> str | None:
+    """An unknown ``{name}`` in a ``[ROLE] args`` / ``headless_args`` entry (only
+    ``{run_dir}`` is filled in), or None."""
+    for role in HIL_ROLES + ("recorder",):
+        cfg = d.role(role)
+        for key in ("args", "headless_args"):
+            for i, x in enumerate(cfg.get(key, []) or []):
+                for name in PLACEHOLDER.findall(str(x)):
+                    if name != "run_dir":
+                        return (f"{d.path}: {role}.{key}[{i}] = {x!r}: unknown placeholder {{{name}}} "
+                                f"(the one filled in is {{run_dir}})")
+    return None
 
 
 @dataclass
@@ -134,17 +159,18 @@ class Supervisor:
                  status: bool | None = None, extra_args: dict | None = None, quiet: bool = False,
                  record: str | None = None):
         self.d = d
-        self.scenario = scenario or str(REPO / "services/base/scenarios/default.toml")
+        self.cwd = os.getcwd()
+        self.scenario = os.path.abspath(scenario) if scenario else str(REPO / "services/base/scenarios/default.toml")
         self.duration = duration
         self.clock = clock
         self.headless = headless
-        self.report_path = report
-        self.run_dir = Path(run_dir or tempfile.mkdtemp(prefix="hil-up-"))
+        self.report_path = os.path.abspath(report) if report else None
+        self.run_dir = Path(run_dir).resolve() if run_dir else Path(tempfile.mkdtemp(prefix="hil-up-"))
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.status = status
         self.extra_args = extra_args or {}
         self.quiet = quiet
-        self.record = record          # hil up --record DIR: the recorder role writes MCAP there
+        self.record = os.path.abspath(record) if record else None   # hil up --record DIR: MCAP there
         self.procs: dict[str, Proc] = {}
         self.stop_event = _Flag()      # set by the signal handler: no lock taken there
         self.signal: int | None = None
@@ -179,12 +205,12 @@ class Supervisor:
         elif role == "recorder" and self.record:
             from services.recorder.role import start_recorder_args
             a += start_recorder_args(self.record, scenario=self.scenario)
-        # [ROLE] args / headless_args of the config, {run_dir} filled in
+        # [ROLE] args / headless_args of the config, {run_dir} filled in (checked by check_role_args)
         cfg = d.role(role)
-        a += [str(x).format(run_dir=self.run_dir) for x in cfg.get("args", [])]
+        a += [fill_run_dir(x, self.run_dir) for x in cfg.get("args", [])]
         if self.headless:
             dflt = ["--headless"] if role == "interface" else []
-            a += [str(x).format(run_dir=self.run_dir) for x in cfg.get("headless_args", dflt)]
+            a += [fill_run_dir(x, self.run_dir) for x in cfg.get("headless_args", dflt)]
         a += list(self.extra_args.get(role, []))
         return a
 
@@ -195,6 +221,9 @@ class Supervisor:
         env.update(mesh.env(role))
         env["PYTHONUNBUFFERED"] = "1"
         env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+        # roles run in the user's directory, so that relative paths (in files too) mean
+        # what they meant to `hil up`; safe path: that directory is not on sys.path
+        env["PYTHONSAFEPATH"] = "1"
         lp = self.run_dir / f"{role}.log"
         out = open(lp, "wb")
         stdout = None if (role == "base" and not self.headless and sys.stdout.isatty()) else out
@@ -209,7 +238,7 @@ class Supervisor:
                     pass
 
         p = subprocess.Popen(argv, stdout=stdout, stderr=out, stdin=subprocess.DEVNULL, env=env,
-                             cwd=str(REPO), start_new_session=True, preexec_fn=pre)
+                             cwd=self.cwd, start_new_session=True, preexec_fn=pre)
         out.close()
         log.info(f"started {role} (pid {p.pid}): {' '.join(argv[1:])}")
         return Proc(role, p, lp, time.monotonic())
@@ -266,7 +295,11 @@ class Supervisor:
             log.error("roles.start must include simulator and base")
             return EXIT_CONFIG
         self.procs_planned = roles
+        if self.clock == "lockstep" and "controller_proxy" not in roles:
+            log.warning("lockstep without a controller_proxy in roles.start: the simulator advances only "
+                        "on its commands, so one must join from elsewhere (hil run controller_proxy)")
         mesh = Mesh.local(roles + ["supervisor"])
+        run_file = runs.publish([mesh.endpoint(m) for m in mesh.members], d.vehicle, str(self.run_dir))
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         rc = 0
         result = None
@@ -295,6 +328,9 @@ class Supervisor:
                 if set(roles) <= up:
                     log.info(f"all roles alive after {time.monotonic() - t0:.2f} s: {', '.join(roles)}")
                     self._say_where_to_look()
+                    if run_file is not None:
+                        log.info("tools on this machine (hil topic, hil record, hil replay) join this run "
+                                 "by themselves")
                     break
                 if time.monotonic() > deadline:
                     missing = sorted(set(roles) - up)
@@ -361,6 +397,7 @@ class Supervisor:
                     time.sleep(0.02)
             if node is not None:
                 node.close()
+            runs.withdraw(run_file)
             for s, h in old.items():
                 signal.signal(s, h)
         # results
@@ -380,8 +417,13 @@ class Supervisor:
                     log.error(f"base ended with exit code {base.exit_code}:\n" + self.log_tail("base"))
         report = self.report(result, alive_end, rc, time.monotonic() - t0)
         if self.report_path:
-            Path(self.report_path).write_text(json.dumps(report, indent=2))
-            log.info(f"report: {self.report_path}")
+            try:
+                Path(self.report_path).write_text(json.dumps(report, indent=2))
+                log.info(f"report: {self.report_path}")
+            except OSError as e:
+                log.error(f"cannot write the report {self.report_path}: {e.strerror or e}")
+                rc = rc or EXIT_FAILED
+                report["ok"], report["exit"] = rc == 0, rc
         self.summary(report)
         return rc
 
@@ -436,6 +478,12 @@ class Supervisor:
             import math
             print(f"  final: t {fs['t']:.2f} s, depth {fs['z']:.2f} m, heading {math.degrees(fs['psi']) % 360:.1f} deg, "
                   f"speed {fs['speed']:.2f} m/s", file=out)
+            if fs.get("failsafe"):
+                print("  failsafe: ENGAGED at the end of the run (no actuator commands for longer than the "
+                      "simulator's command timeout: fins neutral, propeller stopped)", file=out)
+        if rep.get("interrupted"):
+            print(f"  interrupted by {signal.Signals(rep['exit'] - 128).name if rep['exit'] > 128 else 'a signal'}: "
+                  "the scenario did not run to its end, so its criteria were not all reached", file=out)
         sc = rep.get("scenario")
         if sc:
             for c in sc["criteria"]:

@@ -50,23 +50,38 @@ def washout_from(cfg: dict, where: str) -> Washout:
     return Washout(**kw)
 
 
+def settings(d, rate_arg: float | None = None) -> tuple[Limits, Washout, float]:
+    """The [platform] table of deploy `d` as (limits, washout, rate); ValueError
+    naming the file and key (``hil up`` checks it before any role starts)."""
+    cfg = d.role(ROLE)
+    where = f"{d.path}: platform"
+    limits = cfg.get("limits", {})
+    if not isinstance(limits, dict):
+        raise ValueError(f"{where}.limits = {limits!r}: expected a table")
+    lim = Limits.from_mapping(limits, where=f"{where}.limits")
+    try:
+        wo = washout_from(cfg, where)
+    except TypeError:
+        raise ValueError(f"{where}.washout: expected numbers (tilt: true or false)") from None
+    rate = rate_arg if rate_arg else cfg.get("rate", 50.0)
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not (rate > 0 and math.isfinite(rate)):
+        raise ValueError(f"{where}.rate = {rate!r}: expected a positive number of Hz")
+    return lim, wo, float(rate)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     log = setup_logging(ROLE, args.log_level)
     d = load_config(args, ROLE, log)
     if d is None:
         return 2
-    cfg = d.role(ROLE)
-    where = f"{d.path}: platform"
     try:
-        lim = Limits.from_mapping(cfg.get("limits", {}), where=f"{where}.limits")
-        wo = washout_from(cfg, where)
-        rate = float(args.rate or cfg.get("rate", 50.0))
-        if not (rate > 0 and math.isfinite(rate)):
-            raise ValueError(f"{where}.rate = {rate!r}: expected a positive number of Hz")
-    except (ValueError, TypeError) as e:
+        lim, wo, rate = settings(d, args.rate)
+    except ValueError as e:
         log.error(str(e))
         return 2
+    cfg = d.role(ROLE)
+    where = f"{d.path}: platform"
     if args.tilt:
         wo = Washout(**{**wo.__dict__, "tilt": True})
     cue = MotionCueing(lim, wo)

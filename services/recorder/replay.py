@@ -196,7 +196,7 @@ def cmd_replay(args) -> int:
         print(f"hil replay: {e}", file=sys.stderr)
         return 2
     try:
-        zopts = options_from_args(args, "replay")
+        zopts = options_from_args(args, "replay", attach=True)
     except ValueError as e:
         print(f"hil replay: {e}", file=sys.stderr)
         return 2

@@ -267,13 +267,21 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
                    help="connect endpoint, e.g. tcp/192.168.1.10:7447 (repeatable)")
 
 
-def options_from_args(args: argparse.Namespace, role: str) -> Any:
+def options_from_args(args: argparse.Namespace, role: str, attach: bool = False) -> Any:
+    """The wiring of --zenoh / --listen / --connect, else resolve_options(None, role).
+    ``attach`` (the tools: hil topic, record, replay): given no wiring at all,
+    join the newest ``hil up`` run on this machine (services/runtime/runs.py)."""
     spec = getattr(args, "zenoh", None)
     listen = getattr(args, "listen", None)
     connect = getattr(args, "connect", None)
     if spec:
         opts = options_from_spec(spec)
     elif listen is None and connect is None:
+        if attach and not os.environ.get(ENV_OPTIONS) and not os.environ.get(ENV_CONFIG):
+            from .runs import attach_endpoints
+            eps = attach_endpoints(role)
+            if eps:
+                return ZenohOptions(connect=eps)
         return resolve_options(None, role)
     else:
         opts = ZenohOptions()

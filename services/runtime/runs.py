@@ -1,0 +1,113 @@
+"""How a ``hil up`` run on this machine tells the tools where its bus is.
+
+``hil up`` wires its roles on free loopback ports (a ``Mesh``), so a tool
+started beside it (``hil topic``, ``hil record``, ``hil replay``) cannot find
+it on the well-known ports.  While it runs, the supervisor keeps a run file,
+``<runs dir>/up-<pid>.json``, with its endpoints; a tool given no wiring of its
+own (no ``--zenoh``/``--connect``, no ``HIL_ZENOH``/``ZENOH_CONFIG``) connects
+to the newest live run it finds there, and says so on stderr.  The five HIL
+roles never do: ``hil run simulator`` keeps its well-known port.
+
+The runs dir is ``$HIL_RUNS_DIR``, else ``$XDG_RUNTIME_DIR/hil``, else
+``<tmp>/hil-<uid>``.  A run file whose process is gone (a supervisor killed by
+SIGKILL) is ignored and removed.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ENV_RUNS = "HIL_RUNS_DIR"
+
+
+def runs_dir() -> Path:
+    env = os.environ.get(ENV_RUNS)
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_RUNTIME_DIR")
+    if xdg:
+        return Path(xdg) / "hil"
+    return Path(tempfile.gettempdir()) / f"hil-{os.getuid()}"
+
+
+def publish(endpoints: list[str], vehicle: str, run_dir: str) -> Path | None:
+    """Write this process's run file (atomically); its path, or None when the
+    runs dir cannot be written (the run goes on; tools then need --connect)."""
+    d = runs_dir()
+    path = d / f"up-{os.getpid()}.json"
+    body = {"pid": os.getpid(), "started": time.time(), "vehicle": vehicle,
+            "run_dir": str(run_dir), "endpoints": list(endpoints)}
+    try:
+        d.mkdir(parents=True, exist_ok=True, mode=0o700)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(body))
+        os.replace(tmp, path)
+    except OSError:
+        return None
+    return path
+
+
+def withdraw(path: Path | None) -> None:
+    if path is not None:
+        try:
+            path.unlink()
+        except OSError:
+            pass
+
+
+def _alive(pid) -> bool:
+    if isinstance(pid, bool) or not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:      # someone else's process: that pid was reused
+        return False
+    return True
+
+
+def live_runs() -> list[dict]:
+    """The live runs, oldest first (stale run files are removed)."""
+    out = []
+    try:
+        files = sorted(runs_dir().glob("up-*.json"))
+    except OSError:
+        return []
+    for f in files:
+        try:
+            run = json.loads(f.read_text())
+            ok = isinstance(run, dict) and isinstance(run.get("endpoints"), list) and run["endpoints"]
+        except (OSError, ValueError):
+            continue
+        if not ok:
+            continue
+        if not _alive(run.get("pid")):
+            withdraw(f)
+            continue
+        out.append(run)
+    out.sort(key=lambda r: r.get("started", 0.0))
+    return out
+
+
+_told = False
+
+
+def attach_endpoints(role: str) -> list[str] | None:
+    """The endpoints of the newest live ``hil up`` run for a tool to connect to,
+    or None.  Says once per process which run it picked."""
+    global _told
+    runs = live_runs()
+    if not runs:
+        return None
+    run = runs[-1]
+    if not _told:
+        _told = True
+        more = f" (the newest of {len(runs)}: pids {', '.join(str(r['pid']) for r in runs)})" if len(runs) > 1 else ""
+        print(f"hil: {role} connects to the hil up run of pid {run['pid']}{more}, vehicle {run.get('vehicle')!r}, "
+              f"logs in {run.get('run_dir')}; --connect or HIL_ZENOH picks another bus", file=sys.stderr)
+    return [str(e) for e in run["endpoints"]]

@@ -1,0 +1,109 @@
+"""`hil up` as a user runs it from their own directory: relative paths mean
+what they meant there, inputs that cannot work are refused before any role
+starts, and the tools on the same machine find the run's bus by themselves."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+from tests.integration.conftest import ROOT, SHORT_DIVE, wait_until
+
+pytestmark = pytest.mark.integration
+
+
+def _env(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(ROOT), HIL_RUNS_DIR=str(tmp_path / "runs"))
+    for k in ("HIL_ZENOH", "ZENOH_CONFIG"):
+        env.pop(k, None)
+    return env
+
+
+def hil_in(cwd, tmp_path, *args, timeout=60):
+    return subprocess.run([sys.executable, "-m", "services.cli", *map(str, args)], cwd=str(cwd),
+                          env=_env(tmp_path), capture_output=True, text=True, timeout=timeout)
+
+
+def test_relative_paths_are_the_users_directorys(tmp_path):
+    """Scenario, config, run dir and report given relative to the user's directory
+    (not the repository's): the roles read and write the same files hil up checked."""
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "dive.toml").write_text(SHORT_DIVE.format(duration=6.0))
+    (work / "lab.toml").write_text((ROOT / "deploy/local.toml").read_text())
+    r = hil_in(work, tmp_path, "up", "--headless", "--clock", "lockstep", "--scenario", "dive.toml",
+               "--config", "lab.toml", "--run-dir", "rd", "--report", "out/report.json", timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    rep = json.loads((work / "out/report.json").read_text())
+    assert rep["ok"] and rep["final_state"] is not None and rep["scenario"]["criteria"][0]["passed"]
+    assert rep["run_dir"] == str(work / "rd")
+    assert (work / "rd/base-result.json").exists() and (work / "rd/simulator.log").exists()
+    assert all(e["config"] is None or "config" in e for e in rep["roles"].values())
+    assert not (ROOT / "rd").exists() and not (ROOT / "out").exists()
+    assert list((tmp_path / "runs").glob("up-*.json")) == []      # the run file went with the run
+
+
+@pytest.mark.parametrize("case", ["duration", "placeholder", "platform", "report"])
+def test_inputs_that_cannot_work_are_refused_before_any_role_starts(tmp_path, case):
+    work = tmp_path / "work"
+    work.mkdir()
+    cfg = (ROOT / "deploy/local.toml").read_text()
+    args = ["up", "--headless"]
+    if case == "duration":        # the shipped scenario's criteria start at t = 55 s
+        args += ["--duration", "30"]
+        want = "with --duration 30: criteria[1].after = 55: after the end of the run (duration = 30 s)"
+    elif case == "placeholder":
+        (work / "c.toml").write_text(cfg.replace('"{run_dir}/interface.rrd"', '"{rundir}/i.rrd"'))
+        args += ["--config", "c.toml"]
+        want = "interface.headless_args[2] = '{rundir}/i.rrd': unknown placeholder {rundir}"
+    elif case == "platform":
+        text = cfg.replace("roll_deg = 25.0", "roll_deg = -25.0")
+        assert text != cfg
+        (work / "c.toml").write_text(text)
+        args += ["--config", "c.toml"]
+        want = "platform.limits.roll_deg = -25.0: expected a positive number"
+    else:
+        (work / "afile").write_text("")
+        args += ["--report", "afile/report.json"]
+        want = f"--report: the directory {work / 'afile'}: cannot create it"
+    t0 = time.monotonic()
+    r = hil_in(work, tmp_path, *args)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert want in r.stderr
+    assert "started simulator" not in r.stderr and time.monotonic() - t0 < 30
+
+
+def test_a_tool_beside_hil_up_joins_its_bus(tmp_path):
+    """hil up wires its roles on free ports; hil record, given no wiring, finds the
+    run's file and records the simulator's state from it."""
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "dive.toml").write_text(SHORT_DIVE.format(duration=25.0))
+    env = _env(tmp_path)
+    up = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--headless", "--scenario", "dive.toml",
+                           "--run-dir", "rd"], cwd=str(work), env=env, start_new_session=True,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_until(lambda: list((tmp_path / "runs").glob("up-*.json")), 40), "no run file"
+        run = json.loads(next((tmp_path / "runs").glob("up-*.json")).read_text())
+        assert run["pid"] == up.pid and run["endpoints"] and run["run_dir"] == str(work / "rd")
+        rec = subprocess.run([sys.executable, "-m", "services.cli", "record", "--dir", "rec", "--duration", "3"],
+                             cwd=str(work), env=env, capture_output=True, text=True, timeout=60)
+        assert rec.returncode == 0, rec.stderr[-2000:]
+        assert f"connects to the hil up run of pid {up.pid}" in rec.stderr
+        from mcap.reader import make_reader
+
+        files = list((work / "rec").glob("*.mcap"))
+        assert len(files) == 1
+        with open(files[0], "rb") as f:
+            topics = {ch.topic for ch in make_reader(f).get_summary().channels.values()}
+        assert "hil/pirajuba/simulator/state" in topics, topics
+    finally:
+        if up.poll() is None:
+            os.killpg(up.pid, 15)
+        up.wait(30)
+    assert list((tmp_path / "runs").glob("up-*.json")) == []
