@@ -4,12 +4,20 @@ Each area of the testbench contributes its sub-commands through a module with
 ``add_commands(sub, bench)``: ``sub`` is the top-level sub-parser set,
 ``bench`` the one under ``hil bench``.  A sub-command sets ``func`` (called
 with the parsed args, returns the exit status).
+
+A closed stdout (``hil recording info F | head``) ends any command quietly
+with exit status 141 = 128 + SIGPIPE, what a shell reports for a program the
+pipe's SIGPIPE ended (so ``set -o pipefail`` scripts see the usual figure).
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import select
 import sys
+
+EXIT_BROKEN_PIPE = 141      # 128 + SIGPIPE
 
 COMMAND_MODULES = (
     "services.simulator.cli",   # vehicle, maneuver, bench dynamics
@@ -41,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv=None) -> int:
+def _run(argv) -> int:
     p = build_parser()
     args = p.parse_args(argv)
     if not getattr(args, "func", None):
@@ -52,6 +60,36 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         return 130
     return int(rc or 0)
+
+
+def _stdout_gone() -> bool:
+    """Whether stdout is a pipe (or socket) whose reader has gone away."""
+    try:
+        fd = sys.stdout.fileno()
+        poller = select.poll()
+        poller.register(fd, select.POLLOUT)
+        return any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poller.poll(0))
+    except (AttributeError, OSError, ValueError):
+        return True     # no way to tell: a BrokenPipeError here is most likely stdout's
+
+
+def main(argv=None) -> int:
+    try:
+        rc = _run(argv)
+        sys.stdout.flush()      # a pipe closed after the last write: fail here, not at exit
+        return rc
+    except BrokenPipeError:
+        if not _stdout_gone():
+            raise               # some other pipe or socket: not the reader of our output
+        # the reader went away (| head): say nothing, and keep Python's flush at exit
+        # from failing again on the same pipe (the standard recipe, Python docs: signal)
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)
+        except (OSError, ValueError):
+            pass
+        return EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":

@@ -221,6 +221,21 @@ def open_sinks(rec, args, blueprint, say) -> list:
 
 
 # -- the role ------------------------------------------------------------------------------
+def closing_lines(stats, subs) -> list[str]:
+    """The role's closing summary: samples drawn and rejected, counting both the
+    samples its bus subscriptions rejected (not their declaration, not msgpack:
+    never handed to the dashboard) and the ones the dashboard rejected."""
+    on_bus = sum(sub.rejected for sub in subs)
+    rejected = on_bus + stats.rejected
+    how = f" ({on_bus} on the bus, {stats.rejected} by the dashboard)" if on_bus and stats.rejected else ""
+    lines = [f"stopping: {stats.samples} samples drawn, {rejected} rejected{how}, {stats.decimated} decimated, "
+             f"{stats.flushes} flushes, {1e3 * stats.flush_time / max(stats.flushes, 1):.2f} ms per flush"]
+    # the last one of each subscription that rejected any (each names its key), and the dashboard's
+    errors = [e for e in [*(sub.last_error for sub in subs), stats.last_error] if e]
+    lines += [f"last rejected sample: {e}" for e in errors]
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     from services.base.common import PresenceLog, Stopper, load_config, setup_logging, zenoh_options
 
@@ -318,11 +333,8 @@ def main(argv: list[str] | None = None) -> int:
         for sub in subs:
             for item in sub.drain_items():
                 dash.log_sample(item.key, item.sample)
-        s = dash.stats
-        lg.info(f"stopping: {s.samples} samples drawn, {s.rejected} rejected, {s.decimated} decimated, "
-                f"{s.flushes} flushes, {1e3 * s.flush_time / max(s.flushes, 1):.2f} ms per flush")
-        if s.last_error:
-            lg.info(f"last rejected sample: {s.last_error}")
+        for line in closing_lines(dash.stats, subs):
+            lg.info(line)
     except Exception as e:
         lg.error(f"interface failed: {type(e).__name__}: {e}")
         rc = 1

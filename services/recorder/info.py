@@ -8,6 +8,7 @@ from pathlib import Path
 
 from .reading import Recording
 from .scan import NotMcap
+from .writer import is_clock_key, sample_header
 
 
 def info(path: str | Path) -> dict:
@@ -16,11 +17,17 @@ def info(path: str | Path) -> dict:
     Per channel: message count, seq range, ``gaps`` = samples missing between
     consecutive seq numbers (in receive order), ``gap_list`` = the first ones
     as (after_seq, missing), ``resets`` = times seq went backwards (a
-    publisher restarted, or a replay looped), ``rate_hz`` over its span."""
+    publisher restarted, or a replay looped), ``rate_hz`` over its span,
+    ``t_range`` = [first, last] sample time t (s) or None.
+
+    ``sim_time_s`` = the simulation time the recording covers, from the
+    simulator's clock/state samples (``sim_time_from`` names the channels it
+    is based on; without them, every registry sample's t, and
+    ``sim_time_from`` is ``["all samples"]``); ``ahead`` = channels whose t
+    goes past its end (samples sent ahead of the clock), as (topic, last t)."""
     rec = Recording(path)
     chans: dict[str, dict] = {}
     t_first = t_last = None
-    sim_first = sim_last = None
     n = 0
     for m in rec.messages():
         n += 1
@@ -30,7 +37,7 @@ def info(path: str | Path) -> dict:
         if c is None:
             c = chans[m.topic] = {"topic": m.topic, "encoding": m.encoding, "schema": m.schema, "count": 0,
                                   "first_seq": m.sequence, "last_seq": None, "gaps": 0, "resets": 0,
-                                  "gap_list": [], "t0": m.log_time, "t1": m.log_time}
+                                  "gap_list": [], "t0": m.log_time, "t1": m.log_time, "t_range": None}
         c["count"] += 1
         c["t1"] = m.log_time
         if m.encoding == "msgpack" and m.schema:      # seq is declared only for registry topics
@@ -44,22 +51,34 @@ def info(path: str | Path) -> dict:
                 elif m.sequence <= last:
                     c["resets"] += 1
             c["last_seq"] = m.sequence
-            if m.publish_time:
-                sim_first = m.publish_time if sim_first is None else min(sim_first, m.publish_time)
-                sim_last = m.publish_time if sim_last is None else max(sim_last, m.publish_time)
+            pt = m.publish_time
+            # 0 is both t = 0 and "no readable t" (the writer's mark of an invalid sample)
+            if pt or sample_header(m.data) is not None:
+                tr = c["t_range"]
+                c["t_range"] = [pt, pt] if tr is None else [min(tr[0], pt), max(tr[1], pt)]
     out_ch = []
     for c in sorted(chans.values(), key=lambda c: c["topic"]):
         span = (c["t1"] - c["t0"]) / 1e9
         c["rate_hz"] = (c["count"] - 1) / span if span > 0.5 and c["count"] > 2 else 0.0
         del c["t0"], c["t1"]
+        if c["t_range"] is not None:
+            c["t_range"] = [c["t_range"][0] / 1e9, c["t_range"][1] / 1e9]
         out_ch.append(c)
+    timed = [c for c in out_ch if c["t_range"] is not None]
+    clock = [c for c in timed if is_clock_key(c["topic"])]
+    base = clock or timed
+    sim_time = [min(c["t_range"][0] for c in base), max(c["t_range"][1] for c in base)] if base else None
+    ahead = ([(c["topic"], c["t_range"][1]) for c in timed if c["t_range"][1] > sim_time[1] + 1e-9]
+             if clock else [])
     return {
         "file": str(rec.path),
         "complete": rec.complete,
         "messages": n,
         "start_ns": t_first or 0,
         "duration_s": ((t_last - t_first) / 1e9) if n else 0.0,
-        "sim_time_s": [sim_first / 1e9, sim_last / 1e9] if sim_first is not None else None,
+        "sim_time_s": sim_time,
+        "sim_time_from": [c["topic"] for c in clock] if clock else (["all samples"] if base else []),
+        "ahead": ahead,
         "channels": out_ch,
         "gaps": sum(c["gaps"] for c in out_ch),
         "metadata": rec.metadata(),
@@ -74,7 +93,12 @@ def format_info(d: dict) -> str:
              f"start:     {start}",
              f"duration:  {d['duration_s']:.3f} s (receive time)"]
     if d["sim_time_s"]:
-        lines.append(f"sim time:  {d['sim_time_s'][0]:.3f} .. {d['sim_time_s'][1]:.3f} s")
+        frm = d.get("sim_time_from") or []
+        basis = (f"t of {', '.join(frm)}" if frm != ["all samples"] else
+                 "t of all samples: no simulator clock/state recorded")
+        lines.append(f"sim time:  {d['sim_time_s'][0]:.3f} .. {d['sim_time_s'][1]:.3f} s ({basis})")
+        for topic, t in d.get("ahead") or []:
+            lines.append(f"           {topic}: t up to {t:.3f} s (sent ahead of the clock)")
     md = d["metadata"].get("hil", {})
     if md:
         lines.append(f"vehicle:   {md.get('vehicle', '')} {md.get('vehicle_file', '')}".rstrip())

@@ -78,6 +78,15 @@ def project_version() -> str:
 
 
 # -- t and seq without decoding the sample ------------------------------------------
+# the simulator's clock: a run's simulation time is the t of these samples (others may carry
+# a t ahead of it, e.g. the base's timed commands, sent early with their future t)
+CLOCK_SUFFIXES = ("/simulator/clock", "/simulator/state")
+
+
+def is_clock_key(key: str) -> bool:
+    return key.endswith(CLOCK_SUFFIXES)
+
+
 def sample_header(payload: bytes) -> tuple[int, int] | None:
     """(publish time ns, seq) of a packed sample, or None when it has none.
 
@@ -294,7 +303,9 @@ class McapRecorder:
         self.channels: dict[str, ChannelStats] = {}
         self._lock = threading.Lock()
         self._closed = False
-        self.last_t_ns = 0          # latest simulation time seen (ns)
+        self._clock_t_ns = 0        # latest t of the simulator's clock/state samples (ns)
+        self._any_t_ns = 0          # latest t of any other sample (ns)
+        self._clock_seen = False
         self._index = 0
         self._open_file()
 
@@ -323,7 +334,7 @@ class McapRecorder:
                              media_type="application/toml", data=self.vehicle_toml)
         self._w = w
         self._add = w.add_message
-        self._hot: dict[str, tuple[int, ChannelStats]] = {}
+        self._hot: dict[str, tuple[int, ChannelStats, bool]] = {}
         self._ch: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._file_t0: int | None = None
@@ -406,8 +417,10 @@ class McapRecorder:
         if ent is None:
             if self._closed:
                 return
-            ent = self._hot[key] = (self._channel(key), self.channels[key])
-        cid, cs = ent
+            clock = is_clock_key(key)
+            self._clock_seen = self._clock_seen or clock
+            ent = self._hot[key] = (self._channel(key), self.channels[key], clock)
+        cid, cs, clock = ent
         cs.count += 1
         if hdr is None:
             pub_ns = seq = 0
@@ -415,8 +428,11 @@ class McapRecorder:
             self.stats.invalid += 1
         else:
             pub_ns, seq = hdr
-            if pub_ns > self.last_t_ns:
-                self.last_t_ns = pub_ns
+            if clock:
+                if pub_ns > self._clock_t_ns:
+                    self._clock_t_ns = pub_ns
+            elif pub_ns > self._any_t_ns:
+                self._any_t_ns = pub_ns
             last = cs.last_seq
             if last is not None and seq != last + 1 and seq > last:
                 cs.gaps += seq - last - 1
@@ -473,6 +489,12 @@ class McapRecorder:
         with self._lock:
             if not self._closed:
                 self._flush_locked(time.time_ns())
+
+    @property
+    def last_t_ns(self) -> int:
+        """Latest simulation time seen (ns): the simulator's clock/state t once any was
+        recorded (a sample sent ahead of the clock does not move it), else any sample's t."""
+        return self._clock_t_ns if self._clock_seen else self._any_t_ns
 
     def close(self) -> None:
         """Write the summary and footer (the file is then complete)."""

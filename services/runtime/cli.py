@@ -1,6 +1,7 @@
 """``hil topic echo|hz|list`` and ``hil bench bus``."""
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -8,6 +9,40 @@ import sys
 import time
 
 import numpy as np
+
+
+def _number(kind, text: str):
+    try:
+        v = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a{'n integer' if kind is int else ' number'}")
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number")
+    return v
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a number of seconds > 0."""
+    v = _number(float, text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"{text}: must be > 0")
+    return v
+
+
+def nonneg_float(text: str) -> float:
+    """argparse type: a number >= 0."""
+    v = _number(float, text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text}: must be >= 0")
+    return v
+
+
+def nonneg_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    v = _number(int, text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text}: must be >= 0")
+    return v
 
 
 def add_commands(sub, bench) -> None:
@@ -19,8 +54,9 @@ def add_commands(sub, bench) -> None:
 
     e = tsub.add_parser("echo", help="print the samples of a key, decoded with the topic registry")
     e.add_argument("key", help="full key expression (hil/pirajuba/**) or a suffix (simulator/state)")
-    e.add_argument("--count", "-n", type=int, default=0, help="stop after N samples")
-    e.add_argument("--timeout", type=float, default=0.0, help="give up after S seconds (0: never)")
+    e.add_argument("--count", "-n", type=nonneg_int, default=0, help="stop after N samples (0: never)")
+    e.add_argument("--timeout", type=nonneg_float, default=0.0,
+                   help="give up after S seconds (0: never); exit status 1 if nothing arrived")
     e.add_argument("--json", action="store_true", help="one JSON object per line")
     e.add_argument("--raw", action="store_true", help="print the msgpack content without validating it")
     e.add_argument("--vehicle", default="pirajuba")
@@ -29,14 +65,14 @@ def add_commands(sub, bench) -> None:
 
     h = tsub.add_parser("hz", help="rate, interval jitter and seq gaps of a key")
     h.add_argument("key")
-    h.add_argument("--window", type=float, default=1.0, help="report every S seconds")
-    h.add_argument("--count", "-n", type=int, default=0, help="stop after N reports")
+    h.add_argument("--window", type=positive_float, default=1.0, help="report every S seconds (> 0)")
+    h.add_argument("--count", "-n", type=nonneg_int, default=0, help="stop after N reports (0: never)")
     h.add_argument("--vehicle", default="pirajuba")
     add_zenoh_args(h)
     h.set_defaults(func=cmd_hz)
 
     ls = tsub.add_parser("list", help="keys seen on the bus and the roles alive")
-    ls.add_argument("--seconds", type=float, default=2.0)
+    ls.add_argument("--seconds", type=positive_float, default=2.0, help="listen this long (> 0)")
     ls.add_argument("--vehicle", default="pirajuba")
     ls.add_argument("--json", action="store_true")
     add_zenoh_args(ls)
@@ -44,7 +80,7 @@ def add_commands(sub, bench) -> None:
 
     cf = tsub.add_parser("config", help="print a role's configuration (its config queryable)")
     cf.add_argument("role")
-    cf.add_argument("--timeout", type=float, default=2.0)
+    cf.add_argument("--timeout", type=positive_float, default=2.0)
     cf.add_argument("--vehicle", default="pirajuba")
     add_zenoh_args(cf)
     cf.set_defaults(func=cmd_config)
@@ -71,7 +107,7 @@ def _tool_node(args, name: str):
 
     role = f"{name}-{os.getpid()}"
     try:
-        opts = options_from_args(args, role)
+        opts = options_from_args(args, role, attach=True)   # beside a hil up run: join it
         return Node(role, vehicle=args.vehicle, zenoh=opts, announce=False)
     except (ZenohConfigError, ValueError) as e:
         print(f"hil topic: {e}", file=sys.stderr)
@@ -107,16 +143,24 @@ def cmd_echo(args) -> int:
         return 2
     key = full_key(args.key, args.vehicle)
     raw = node.subscribe_raw(key)
+    # until the first sample of `key`: the keys that do go by, for the "nothing arrived" note
+    seen: set[str] = set()
+    wide = node.subscribe_raw(f"hil/{args.vehicle}/**", callback=lambda it: seen.add(it.key), maxlen=1)
     n = 0
+    timed_out = False
     t_end = time.monotonic() + args.timeout if args.timeout > 0 else None
     try:
         while args.count <= 0 or n < args.count:
             rem = None if t_end is None else t_end - time.monotonic()
             if rem is not None and rem <= 0:
+                timed_out = True
                 break
             item = raw.get(timeout=0.2 if rem is None else min(rem, 0.2))
             if item is None:
                 continue
+            if wide is not None:
+                wide.close()
+                wide = None
             topic = topics.REGISTRY.for_key(item.key)
             try:
                 if args.raw or topic is None:
@@ -134,11 +178,26 @@ def cmd_echo(args) -> int:
             else:
                 print(format_sample(item.key, sample, topic), flush=True)
             n += 1
+        if timed_out and n == 0:
+            print(nothing_arrived(key, args.timeout, sorted(node.alive()), sorted(seen)),
+                  file=sys.stderr, flush=True)
     except KeyboardInterrupt:
         pass
     finally:
         node.close()
-    return 0 if n > 0 or args.count <= 0 else 1
+    return 0 if n > 0 or (args.count <= 0 and not timed_out) else 1
+
+
+def nothing_arrived(key: str, seconds: float, alive: list[str], seen: list[str], show: int = 8) -> str:
+    """The note `hil topic echo --timeout` gives when no sample of `key` came."""
+    msg = f"hil topic echo: nothing arrived on {key} within {seconds:g} s"
+    msg += f"; roles alive: {', '.join(alive)}" if alive else "; no role is alive on the bus"
+    if seen:
+        more = f" (+{len(seen) - show} more)" if len(seen) > show else ""
+        msg += f"; keys seen meanwhile: {', '.join(seen[:show])}{more}"
+    elif alive:
+        msg += "; no sample on any key"
+    return msg
 
 
 class RateMeter:

@@ -35,7 +35,12 @@ class HealthMeter:
         self._node = node
         self._pub = None
         self._last_pub_wall: float | None = None
-        self._last_counts = (0, 0)
+        # rates: (wall, samples_in, samples_out) at each publish; a rate spans back to the
+        # newest of these at least `rate_window` s old (the oldest one if none is), so a
+        # publish soon after another (an end-of-run or closing sample) still covers a
+        # full window instead of the few ms since the previous publish
+        self.rate_window = 1.0
+        self._rate_hist: deque[tuple[float, int, int]] = deque(maxlen=4096)
         self._rate_in = 0.0
         self._rate_out = 0.0
         self._last_t = 0.0
@@ -100,14 +105,22 @@ class HealthMeter:
         }
 
     def _update_rates(self, now: float) -> None:
+        """Rates over the last full window ending `now` (never reset by a publish):
+        counts since the newest publish at least `rate_window` s ago, or since the
+        first publish if the meter has not been publishing that long."""
         s_in, s_out, _, _ = self._counts()
-        if self._last_pub_wall is not None:
-            dt = now - self._last_pub_wall
+        hist = self._rate_hist
+        w = self.rate_window
+        # drop references a newer one makes unnecessary (hist[1] already a full window old)
+        while len(hist) >= 2 and now - hist[1][0] >= w:
+            hist.popleft()
+        if hist:
+            t0, in0, out0 = hist[0]
+            dt = now - t0
             if dt > 0:
-                self._rate_in = (s_in - self._last_counts[0]) / dt
-                self._rate_out = (s_out - self._last_counts[1]) / dt
-        self._last_pub_wall = now
-        self._last_counts = (s_in, s_out)
+                self._rate_in = (s_in - in0) / dt
+                self._rate_out = (s_out - out0) / dt
+        hist.append((now, s_in, s_out))
 
     def publish_if_due(self, t: float, interval: float = 1.0) -> bool:
         """Publish the HEALTH topic if `interval` wall seconds passed since the last one."""
@@ -116,12 +129,11 @@ class HealthMeter:
         now = time.perf_counter()
         if self._last_pub_wall is not None and now - self._last_pub_wall < interval:
             return False
-        if self._last_pub_wall is None:
-            # first call: start the rate window, publish at once
-            self._last_pub_wall = now
-            self._last_counts = self._counts()[:2]
-        else:
-            self._update_rates(now)
+        if interval > 0:
+            self.rate_window = float(interval)   # a forced publish (interval 0) keeps the window
+        # the first call starts the rate history (rates 0.0) and publishes at once
+        self._update_rates(now)
+        self._last_pub_wall = now
         if self._pub is None:
             self._pub = self._node.publisher(self._node.health_topic, block=True)
         self._last_t = t
@@ -130,7 +142,8 @@ class HealthMeter:
 
     def publish_final(self) -> bool:
         """One last HEALTH sample with the final counters (Node.close() calls it
-        when this meter has published before)."""
+        when this meter has published before); its rates cover the last full
+        window like any other sample's."""
         if self._node is None or self._pub is None:
             return False
         self._update_rates(time.perf_counter())

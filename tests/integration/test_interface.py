@@ -155,3 +155,48 @@ def test_hil_up_headless_recording_ends_on_the_final_state(hil_up, tmp_path):
         _, p99 = rb.scalars(f"health/tet/{role}/p99")
         assert len(p99) >= 1, role
     assert len(rb.strips("world/trajectory")) >= 5
+
+
+def test_closing_line_counts_every_subscriptions_rejections(spawn, mesh, tmp_path):
+    """Malformed payloads on four of the keys the interface subscribes to: its closing
+    line counts all five (they are rejected by the bus subscriptions, before the
+    dashboard sees them, and used to be missing from the count), and its health agrees."""
+    import msgpack
+
+    from protocols import topics
+    from services.runtime.node import Node
+
+    m = mesh(["interface", "simulator"])
+    intf = spawn.python(["-m", "services.interface", "--save", str(tmp_path / "bad.rrd"), "--headless"],
+                        env=m.env("interface"))
+    bad = [
+        (topics.STATE, msgpack.packb({"t": 1.0, "seq": 0, "z": "deep"})),       # wrong type, missing fields
+        (topics.STATE, b"\xc1not msgpack"),
+        (topics.DEPTH, msgpack.packb([1, 2, 3])),                               # not a map
+        (topics.HEALTH["simulator"], msgpack.packb({"t": 0.0, "seq": 0})),      # missing fields
+        (topics.COMMAND, msgpack.packb({"t": "soon", "seq": 0, "mode": "auto"})),
+    ]
+    with Node("simulator", zenoh=m.options("simulator")) as node:
+        assert node.wait_for(["interface"], 30), intf.log()[-3000:]
+        health = node.subscribe(topics.HEALTH["interface"])
+        pubs = {tp.suffix: node.publisher(tp, block=True) for tp, _ in bad}
+        assert wait_until(lambda: all(p.matching for p in pubs.values()), 30), intf.log()[-3000:]
+        for tp, payload in bad:
+            node.session.put(pubs[tp.suffix].key, payload)
+        # the interface's own health counts them too (they all arrived before it stops)
+        last = {}
+
+        def counted():
+            s = health.latest()
+            if s is not None:
+                last.update(s)
+            return last.get("rejected") == len(bad)
+        assert wait_until(counted, 20), (last, intf.log()[-3000:])
+    assert _stop(intf) == 0, intf.log()
+    log = intf.log()
+    closing = [ln for ln in log.splitlines() if "stopping:" in ln]
+    assert len(closing) == 1, log[-3000:]
+    assert f"{len(bad)} rejected" in closing[0], closing[0]
+    # and it says what the last rejected sample of each key was
+    for key in ("simulator/state", "simulator/sensors/depth", "simulator/health", "base/command"):
+        assert any("last rejected sample:" in ln and key in ln for ln in log.splitlines()), (key, log[-3000:])

@@ -95,6 +95,10 @@ def test_a_tool_beside_hil_up_joins_its_bus(tmp_path):
                              cwd=str(work), env=env, capture_output=True, text=True, timeout=60)
         assert rec.returncode == 0, rec.stderr[-2000:]
         assert f"connects to the hil up run of pid {up.pid}" in rec.stderr
+        echo = subprocess.run([sys.executable, "-m", "services.cli", "topic", "echo", "simulator/state", "-n", "2",
+                               "--timeout", "10"], cwd=str(work), env=env, capture_output=True, text=True, timeout=60)
+        assert echo.returncode == 0, echo.stderr[-2000:]
+        assert echo.stdout.count("hil/pirajuba/simulator/state") == 2, echo.stdout
         from mcap.reader import make_reader
 
         files = list((work / "rec").glob("*.mcap"))

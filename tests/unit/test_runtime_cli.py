@@ -1,9 +1,16 @@
-"""hil topic helpers: readable samples, rate meter, bad options."""
+"""hil topic helpers: readable samples, rate meter, bad options, echo's note when nothing came."""
+import subprocess
+import sys
+import threading
+import time
+
 import pytest
 
 from protocols import topics
 from services.cli import main
 from services.runtime.cli import RateMeter, format_sample, full_key
+from services.runtime.node import Node
+from tests.conftest import ROOT
 
 
 def test_full_key():
@@ -41,3 +48,87 @@ def test_bad_zenoh_options_exit_2_with_a_message(argv, words, capsys):
     err = capsys.readouterr().err
     for w in words:
         assert w in err
+
+
+# -- bad numbers: argparse says which option and why, exit 2, before any bus is opened --------
+@pytest.mark.parametrize("argv, words", [
+    (["topic", "hz", "simulator/state", "--window", "-1"], ["--window", "-1", "must be > 0"]),
+    (["topic", "hz", "simulator/state", "--window", "0"], ["--window", "0", "must be > 0"]),
+    (["topic", "hz", "simulator/state", "--window", "fast"], ["--window", "'fast' is not a number"]),
+    (["topic", "hz", "simulator/state", "--window", "inf"], ["--window", "finite"]),
+    (["topic", "hz", "simulator/state", "--count", "-3"], ["--count", "must be >= 0"]),
+    (["topic", "echo", "simulator/state", "--timeout", "-1"], ["--timeout", "must be >= 0"]),
+    (["topic", "echo", "simulator/state", "--count", "2.5"], ["--count", "not an integer"]),
+    (["topic", "list", "--seconds", "0"], ["--seconds", "must be > 0"]),
+    (["topic", "config", "simulator", "--timeout", "-2"], ["--timeout", "must be > 0"]),
+])
+def test_bad_numbers_exit_2_naming_the_option(argv, words):
+    # a process with a time limit: the old `--window 0` looped forever, `-1` was a traceback
+    r = subprocess.run([sys.executable, "-m", "services.cli", *argv], capture_output=True, text=True, timeout=60,
+                       cwd=ROOT)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr and r.stdout == ""
+    for w in words:
+        assert w in r.stderr, (w, r.stderr)
+
+
+# -- echo --timeout with nothing arriving: a note on stderr, exit 1 (real Zenoh) ----------------
+def test_echo_timeout_on_an_empty_bus_says_so(mesh, capsys):
+    m = mesh(["echo"])
+    t0 = time.monotonic()
+    assert main(["topic", "echo", "simulator/state", "--timeout", "1", *m.args("echo")]) == 1
+    assert time.monotonic() - t0 < 10
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert "nothing arrived on hil/pirajuba/simulator/state within 1 s" in err
+    assert "no role is alive" in err
+
+
+def test_echo_timeout_names_the_roles_alive_and_the_keys_seen(mesh, capsys):
+    m = mesh(["echo", "simulator"])
+    stop = threading.Event()
+    with Node("simulator", zenoh=m.options("simulator")) as sim:
+        clock = sim.publisher(topics.CLOCK)
+
+        def tick():
+            k = 0
+            while not stop.wait(0.02):
+                clock.put({"k": k, "dt": 0.01, "mode": "realtime"}, 0.01 * k)
+                k += 1
+        th = threading.Thread(target=tick, daemon=True)
+        th.start()
+        try:
+            rc = main(["topic", "echo", "simulator/states", "--timeout", "1.5", *m.args("echo")])   # a typo
+        finally:
+            stop.set()
+            th.join(5)
+    assert rc == 1
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert "nothing arrived on hil/pirajuba/simulator/states within 1.5 s" in err
+    assert "roles alive: simulator" in err
+    assert "keys seen meanwhile: hil/pirajuba/simulator/clock" in err
+
+
+def test_echo_with_samples_prints_them_and_says_nothing_else(mesh, capsys):
+    m = mesh(["echo", "simulator"])
+    stop = threading.Event()
+    with Node("simulator", zenoh=m.options("simulator")) as sim:
+        clock = sim.publisher(topics.CLOCK)
+
+        def tick():
+            k = 0
+            while not stop.wait(0.02):
+                clock.put({"k": k, "dt": 0.01, "mode": "realtime"}, 0.01 * k)
+                k += 1
+        th = threading.Thread(target=tick, daemon=True)
+        th.start()
+        try:
+            rc = main(["topic", "echo", "simulator/clock", "--count", "3", "--timeout", "20", *m.args("echo")])
+        finally:
+            stop.set()
+            th.join(5)
+    assert rc == 0
+    out, err = capsys.readouterr()
+    assert len([ln for ln in out.splitlines() if ln.startswith("hil/pirajuba/simulator/clock ")]) == 3
+    assert "nothing arrived" not in err
