@@ -47,6 +47,49 @@ def check_run_inputs(d, scenario_path) -> str | None:
             platform_settings(d)
         except ValueError as e:
             return str(e)
+    if "controller_proxy" in d.start:
+        return check_controller_proxy(d)
+    return None
+
+
+def check_controller_proxy(d) -> str | None:
+    """The [controller_proxy] table as the role reads it (transport, gains, the
+    wire table, its profile and endpoints), checked before any role starts."""
+    import socket
+
+    from protocols.wire import ProfileError, load_profile
+    from services.controller_proxy.reference import Gains
+    from services.controller_proxy.wire_proxy import wire_config
+
+    cfg = d.role("controller_proxy")
+    transport = cfg.get("transport", "bus")
+    if transport not in ("bus", "wire"):
+        return f"{d.path}: controller_proxy.transport = {transport!r}: expected \"bus\" or \"wire\""
+    gains = cfg.get("gains", {})
+    if not isinstance(gains, dict):
+        return f"{d.path}: controller_proxy.gains = {gains!r}: expected a table"
+    try:
+        Gains.from_mapping(gains, where=f"{d.path}: controller_proxy.gains")
+        if transport == "bus":
+            return None
+        w = wire_config(cfg, d.path)
+    except ValueError as e:
+        return str(e)
+    try:
+        prof = load_profile(w.get("profile", "pirajuba"), overrides=w.get("endpoints"))
+    except (ValueError, ProfileError) as e:
+        return f"{d.path}: controller_proxy.wire: {e}"
+    if w.get("controller", "stand_in") == "stand_in":
+        return None              # every socket on free loopback ports, the stand-in's too
+    for e in prof.endpoints.values():
+        for side, addr in (("local", e.local), ("remote", e.remote)):
+            if e.transport != "udp" or addr is None:
+                continue
+            try:
+                socket.getaddrinfo(addr[0], addr[1], type=socket.SOCK_DGRAM)
+            except (socket.gaierror, UnicodeError) as err:
+                return (f"{d.path}: controller_proxy.wire endpoint {e.name!r}, {side} {addr[0]}:{addr[1]}: "
+                        f"not an address of this network ({err})")
     return None
 
 

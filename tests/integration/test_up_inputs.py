@@ -111,3 +111,24 @@ def test_a_tool_beside_hil_up_joins_its_bus(tmp_path):
             os.killpg(up.pid, 15)
         up.wait(30)
     assert list((tmp_path / "runs").glob("up-*.json")) == []
+
+
+@pytest.mark.parametrize("edit, want", [
+    (('transport = "wire"', 'transport = "wireless"'), "controller_proxy.transport = 'wireless': expected"),
+    (('controller = "stand_in"\n', 'controller = "standin"\n'), "controller_proxy.wire.controller = 'standin'"),
+    (('profile = "pirajuba"', 'profile = "nosuch"'), "controller_proxy.wire: profile file"),
+    (("[controller_proxy.wire]\n", "[controller_proxy.gains]\nheading_kp = 2.0\n[controller_proxy.wire]\n"),
+     "controller_proxy.gains: unknown gain 'heading_kp'"),
+    (('controller = "stand_in"\n', 'controller = "external"\n[controller_proxy.wire.endpoints.actuator_node]\n'
+                                   'remote = "notanaddress.invalid:5000"\n'),
+     "endpoint 'actuator_node', remote notanaddress.invalid:5000: not an address"),
+])
+def test_a_controller_proxy_table_that_cannot_work_is_refused_naming_the_file(tmp_path, edit, want):
+    cfg = (ROOT / "deploy/local.toml").read_text()
+    old, new = edit
+    assert cfg.count(old) == 1, old
+    (tmp_path / "c.toml").write_text(cfg.replace(old, new))
+    r = hil_in(tmp_path, tmp_path, "up", "--headless", "--config", "c.toml")
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert f"{tmp_path / 'c.toml'}: " in r.stderr and want in r.stderr, r.stderr
+    assert "started simulator" not in r.stderr
