@@ -127,6 +127,11 @@ def _field_from_table(t: dict, where: str, binary: bool) -> WireField:
     return f
 
 
+def _source(key: str, in_ctx: bool) -> str:
+    """Where a wire field's value comes from, for an error message."""
+    return f"${key}" if in_ctx else f"sample field {key!r}"
+
+
 class Message:
     """What every message family shares: fields, sample mapping, mix."""
 
@@ -227,12 +232,15 @@ class Message:
                 raise WireError("malformed", f"sample has no field {key!r}", self.name, name)
             if isinstance(v, str):
                 if not text_ok:
-                    raise WireError("non_numeric", f"{v!r} is text, the field is numeric", self.name, name)
+                    raise WireError("non_numeric", f"{_source(key, in_ctx)} = {v!r} is text, the field is numeric",
+                                    self.name, name)
                 out[name] = v
                 continue
-            v = float(v) * scale + offset
+            x = v
+            v = float(x) * scale + offset
             if v - v != 0.0:                         # NaN or an infinity
-                raise WireError("non_numeric", f"value {v!r} is not finite", self.name, name)
+                raise WireError("non_numeric", f"{_source(key, in_ctx)} = {x!r}: value {v!r} is not finite",
+                                self.name, name)
             if wrap:
                 v = v % wrap
             if lo is not None and v < lo:
@@ -309,7 +317,10 @@ class Message:
                 f.check_range(v, self.name)
             return
         if isinstance(v, str) and isinstance(f.fmt, textfmt.Enum) and f.fmt.text:
-            f.fmt.encode(v)
+            try:
+                f.fmt.encode(v)
+            except WireError as e:
+                raise e.at(self.name, f.name) from None
             return
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise WireError("non_numeric", f"{v!r} is not a number", self.name, f.name)
@@ -371,7 +382,10 @@ class AsciiMessage(Message):
             v = f.const if f.const is not None else values[f.name]
             if f.const is None:
                 self._check_value(f, v)
-            tk = f.fmt.encode(v)
+            try:
+                tk = f.fmt.encode(v)
+            except WireError as e:
+                raise e.at(self.name, f.name) from None
             for x in tk:
                 if self.sep and self.sep in x or self.cs_prefix and self.checksum != "none" and self.cs_prefix in x:
                     raise WireError("malformed", f"token {x!r} contains a delimiter", self.name, f.name)
@@ -413,10 +427,11 @@ class AsciiMessage(Message):
                 raise WireError("checksum", f"no checksum ({self.cs_prefix}hh)", n)
             got = text[j + len(self.cs_prefix):]
             text = text[:j]
-            if len(got) != 2 or any(c not in "0123456789abcdefABCDEF" for c in got):
-                raise WireError("checksum", f"checksum {got!r} is not two hex digits", n)
+            if len(got) != 2 or any(c not in "0123456789ABCDEF" for c in got):
+                # the encoder writes two upper-case hex digits (as NMEA 0183): nothing else is taken
+                raise WireError("checksum", f"checksum {got!r} is not two upper-case hex digits", n)
             want = self._cs(text.encode("ascii"))
-            if got.upper() != want:
+            if got != want:
                 raise WireError("checksum", f"checksum {got} != computed {want}", n)
         head = self.tag + (self.sep if self.tag and self.sep else "")
         if not text.startswith(head):
@@ -468,14 +483,42 @@ class AsciiMessage(Message):
 
 # --- the ASCII fast path -------------------------------------------------------
 _NUM_CHARS = set("0123456789+-.eE ")
-_TOKEN_RE = {"int": rb" *([+-]?\d+) *", "uint": rb" *(\+?\d+) *",
-             "float": rb" *([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?) *"}
+_NAT = rb"(?:0|[1-9][0-9]*)"
+
+
+def _strict_token_re(fm: textfmt.Printf) -> bytes | None:
+    """A regular expression group matching exactly what ``fm`` writes (and so what
+    its decoder takes), for the conversions the fast path handles: ``%d %i %u``
+    and ``%f %F`` with at most the ``+`` flag and a precision.  None for any other
+    (padding, widths, ``%e %g``...): such a message keeps the field-by-field code.
+    A float's digits are capped at 15 significant ones, where a decimal is sure to
+    come back from a double as the same text; a longer one goes to the generic code."""
+    mt = textfmt._PRINTF.match(fm.spec)
+    flags, width, prec, conv = mt.groups()
+    if width or set(flags) - {"+"}:
+        return None
+    plus = "+" in flags
+    if conv in "di":
+        return rb"(\+0|[+-][1-9][0-9]*)" if plus else rb"(0|-?[1-9][0-9]*)"
+    if conv == "u":
+        return None if plus else rb"(0|[1-9][0-9]*)"
+    if conv in "fF":
+        p = 6 if prec is None else int(prec)
+        if p > 14:
+            return None
+        frac = rb"\.[0-9]{%d}" % p if p else b""
+        sign = rb"[+-]" if plus else rb"-?"
+        return rb"(" + sign + rb"(?:0|[1-9][0-9]{0,%d})" % (14 - p) + frac + rb")"
+    return None
 
 
 class _AsciiFast:
     """One message's ASCII codec as a single regular expression (decode) and a
     single printf format (encode), for the common message: a separator, every
-    field a numeric printf conversion or a constant, no field prefixes.
+    field a constant or a printf conversion ``%d %i %u %f %F`` with at most the
+    ``+`` flag and a precision, no field prefixes.  The expression matches
+    exactly what each conversion writes (see :func:`_strict_token_re`) and the
+    checksum in upper case, as the generic decoder's strict rules take them.
 
     It only ever *accepts*: anything it does not take at once (a syntax error,
     a value out of its limits, a missing field...) returns None and the message's
@@ -515,8 +558,11 @@ class _AsciiFast:
             fm = f.fmt
             if not isinstance(fm, textfmt.Printf) or fm.conv in "xXs":
                 return None
+            tok_rx = _strict_token_re(fm)
+            if tok_rx is None:
+                return None          # a conversion the strict expression does not cover
             kind = "float" if not fm.integer else ("uint" if fm.conv == "u" else "int")
-            rx.append(sep_rx + _TOKEN_RE[kind])
+            rx.append(sep_rx + tok_rx)
             fmt.append(sep_fmt + (fm._ispec if fm.integer else fm.spec))
             fields.append((f.name, kind, fm.unsigned))
         self = cls()
@@ -528,7 +574,7 @@ class _AsciiFast:
         self.cs_prefix = m.cs_prefix
         tail = b""
         if self.cs is not None:
-            tail += re.escape(m.cs_prefix.encode("ascii")) + rb"([0-9A-Fa-f]{2})"
+            tail += re.escape(m.cs_prefix.encode("ascii")) + rb"([0-9A-F]{2})"     # upper case, as written
         tail += re.escape(m.end.encode("ascii"))
         self.rx = re.compile(b"".join(rx) + tail, re.DOTALL)
         self.fmt = "".join(fmt)

@@ -8,7 +8,8 @@ KINDS = (
     "oversized",        # longer than the message (or the endpoint) allows
     "checksum",         # checksum / CRC mismatch, or the checksum is missing
     "unknown_message",  # start marker, tag or sync bytes of no message this endpoint takes
-    "malformed",        # wrong number of fields, missing end marker, bad constant
+    "malformed",        # wrong number of fields, missing end marker, bad constant, a value
+                        # not written as its field's format writes it (padding, leading zeros, sign)
     "non_numeric",      # a numeric field that does not parse, NaN or infinity
     "out_of_range",     # a value outside the field's limits
     "sender",           # a datagram from an address not on the allow-list
@@ -31,6 +32,7 @@ class WireError(ValueError):
         if kind not in KINDS:
             raise ValueError(f"unknown WireError kind {kind!r}")
         self.kind = kind
+        self.text = text
         self.message = message
         self.field = field
         where = ""
@@ -41,6 +43,12 @@ class WireError(ValueError):
         elif field:
             where = f"field {field!r}"
         super().__init__(f"{kind}: {where + ': ' if where else ''}{text}")
+
+    def at(self, message: str, field: str | None) -> "WireError":
+        """This error, naming ``message`` and ``field`` if it named no message yet."""
+        if self.message is not None:
+            return self
+        return WireError(self.kind, self.text, message, field or self.field)
 
 
 class ProfileError(ValueError):

@@ -10,9 +10,14 @@ A format turns one value into one or more text tokens and back:
   number of ``m``/``s`` after the point is the precision;
 * ``"enum"``: a table of tokens and the numbers they stand for.
 
-Decoding is strict about syntax (a number is digits, a sign, a point, an
-exponent - never ``nan``, ``inf`` or hex floats) and lenient about width
-(padding spaces and missing leading zeros are accepted).
+Decoding is strict: a token is accepted only as the format writes it.  A
+number is digits, a sign, a point, an exponent - never ``nan``, ``inf`` or hex
+floats (``non_numeric`` otherwise) - and, once read, it must be spelled exactly
+as the format writes that value (``malformed`` otherwise): no padding spaces
+the format does not write, no leading zeros it does not write, the sign of a
+``%+d``, the precision of a ``%.2f``, the case of a ``%X``.  The NMEA formats
+take exactly their digits (``ddmm.mmmm``: two degree digits, two minute digits,
+four decimals).  So whatever the encoder writes decodes, and nothing else.
 """
 from __future__ import annotations
 
@@ -69,26 +74,32 @@ class Printf(TextFormat):
         return [self.spec % float(value)]
 
     def decode(self, tokens, message, field):
-        t = tokens[0].strip(" ")
+        raw = tokens[0]
         if self.conv == "s":
-            return tokens[0]
+            return raw
+        t = raw.strip(" ")      # read the number; its spelling is checked below
         if self.conv in "di":
             if not _INT.match(t):
-                raise _nn("non_numeric", f"{t!r} is not an integer ({self.spec})", message, field)
-            return int(t)
-        if self.conv == "u":
+                raise _nn("non_numeric", f"{raw!r} is not an integer ({self.spec})", message, field)
+            v = int(t)
+        elif self.conv == "u":
             if not _UINT.match(t):
-                raise _nn("non_numeric", f"{t!r} is not an unsigned integer ({self.spec})", message, field)
-            return int(t)
-        if self.conv in "xX":
+                raise _nn("non_numeric", f"{raw!r} is not an unsigned integer ({self.spec})", message, field)
+            v = int(t)
+        elif self.conv in "xX":
             if not _HEX.match(t):
-                raise _nn("non_numeric", f"{t!r} is not a hexadecimal integer ({self.spec})", message, field)
-            return int(t, 16)
-        if not _FLOAT.match(t):
-            raise _nn("non_numeric", f"{t!r} is not a number ({self.spec})", message, field)
-        v = float(t)
-        if not math.isfinite(v):
-            raise _nn("non_numeric", f"{t!r} is not finite", message, field)
+                raise _nn("non_numeric", f"{raw!r} is not a hexadecimal integer ({self.spec})", message, field)
+            v = int(t, 16)
+        else:
+            if not _FLOAT.match(t):
+                raise _nn("non_numeric", f"{raw!r} is not a number ({self.spec})", message, field)
+            v = float(t)
+            if not math.isfinite(v):
+                raise _nn("non_numeric", f"{raw!r} is not finite", message, field)
+        want = (self._ispec if self.integer else self.spec) % v
+        if want != raw:
+            raise _nn("malformed", f"{raw!r} is not written as format {self.spec!r} writes it ({want!r})",
+                      message, field)
         return v
 
 
@@ -121,10 +132,15 @@ class NmeaAngle(TextFormat):
         return [f"{d:0{self.ndeg}d}{mins}", self.hemi[1] if neg else self.hemi[0]]
 
     def decode(self, tokens, message, field):
-        t, h = tokens[0].strip(" "), tokens[1].strip(" ")
+        t, h = tokens[0], tokens[1]
         ip, dot, fp = t.partition(".")
-        if not ip.isdigit() or len(ip) < 3 or (dot and fp and not fp.isdigit()) or not ip.isascii():
+        if not ip.isdigit() or len(ip) < 3 or (dot and fp and not fp.isdigit()) or not (ip + fp).isascii():
             raise _nn("non_numeric", f"{t!r} is not an NMEA {self.spec} angle", message, field)
+        exact = len(ip) == self.ndeg + 2 and (len(fp) == self.prec and dot if self.prec else not dot)
+        if not exact:
+            decimals = f", a point and {self.prec} decimals" if self.prec else ", no point"
+            raise _nn("malformed", f"{t!r} is not written as {self.spec} writes it "
+                      f"({self.ndeg} degree digits, 2 minute digits{decimals})", message, field)
         deg = int(ip[:-2])
         mins = float(ip[-2:] + ("." + fp if fp else ""))
         if mins >= 60.0:
@@ -133,6 +149,8 @@ class NmeaAngle(TextFormat):
         if v > self.limit:
             raise _nn("out_of_range", f"{t!r} is beyond {self.limit} degrees", message, field)
         if h == self.hemi[1]:
+            if v == 0.0:
+                raise _nn("malformed", f"{t!r},{h}: zero is written {self.hemi[0]}", message, field)
             v = -v
         elif h != self.hemi[0]:
             raise _nn("malformed", f"hemisphere {h!r} is not {self.hemi[0]} or {self.hemi[1]}", message, field)
@@ -160,10 +178,14 @@ class NmeaTime(TextFormat):
         return [f"{h:02d}{m:02d}{s:0{w}.{self.prec}f}"]
 
     def decode(self, tokens, message, field):
-        t = tokens[0].strip(" ")
+        t = tokens[0]
         ip, dot, fp = t.partition(".")
         if len(ip) != 6 or not ip.isdigit() or not ip.isascii() or (fp and not (fp.isdigit() and fp.isascii())):
             raise _nn("non_numeric", f"{t!r} is not a time hhmmss.ss", message, field)
+        exact = len(fp) == self.prec and dot if self.prec else not dot
+        if not exact:
+            decimals = f"a point and {self.prec} decimals of a second" if self.prec else "whole seconds, no point"
+            raise _nn("malformed", f"{t!r} is not written as {self.spec} writes it ({decimals})", message, field)
         h, m, s = int(ip[:2]), int(ip[2:4]), float(ip[4:] + ("." + fp if fp else ""))
         if h > 23 or m > 59 or s >= 60.0:
             raise _nn("out_of_range", f"{t!r} is not a time of day", message, field)
@@ -188,7 +210,7 @@ class NmeaDate(TextFormat):
         return [f"{d.day:02d}{d.month:02d}{d.year % 100:02d}"]
 
     def decode(self, tokens, message, field):
-        t = tokens[0].strip(" ")
+        t = tokens[0]
         if len(t) != 6 or not t.isdigit() or not t.isascii():
             raise _nn("non_numeric", f"{t!r} is not a date ddmmyy", message, field)
         dd, mm, yy = int(t[:2]), int(t[2:4]), int(t[4:])

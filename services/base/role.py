@@ -12,7 +12,11 @@ every criterion passed, 1 when one failed, 3 when the simulator went silent,
 
 Without a scenario it is interactive: type commands on stdin, e.g.
 ``auto depth=5 heading=90 speed=1``, ``manual rudder=5 elevator=-2 rps=12``,
-``idle``, ``quit`` (degrees where a person types them).
+``idle``, ``quit`` (degrees where a person types them).  Each value is checked
+with the rules and bounds of a scenario's timed commands (scenario.SETPOINT_BOUNDS:
+e.g. rudder within +-30 deg, depth 0..99 m); a command with a bad value is
+refused whole, naming every bad key, its value and the allowed range, and
+nothing is sent.
 
 On a TTY (or with ``--status``) a live status line shows time, depth, heading,
 speed and which roles are alive.
@@ -32,7 +36,7 @@ from protocols import topics
 from services.base.common import (PresenceLog, Stopper, add_common_args, load_config,
                                   setup_logging, zenoh_options)
 from services.base.deploy import HIL_ROLES
-from services.base.scenario import CriteriaEvaluator, ScenarioError, load_scenario
+from services.base.scenario import CriteriaEvaluator, ScenarioError, check_mode, load_scenario, setpoint
 from services.controller_proxy.reference import MODES, Setpoints
 
 ROLE = "base"
@@ -58,13 +62,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # --- interactive commands ----------------------------------------------------
-_KEYS = {"heading": ("heading", True), "depth": ("depth", False), "speed": ("speed", False),
-         "rudder": ("delta_r", True), "elevator": ("delta_e", True), "rps": ("prop_rps", False)}
+# typed key -> the scenario's [[commands]] key: checked by the same code and bounds
+# (scenario.setpoint, SETPOINT_BOUNDS), degrees where a person types them
+_KEYS = {"heading": "heading_deg", "depth": "depth", "speed": "speed",
+         "rudder": "delta_r_deg", "elevator": "delta_e_deg", "rps": "prop_rps"}
 
 
-def parse_operator_line(line: str, current: Setpoints) -> Setpoints:
-    """``MODE key=value ...`` -> new set-points (degrees for angles); raises
-    ValueError naming the bad word, so nothing is half-applied."""
+def parse_operator_line(line: str, current: Setpoints, seabed: float | None = None) -> Setpoints:
+    """``MODE key=value ...`` -> new set-points (degrees for angles), each value checked
+    as in a scenario's timed commands (``seabed``: the scenario's seabed depth, m, if
+    known).  Raises ValueError naming every bad word, its value and the allowed range:
+    a command is taken whole or not at all."""
     words = line.split()
     if not words:
         raise ValueError("empty command")
@@ -72,21 +80,29 @@ def parse_operator_line(line: str, current: Setpoints) -> Setpoints:
     if words[0] in MODES:
         mode, rest = words[0], words[1:]
     kw = dict(current.__dict__)
-    kw["mode"] = mode
+    kw["mode"] = check_mode(mode, "mode")
+    bad = []
     for w in rest:
         if "=" not in w:
-            raise ValueError(f"{w!r}: expected key=value with key one of {sorted(_KEYS)}, or a mode {MODES}")
+            bad.append(f"{w!r}: expected key=value with key one of {sorted(_KEYS)}, or a mode {MODES}")
+            continue
         k, v = w.split("=", 1)
         if k not in _KEYS:
-            raise ValueError(f"{k!r}: unknown key; expected one of {sorted(_KEYS)}")
+            bad.append(f"{k!r}: unknown key; expected one of {sorted(_KEYS)}")
+            continue
         try:
             x = float(v)
         except ValueError:
-            raise ValueError(f"{k}={v!r}: expected a number") from None
-        if not math.isfinite(x):
-            raise ValueError(f"{k}={v!r}: expected a finite number")
-        field, deg = _KEYS[k]
-        kw[field] = math.radians(x) if deg else x
+            bad.append(f"{k}={v!r}: expected a number")
+            continue
+        try:
+            field, kw_value = setpoint(_KEYS[k], x, k, seabed)
+        except ScenarioError as e:
+            bad.append(str(e))
+            continue
+        kw[field] = kw_value
+    if bad:
+        raise ValueError("; ".join(bad))
     return Setpoints(**kw)
 
 

@@ -6,22 +6,23 @@ A scenario is a TOML file::
     duration = 60.0            # s of simulation time
     vehicle = "pirajuba"       # optional: a vehicle TOML path; omitted -> Pirajuba
 
-    [initial]                  # initial state of the vehicle
-    depth = 0.0                # m
-    heading_deg = 0.0
-    speed = 0.0                # m/s, surge
-    north = 0.0                # m
-    east = 0.0                 # m
+    [initial]                  # initial state of the vehicle (bounds: INITIAL_BOUNDS)
+    depth = 0.0                # m, [0, 99], above the seabed
+    heading_deg = 0.0          # wrapped to [-180, 180)
+    speed = 0.0                # m/s, surge, [-1, 3]
+    north = 0.0                # m, [-10000, 10000]
+    east = 0.0                 # m, [-10000, 10000]
 
-    [environment]              # passed as is to the simulator (Environment.from_config)
+    [environment]              # passed as is to the simulator (Environment.from_config);
+                               # seabed_depth_m is also checked here against the depths
     [sensors.NAME] / [faults]  # passed as is to the simulator's SensorSuite (sensor overrides, faults)
 
     [[commands]]               # timed operator commands, in time order
     t = 0.0                    # s
     mode = "auto"              # idle | auto | manual
     heading_deg = 0.0          # set-points persist until a later command changes them
-    depth = 5.0                # m
-    speed = 1.0                # m/s
+    depth = 5.0                # m      (bounds: SETPOINT_BOUNDS; the operator's typed
+    speed = 1.0                # m/s     commands in the base role obey the same, via setpoint())
     # manual: delta_r_deg, delta_e_deg, prop_rps
 
     [[criteria]]               # pass criteria
@@ -63,8 +64,57 @@ QUANTITIES = {
     "prop_rps": ("1/s", lambda s, sp: s["prop_rps"]),
 }
 
-_INITIAL = {"depth": "m", "heading_deg": "deg", "speed": "m/s", "north": "m", "east": "m"}
-_SETPOINT_KEYS = {"heading_deg", "depth", "speed", "delta_r_deg", "delta_e_deg", "prop_rps"}
+# --- bounds: what the vehicle and its model can represent sensibly ------------------
+# The envelope of Pirajuba (services/simulator/vehicles/pirajuba.toml, the shipped
+# vehicle; tests/unit/test_scenario.py checks these numbers against it and its model).
+# Outside it a state is one the vehicle cannot reach, and the fixed-step RK4 of the
+# simulator does not resolve it: an initial speed of 1000 m/s overflows within a step.
+SPEED_AHEAD = 3.0       # m/s: full power (150 W, 25 1/s) ends at 2.97 m/s in a straight run
+SPEED_ASTERN = 1.0      # m/s: full reverse (-25 1/s) ends at ~1.05 m/s astern
+DEPTH_MAX = 99.0        # m: the depth transducer's full scale, 11 bar absolute ~ 99.5 m of sea water
+FIN_MAX_DEG = 30.0      # deg: the fins' mechanical stop (fins.max_angle_deg)
+PROP_RPS_MAX = 25.0     # 1/s: the motor's 1500 rpm at the propeller (motor.max_rpm)
+OFFSET_MAX = 10e3       # m: the GPS's flat-earth lat/lon (the origin's radii of curvature) is
+                        # off by a few metres, its own noise, this far from the origin
+
+
+@dataclass(frozen=True)
+class Bound:
+    lo: float
+    hi: float
+    unit: str
+    why: str
+
+    def check(self, x: float, where: str) -> None:
+        if not self.lo <= x <= self.hi:
+            raise ScenarioError(f"{where} = {x:g}: must be within [{self.lo:g}, {self.hi:g}] {self.unit} "
+                                f"({self.why})")
+
+
+_SPEED_WHY = f"the vehicle's envelope: {SPEED_AHEAD:g} m/s ahead at full power"
+_DEPTH = Bound(0.0, DEPTH_MAX, "m", "depth positive down, to the depth sensor's full scale")
+# [initial] key -> its bound; None: any finite number (an angle, wrapped to [-180, 180) deg)
+INITIAL_BOUNDS: dict[str, Bound | None] = {
+    "depth": _DEPTH,
+    "heading_deg": None,
+    "speed": Bound(-SPEED_ASTERN, SPEED_AHEAD, "m/s", _SPEED_WHY + f", {SPEED_ASTERN:g} m/s astern"),
+    "north": Bound(-OFFSET_MAX, OFFSET_MAX, "m", "the local frame's flat-earth reach"),
+    "east": Bound(-OFFSET_MAX, OFFSET_MAX, "m", "the local frame's flat-earth reach"),
+}
+# set-point key (scenario units: degrees, m, m/s, 1/s) -> its bound, as INITIAL_BOUNDS
+SETPOINT_BOUNDS: dict[str, Bound | None] = {
+    "heading_deg": None,
+    "depth": _DEPTH,
+    # the auto loops steer with the fins, which act the other way round astern
+    "speed": Bound(0.0, SPEED_AHEAD, "m/s", _SPEED_WHY + "; auto steers ahead only"),
+    "delta_r_deg": Bound(-FIN_MAX_DEG, FIN_MAX_DEG, "deg", "the fins' mechanical stop"),
+    "delta_e_deg": Bound(-FIN_MAX_DEG, FIN_MAX_DEG, "deg", "the fins' mechanical stop"),
+    "prop_rps": Bound(-PROP_RPS_MAX, PROP_RPS_MAX, "1/s", "the motor's maximum speed"),
+}
+# set-point key -> (Setpoints field, given in degrees)
+SETPOINT_FIELDS = {"heading_deg": ("heading", True), "depth": ("depth", False), "speed": ("speed", False),
+                   "delta_r_deg": ("delta_r", True), "delta_e_deg": ("delta_e", True),
+                   "prop_rps": ("prop_rps", False)}
 
 
 class ScenarioError(ValueError):
@@ -156,6 +206,39 @@ def _table(d: Mapping, key: str, where: str) -> dict:
     return v
 
 
+def _bounded(bounds: Mapping[str, Bound | None], key: str, v: Any, where: str,
+             seabed: float | None = None) -> float:
+    """A finite number within its bound, and a depth above the seabed (if there is one)."""
+    x = _num(v, where)
+    b = bounds[key]
+    if b is not None:
+        b.check(x, where)
+    if key == "depth" and seabed is not None and x >= seabed:
+        raise ScenarioError(f"{where} = {x:g}: at or below the seabed (environment.seabed_depth_m = "
+                            f"{seabed:g}); expected a depth < {seabed:g} m")
+    return x
+
+
+def check_mode(v: Any, where: str) -> str:
+    if v not in MODES:
+        raise ScenarioError(f"{where} = {v!r}: expected one of {', '.join(MODES)}")
+    return v
+
+
+def setpoint(key: str, v: Any, where: str, seabed: float | None = None) -> tuple[str, float]:
+    """One set-point of an operator command, timed (a scenario's ``[[commands]]``) or
+    typed (the base role's line commands), in scenario units (``SETPOINT_BOUNDS``):
+    checked, -> (Setpoints field, value in SI units and radians; heading wrapped to
+    [-pi, pi)).  ScenarioError names ``where``, the value and the allowed range."""
+    x = _bounded(SETPOINT_BOUNDS, key, v, where, seabed)
+    name, deg = SETPOINT_FIELDS[key]
+    if deg:
+        x = math.radians(x)
+    if name == "heading":
+        x = wrap_pi(x)
+    return name, x
+
+
 def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     """Validate a parsed TOML document; raise ScenarioError naming what is wrong."""
     w = f"{source}: "
@@ -174,24 +257,28 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
     if vehicle is not None and not isinstance(vehicle, str):
         raise ScenarioError(f"{w}vehicle = {vehicle!r}: expected a vehicle name or TOML path")
 
+    env = _table(data, "environment", w)
+    # the simulator's Environment checks the rest of the table; the seabed is checked
+    # here too (same rule: a number > 0), as the depths of the scenario must be above it
+    seabed = env.get("seabed_depth_m")
+    if seabed is not None:
+        seabed = _num(seabed, f"{w}environment.seabed_depth_m", positive=True)
     ini = _table(data, "initial", w)
     initial = {"depth": 0.0, "heading": 0.0, "speed": 0.0, "north": 0.0, "east": 0.0}
     for k, v in ini.items():
-        if k not in _INITIAL:
-            raise ScenarioError(f"{w}initial.{k}: unknown key; expected one of {sorted(_INITIAL)}")
-        x = _num(v, f"{w}initial.{k}", nonneg=(k == "depth"))
+        if k not in INITIAL_BOUNDS:
+            raise ScenarioError(f"{w}initial.{k}: unknown key; expected one of {sorted(INITIAL_BOUNDS)}")
+        x = _bounded(INITIAL_BOUNDS, k, v, f"{w}initial.{k}", seabed)
         if k == "heading_deg":
-            initial["heading"] = math.radians(x)
+            initial["heading"] = wrap_pi(math.radians(x))
         else:
             initial[k] = x
-    env = _table(data, "environment", w)
 
     cmds_raw = data.get("commands", [])
     if not isinstance(cmds_raw, list):
         raise ScenarioError(f"{w}commands = {cmds_raw!r}: expected an array of tables ([[commands]])")
     cmds: list[TimedCommand] = []
-    cur = {"mode": "idle", "heading_deg": 0.0, "depth": 0.0, "speed": 0.0,
-           "delta_r_deg": 0.0, "delta_e_deg": 0.0, "prop_rps": 0.0}
+    cur = dict(Setpoints().__dict__)         # idle, all set-points 0
     last_t = -math.inf
     for i, c in enumerate(cmds_raw):
         cw = f"{w}commands[{i}]"
@@ -209,18 +296,13 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
             if k == "t":
                 continue
             if k == "mode":
-                if v not in MODES:
-                    raise ScenarioError(f"{cw}.mode = {v!r}: expected one of {', '.join(MODES)}")
-                cur["mode"] = v
-            elif k in _SETPOINT_KEYS:
-                cur[k] = _num(v, f"{cw}.{k}", nonneg=(k in ("depth",)))
+                cur["mode"] = check_mode(v, f"{cw}.mode")
+            elif k in SETPOINT_BOUNDS:
+                f, x = setpoint(k, v, f"{cw}.{k}", seabed)
+                cur[f] = x
             else:
-                raise ScenarioError(f"{cw}.{k}: unknown key; expected t, mode or one of {sorted(_SETPOINT_KEYS)}")
-        sp = Setpoints(mode=cur["mode"], heading=wrap_pi(math.radians(cur["heading_deg"])),
-                       depth=cur["depth"], speed=cur["speed"],
-                       delta_r=math.radians(cur["delta_r_deg"]), delta_e=math.radians(cur["delta_e_deg"]),
-                       prop_rps=cur["prop_rps"])
-        cmds.append(TimedCommand(t, sp))
+                raise ScenarioError(f"{cw}.{k}: unknown key; expected t, mode or one of {sorted(SETPOINT_BOUNDS)}")
+        cmds.append(TimedCommand(t, Setpoints(**cur)))
 
     crit_raw = data.get("criteria", [])
     if not isinstance(crit_raw, list):

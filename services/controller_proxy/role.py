@@ -129,17 +129,25 @@ def main(argv: list[str] | None = None) -> int:
         saved = None            # controller inner state before the last answered step
         prev_t = None
         seen: set = set()       # operator commands received (t + fields), for the ack
+        refused: set = set()    # operator commands refused (as the wire transport counts them: once)
         base_cfg = {"controller": "reference", "gains": gains.__dict__, "dt": dt_nom}
         state_t = None
         n = 0
         while not stopper.stop:
             item = state_sub.get(timeout=0.05)
-            for c in op_sub.drain():
+            for it in op_sub.drain_items():
+                c = it.sample
                 try:
                     sp = Setpoints.from_command(c)
                 except ValueError as e:
+                    raw = tuple(sorted((k, v) for k, v in c.items() if k != "seq"))
+                    if raw in refused:
+                        continue      # the operator re-sends its plan: counted and logged once
+                    if len(refused) >= 10000:
+                        refused.clear()
+                    refused.add(raw)
                     h.add_rejected(1)
-                    log.warning(f"operator command refused: {e}")
+                    log.warning(f"operator command refused ({it.key}, t={c.get('t')!r}): {e}")
                     continue
                 ident = (c["t"], sp.mode, sp.heading, sp.depth, sp.speed, sp.delta_r, sp.delta_e, sp.prop_rps)
                 if ident in seen:

@@ -18,13 +18,20 @@ benchmark).  One control cycle ("tick") per simulator step:
 Operator commands (topics.COMMAND) go to the controller over the base link
 message when simulation time reaches their ``t`` (so lockstep runs repeat),
 and the active one is repeated every ``command_repeat`` s of simulation time.
+A command the base link message cannot carry (a mode its enumeration lacks,
+a value that is not finite) is refused whole when it arrives
+(:meth:`WireProxy.on_command`): counted as ``command``, logged, and the
+previous command stays active.
 
 :func:`run_wire` is the Zenoh loop of the role in wire mode; with
 ``controller = "stand_in"`` it starts the reference controller as its own
 process (``python -m services.controller_proxy.wire_controller``) speaking
 only the wire protocol; with ``controller = "external"`` it talks to a real
 embedded computer at the addresses of the profile (or the config's
-``[controller_proxy.wire.endpoints.NAME]`` overrides).
+``[controller_proxy.wire.endpoints.NAME]`` overrides).  The stand-in is part
+of the role: if it exits while the role runs (not in the role's own stop),
+the role ends with :data:`EXIT_STAND_IN` and an error naming it and its exit
+status, so that its supervisor sees the role die.
 """
 from __future__ import annotations
 
@@ -34,6 +41,7 @@ import logging
 import math
 import os
 import select
+import signal
 import subprocess
 import sys
 import time
@@ -163,10 +171,37 @@ class WireProxy:
                     n += 1
         return n
 
-    def on_command(self, sample: dict) -> None:
-        """An operator command; goes out when simulation time reaches its t."""
+    def check_command(self, sample: dict) -> str | None:
+        """Why the base link message cannot carry this operator command (None: it can).
+        The command is encoded once, as it would go out: a mode the profile's
+        enumeration does not have, a value that is not finite, a missing field..."""
+        if self.command is None:
+            return None
+        m = self.command[1]
+        try:
+            t = float(sample.get("t", 0.0))
+            if not math.isfinite(t):
+                return f"t = {sample.get('t')!r} is not finite"
+            ctx = dict(self.profile.time_context(t), seq=0, temperature=self.temperature, k=0)
+            m.encode(m.from_sample(sample, ctx))
+        except (WireError, ValueError, TypeError, OverflowError) as e:
+            return str(e)
+        return None
+
+    def on_command(self, sample: dict, key: str | None = None) -> bool:
+        """An operator command; goes out when simulation time reaches its t.
+        One the base link message cannot carry is refused whole (counted as
+        ``command``, logged with what was wrong and ``key``, the sample's key
+        expression): it never becomes the active command, the previous one stays."""
+        why = self.check_command(sample)
+        if why is not None:
+            self.counters.add("command")
+            self.log.warn("command", f"operator command refused ({key or topics.COMMAND.suffix}, "
+                                     f"t={sample.get('t')!r}): {why}; the active command stays")
+            return False
         self.pending_cmds.append((float(sample.get("t", 0.0)), dict(sample)))
         self.pending_cmds.sort(key=lambda x: x[0])
+        return True
 
     def _flush_commands(self, t: float) -> None:
         if self.command is None:
@@ -299,7 +334,6 @@ def start_stand_in(proxy: WireProxy, profile: str = "pirajuba", rate: float = 10
 def stop_process(p: subprocess.Popen | None, grace: float = 3.0) -> None:
     if p is None or p.poll() is not None:
         return
-    import signal
     own_group = os.getpgid(p.pid) == p.pid if p.poll() is None else False
 
     def sig(s):
@@ -397,6 +431,19 @@ def run_wire(args, d, log_, rc_cfg: dict) -> int:
 
 
 PENDING_MAX = 10000
+CHILD_CHECK = 0.1          # s between looks at the stand-in controller process
+STOP_GRACE = 0.3           # s to wait for the role's own stop signal once the stand-in is gone
+EXIT_STAND_IN = 3          # the role's exit status when its stand-in controller died under it
+
+
+def _status(rc: int) -> str:
+    """A child's exit status as a person reads it: '-9 (SIGKILL)', '1'."""
+    if rc is not None and rc < 0:
+        try:
+            return f"{rc} ({signal.Signals(-rc).name})"
+        except ValueError:
+            pass
+    return str(rc)
 
 
 def split_by_step(items: list[tuple[str, dict]], clock_ts: list[float]):
@@ -447,10 +494,11 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
     h = node.health
     h.period = 1.0 / d.rate
     seen: set = set()
+    refused: set = set()                   # operator commands the base link cannot carry
     answered: dict | None = None       # the last command published, for a re-sent step
     rejected_seen = 0
     n = 0
-    child_gone = False
+    t_child = time.monotonic() + CHILD_CHECK
     pending: list[tuple[str, dict]] = []   # simulator samples not yet routed (their step's clock not seen)
     while not stopper.stop:
         clocks = clock_sub.drain_items()
@@ -476,12 +524,17 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
             proxy.log.warn("dropped", f"{len(pending) - PENDING_MAX} simulator samples without a clock step dropped")
             proxy.counters.add("dropped", len(pending) - PENDING_MAX)
             pending = pending[-PENDING_MAX:]
-        for c in op_sub.drain():
+        for it in op_sub.drain_items():
+            c = it.sample
             ident = tuple(sorted((k, v) for k, v in c.items() if k != "seq"))
-            if ident in seen:
-                continue
-            seen.add(ident)
-            proxy.on_command(c)
+            if ident in seen or ident in refused:
+                continue                        # the operator re-sends its plan until acknowledged
+            if proxy.on_command(c, it.key):
+                seen.add(ident)                 # acknowledged (operator_commands) only when taken
+            else:
+                if len(refused) >= 10000:       # a flood of distinct bad commands cannot grow it without bound
+                    refused.clear()
+                refused.add(ident)              # counted and logged once, never taken
             node.set_config({**base_cfg, "operator_commands": len(seen), "wire": dict(proxy.counters)})
         if tick is not None:
             k, t = int(tick["k"]), float(tick["t"])
@@ -508,13 +561,22 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
             h.add_rejected(rj - rejected_seen)
             rejected_seen = rj
         n += 1
+        if child is not None and time.monotonic() >= t_child:
+            t_child = time.monotonic() + CHILD_CHECK
+            if child.poll() is not None:
+                # a stop of the role's process group ends the stand-in too: give the
+                # role's own stop signal a moment to show before calling it a death
+                stopper.wait(STOP_GRACE)
+            if child.returncode is not None and not stopper.stop:
+                # the stand-in is part of this role: without it the role cannot do its job,
+                # so the role ends and its supervisor sees it die (a stop of the role's own,
+                # which reaches the stand-in too, is not this)
+                log_.error(f"the stand-in wire controller (pid {child.pid}) exited with status "
+                           f"{_status(child.returncode)} while the role was running; "
+                           "the controller_proxy role stops")
+                return EXIT_STAND_IN
         if n % 50 == 0:
             presence.poll()
-            if child is not None and child.poll() is not None and not child_gone:
-                # the role keeps serving: the simulator's failsafe covers a silent controller
-                child_gone = True
-                log_.error(f"the stand-in wire controller exited (status {child.returncode}); "
-                           "no actuator commands from now on")
             if h.publish_if_due(proxy.t or 0.0, d.health_interval):
                 node.set_config({**base_cfg, "operator_commands": len(seen), "wire": dict(proxy.counters)})
     return 0

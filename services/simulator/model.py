@@ -261,7 +261,11 @@ def fin_efforts(ur, vr, wr, p, q, r, zpos, R, x, F, nfin, rho):
     a_in = atan(v_n / u).  Slender-body theory gives different interference for
     incidence, K = K_W(B) + K_B(W), and for deflection, k = k_W(B) + k_B(W); the
     fin's lift is K * C_L(a_eq) with the equivalent angle a_eq = (k/K) delta - a_in
-    (stall on a_eq); lift normal to the local flow, profile and induced drag along it."""
+    (stall on a_eq); lift normal to the local flow, profile and induced drag along it.
+    In reversed flow (u < 0: going astern) the fin is the mirror image in x of a fin
+    at -delta in forward flow: a_eq = -(k/K) delta - a_in, the normal force keeps its
+    sign, the axial one changes it; lift still does no work and drag only takes it,
+    so a fin never feeds energy into the motion, whichever way the water flows."""
     X = Y = Z = K = M = N = 0.0
     for i in range(nfin):
         xf, rc = F[i, FX], F[i, FRCP]
@@ -280,17 +284,18 @@ def fin_efforts(ur, vr, wr, p, q, r, zpos, R, x, F, nfin, rho):
         # immersion of the fin (it pierces the surface when surfaced)
         imm = fin_immersed_fraction(zpos + R[6] * xf, R[7] * sg - R[8] * cg, F[i, FROOT], F[i, FTIP])
         Vf = math.sqrt(V2)
-        a_in = math.atan2(vn, abs(ul)) if ul >= 0 else math.atan2(vn, -ul)
+        a_in = math.atan2(vn, abs(ul))
+        sgn = 1.0 if ul >= 0 else -1.0  # reversed flow: the mirror image in x
         dk = F[i, FKD] * x[I_FIN + i]
-        a_eff = dk - a_in if ul >= 0 else -(dk - a_in)
+        a_eff = sgn * dk - a_in
         cl = fin_lift_coefficient_nb(a_eff, F[i, FCLA], F[i, FAE], F[i, FAST])
         cd = F[i, FCD0] + cl * cl / (math.pi * F[i, FOSW] * F[i, FAE])
         qS = 0.5 * rho * V2 * F[i, FAREA] * imm
         Lf = F[i, FK] * qS * cl
         Df = qS * cd
         # flow direction of the fin relative to the water in the (x, n) plane: (ul, vn)/Vf
-        # lift is perpendicular to it, +n for positive a_eff at ul > 0
-        fx = -Df * ul / Vf - Lf * vn / Vf
+        # lift is perpendicular to it, (-sgn vn, |ul|)/Vf: +n for positive a_eff
+        fx = -Df * ul / Vf - sgn * Lf * vn / Vf
         fn = -Df * vn / Vf + Lf * abs(ul) / Vf
         fy = fn * ny
         fz = fn * nz
@@ -588,6 +593,31 @@ def simulate(x, cmds, dt, env, P, Minv, MA, I, st, F, kt, kq, every, out):
 O_SIZE = 17
 _STATE_X_KEYS = ("x", "y", "z", "qw", "qx", "qy", "qz", "u", "v", "w", "p", "q", "r")
 _FIN_KEYS = tuple(f"delta_{i + 1}" for i in range(NF))
+# the state vector's elements by index (the STATE topic's names where it has them) and units
+X_NAMES = ("u", "v", "w", "p", "q", "r", "x", "y", "z", "qw", "qx", "qy", "qz",
+           *_FIN_KEYS, *(f"{k}_rate" for k in _FIN_KEYS), "prop_rps")
+X_UNITS = ("m/s",) * 3 + ("rad/s",) * 3 + ("m",) * 3 + ("",) * 4 + ("rad",) * NF + ("rad/s",) * NF + ("1/s",)
+assert len(X_NAMES) == len(X_UNITS) == NX
+
+# A body velocity (u, v, w in m/s; p, q, r in rad/s) beyond this is a numerical blow-up
+# under way, not a manoeuvre: the vehicle's envelope is ~3 m/s and ~1 rad/s, and the
+# fixed-step RK4 does not resolve the damping of a state far beyond it (at 100 Hz, a
+# 300 m/s start diverges within 7 steps), so the next steps are overflow and NaN.
+NU_DIVERGED = 100.0
+
+
+@njit(cache=True)
+def state_fault(x, nu_max):
+    """Index of the first element of the state vector that is not finite, else of the
+    first body velocity (u v w p q r) beyond ``nu_max`` in magnitude; -1 when neither:
+    the per-step check that the integration has not diverged (22 compares)."""
+    for i in range(x.shape[0]):
+        if not math.isfinite(x[i]):
+            return i
+    for i in range(6):
+        if abs(x[i]) > nu_max:
+            return i
+    return -1
 
 
 @njit(cache=True)
@@ -723,6 +753,20 @@ class VehicleModel:
     def step(self, x, cmd, dt, env):
         rk4_step_nb(x, cmd, dt, env, self.P, self.Minv, self.MA, self.I, self.st, self.F, self.kt, self.kq, self._buf)
         return x
+
+    @staticmethod
+    def divergence(x, nu_max=NU_DIVERGED) -> str | None:
+        """None while the state is sane; else what is wrong with it, naming the first
+        non-finite element (or, all finite, the first absurd body velocity)."""
+        i = state_fault(x, nu_max)
+        if i < 0:
+            return None
+        v = float(x[i])
+        unit = f" {X_UNITS[i]}" if X_UNITS[i] else ""
+        if not math.isfinite(v):
+            return f"state field {X_NAMES[i]!r} = {v!r} is not finite"
+        return (f"state field {X_NAMES[i]!r} = {v:.4g}{unit}: beyond +-{nu_max:g}{unit}, "
+                f"a numerical blow-up (every state element still finite)")
 
     def deriv(self, x, cmd, env):
         dx = np.zeros(NX)

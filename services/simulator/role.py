@@ -18,6 +18,11 @@ Clock modes (``--clock``):
   run repeats bit for bit.  A silent controller ends the run with an error
   naming it (exit status 3).
 
+A diverged model (a state element not finite, or a body velocity far beyond
+anything the vehicle can do: ``model.NU_DIVERGED``) ends the run at once, before
+that state is published, with one error line naming the simulation time and
+the first bad state field (exit status 6).  Checked once per step.
+
 ``--duration S`` stops stepping after S s of simulation time (the role stays
 up, publishing its final state and health, until it is terminated).
 ``--wait-operator`` holds step 0 until the operator (the ``base`` role) says
@@ -43,6 +48,7 @@ from services.base.common import (PresenceLog, Stopper, add_common_args, load_co
 ROLE = "simulator"
 EXIT_LOCKSTEP_TIMEOUT = 3
 EXIT_SIM_ERROR = 5
+EXIT_DIVERGED = 6
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hil run simulator", description=__doc__.split("\n\n")[0])
@@ -85,6 +91,9 @@ class Simulation:
         self.cmd = self.model.command(delta_r=0.0, delta_e=0.0, delta_a=0.0, prop_rps=0.0)
         if ini.get("speed", 0.0) > 0.0:
             self.cmd[3] = self.model.cruise_rps(ini["speed"])
+        bad = self.model.divergence(self.x)       # also compiles the per-step check
+        if bad:
+            raise ValueError(f"initial state: {bad}")
         self.warm_up()
 
     def warm_up(self) -> None:
@@ -112,6 +121,15 @@ class Simulation:
 
     def step(self, cmd, t: float) -> None:
         self.model.step(self.x, self.faulted(cmd, t), self.dt, self.env)
+
+    def divergence(self, k: int) -> str | None:
+        """None while the state after step k is sane (one compiled pass over the
+        state vector); else the error line that ends the run."""
+        bad = self.model.divergence(self.x)
+        if bad is None:
+            return None
+        return (f"the model diverged at t={k * self.dt:.3f} s (step {k}): {bad}; "
+                f"the run is stopped (last sane state: step {k - 1})")
 
     def faulted(self, cmd, t: float):
         """The command the actuators really follow under the run's actuator faults
@@ -376,6 +394,10 @@ def _run_lockstep(node, sim, publish, cmd_sub, k_end, d, stopper, presence, log,
         sim.fill_env(k * sim.dt)
         sim.step(sim.cmd, k * sim.dt)
         k += 1
+        bad = sim.divergence(k)
+        if bad:
+            log.error(bad)
+            return EXIT_DIVERGED
         info["steps"] = k
         publish(k, sim.cmd, False)
         health.end()
@@ -427,6 +449,10 @@ def _run_realtime(node, sim, publish, cmd_sub, k_end, d, dt, cmd_timeout, low_la
             sim.fill_env(k * dt)
             sim.step(cmd, k * dt)
             k += 1
+            bad = sim.divergence(k)
+            if bad:
+                log.error(bad)
+                return EXIT_DIVERGED
             info["steps"] = k
             publish(k, cmd, failsafe)
             if k % 16 == 0:

@@ -113,15 +113,15 @@ def test_lockstep_through_the_wire_repeats_bit_for_bit(tmp_path):
     assert not diff, diff
 
 
-def test_a_controller_that_goes_quiet_is_covered_by_the_failsafe(tmp_path):
-    """Realtime: the wire controller process is killed mid-run; the proxy keeps
-    serving, the simulator's failsafe engages, no role dies."""
+def test_a_dead_stand_in_controller_is_a_dead_controller_proxy(tmp_path):
+    """Realtime: the stand-in wire controller process is killed mid-run.  It is
+    part of the controller_proxy role, so the role ends naming it and its exit
+    status, and `hil up` reports a dead role (exit 3) instead of a passed run."""
     import time
 
     cfg = _config(tmp_path)
     sc = tmp_path / "scenario.toml"
-    sc.write_text(SCENARIO.replace("duration = 20.0", "duration = 6.0")
-                  .replace("after = 15.0", "after = 5.0"))
+    sc.write_text(SCENARIO.replace("duration = 20.0", "duration = 30.0"))
     report = tmp_path / "report.json"
     run = tmp_path / "run"
     p = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--config", str(cfg), "--scenario", str(sc),
@@ -143,18 +143,22 @@ def test_a_controller_that_goes_quiet_is_covered_by_the_failsafe(tmp_path):
         while time.monotonic() - t0 < 60 and not (sim.exists() and "started" in sim.read_text()):
             time.sleep(0.1)
         time.sleep(2.0)
+        t_kill = time.monotonic()
         os.kill(pid, signal.SIGKILL)
         out, _ = p.communicate(timeout=120)
+        took = time.monotonic() - t_kill
     finally:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
+    assert p.returncode == 3, out                     # a role died
+    assert took < 20.0, took                          # the run ended then, not at the scenario's 30 s
     r = json.loads(report.read_text())
-    assert r["roles"]["controller_proxy"]["alive"] and not r["roles"]["controller_proxy"]["died"], out
+    assert r["roles"]["controller_proxy"]["died"] and r["roles"]["controller_proxy"]["exit_code"] != 0, out
     assert not r["roles"]["simulator"]["died"], out
-    assert "failsafe engaged" in (run / "simulator.log").read_text()
-    assert "stand-in wire controller exited" in (run / "controller_proxy.log").read_text()
-    assert r["final_state"]["failsafe"] is True
+    log = (run / "controller_proxy.log").read_text()
+    assert re.search(rf"the stand-in wire controller \(pid {pid}\) exited with status -9 \(SIGKILL\)", log), log[-2000:]
+    assert "role controller_proxy died" in out, out[-3000:]
 
 
 def test_a_sensor_taken_from_the_platform_reaches_the_controller(tmp_path):

@@ -3,6 +3,7 @@ and the pass criteria's judgement."""
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 
 import pytest
@@ -186,3 +187,121 @@ def test_status_line_shows_depth_heading_speed_and_roles():
     assert "depth   3.21 m" in line and "heading  270.0 deg" in line and "speed  1.00 m/s" in line
     assert "sim" in line and "ctl" not in line and "---" in line
     assert "FAILSAFE" in status_line(dict(s, failsafe=True), set())
+
+
+# --- bounds on the initial state and on the commands (timed and typed) ----------
+@pytest.mark.parametrize("key, value, rng", [
+    ("speed", "1000", r"\[-1, 3\] m/s"),
+    ("speed", "1e9", r"\[-1, 3\] m/s"),
+    ("speed", "-5", r"\[-1, 3\] m/s"),
+    ("depth", "150", r"\[0, 99\] m"),
+    ("depth", "-2", r"\[0, 99\] m"),
+    ("north", "1e6", r"\[-10000, 10000\] m"),
+    ("east", "-2e4", r"\[-10000, 10000\] m"),
+])
+def test_initial_state_outside_the_vehicle_envelope_is_refused_with_the_range(key, value, rng):
+    shown = f"{float(value):g}"
+    with pytest.raises(ScenarioError, match=rf"^x\.toml: initial\.{key} = {re.escape(shown)}: must be within {rng}"):
+        parse_scenario(doc(f"duration = 10\n[initial]\n{key} = {value}\n"), "x.toml")
+
+
+def test_initial_state_at_the_envelope_edges_is_taken_and_heading_wrapped():
+    sc = parse_scenario(doc("duration = 10\n[initial]\nspeed = 3.0\ndepth = 99\nheading_deg = 450\n"))
+    assert sc.initial["speed"] == 3.0 and sc.initial["depth"] == 99.0
+    assert sc.initial["heading"] == pytest.approx(math.pi / 2)
+    assert parse_scenario(doc("duration = 10\n[initial]\nspeed = -1.0\n")).initial["speed"] == -1.0
+
+
+@pytest.mark.parametrize("depth", [5.0, 2.0])
+def test_initial_depth_at_or_below_the_seabed_is_refused_naming_both(depth):
+    text = f"duration = 10\n[environment]\nseabed_depth_m = 2\n[initial]\ndepth = {depth}\n"
+    with pytest.raises(ScenarioError, match=rf"x\.toml: initial\.depth = {depth:g}: at or below the seabed "
+                                            r"\(environment\.seabed_depth_m = 2\)"):
+        parse_scenario(doc(text), "x.toml")
+    ok = parse_scenario(doc("duration = 10\n[environment]\nseabed_depth_m = 2\n[initial]\ndepth = 1.5\n"))
+    assert ok.initial["depth"] == 1.5 and ok.environment == {"seabed_depth_m": 2}
+
+
+def test_commanded_depth_below_the_seabed_and_a_bad_seabed_are_refused():
+    with pytest.raises(ScenarioError, match=r"commands\[1\]\.depth = 25: at or below the seabed "
+                                            r"\(environment\.seabed_depth_m = 20\)"):
+        parse_scenario(doc("duration = 10\n[environment]\nseabed_depth_m = 20\n"
+                           "[[commands]]\nt = 0\ndepth = 5\n[[commands]]\nt = 1\ndepth = 25\n"), "x.toml")
+    with pytest.raises(ScenarioError, match=r"environment\.seabed_depth_m = 'deep': expected a finite number"):
+        parse_scenario(doc("duration = 10\n[environment]\nseabed_depth_m = 'deep'\n"), "x.toml")
+
+
+@pytest.mark.parametrize("key, value, rng", [
+    ("delta_r_deg", 500, r"\[-30, 30\] deg"),
+    ("delta_e_deg", -31, r"\[-30, 30\] deg"),
+    ("prop_rps", -900, r"\[-25, 25\] 1/s"),
+    ("depth", -50, r"\[0, 99\] m"),
+    ("speed", 99, r"\[0, 3\] m/s"),
+    ("speed", -0.5, r"\[0, 3\] m/s"),
+])
+def test_timed_command_outside_its_bound_is_refused_with_the_range(key, value, rng):
+    with pytest.raises(ScenarioError, match=rf"x\.toml: commands\[0\]\.{key} = {value:g}: must be within {rng}"):
+        parse_scenario(doc(f"duration = 10\n[[commands]]\nt = 0\nmode = 'manual'\n{key} = {value}\n"), "x.toml")
+
+
+def test_typed_commands_obey_the_scenario_rules_whole_or_not_at_all():
+    from services.base.role import parse_operator_line
+    from services.controller_proxy.reference import Setpoints
+
+    sp = parse_operator_line("auto depth=5 heading=90 speed=1", Setpoints())
+    for line, parts in (
+            ("manual rudder=500 rps=-900", [r"rudder = 500: must be within \[-30, 30\] deg",
+                                            r"rps = -900: must be within \[-25, 25\] 1/s"]),
+            ("auto depth=-50 speed=99 heading=720", [r"depth = -50: must be within \[0, 99\] m",
+                                                     r"speed = 99: must be within \[0, 3\] m/s"])):
+        with pytest.raises(ValueError) as e:
+            parse_operator_line(line, sp)
+        for part in parts:
+            assert re.search(part, str(e.value)), (line, str(e.value))
+        assert "heading" not in str(e.value)       # 720 deg is fine: it is wrapped, as in a scenario
+    # the same message as a scenario's timed command with the same value (shared code)
+    with pytest.raises(ScenarioError) as sc_err:
+        parse_scenario(doc("duration = 10\n[[commands]]\nt = 0\ndelta_r_deg = 500\n"), "x.toml")
+    with pytest.raises(ValueError) as typed_err:
+        parse_operator_line("manual rudder=500", sp)
+    assert str(sc_err.value).split(" = ", 1)[1] == str(typed_err.value).split(" = ", 1)[1]
+    # heading normalised exactly as a scenario normalises it; the rest carries over
+    h = parse_operator_line("heading=720", sp)
+    sc = parse_scenario(doc("duration = 10\n[[commands]]\nt = 0\nheading_deg = 720\n"))
+    assert h.heading == sc.commands[0].setpoints.heading == 0.0 and h.depth == 5.0
+    # the edges of the ranges are taken
+    m = parse_operator_line("manual rudder=-30 elevator=30 rps=-25", sp)
+    assert m.delta_r == pytest.approx(math.radians(-30)) and m.prop_rps == -25.0
+    # with the scenario's seabed known, a typed depth below it is refused too
+    with pytest.raises(ValueError, match=r"depth = 30: at or below the seabed"):
+        parse_operator_line("auto depth=30", sp, seabed=20.0)
+
+
+def test_bounds_are_the_shipped_vehicle_envelope():
+    """The numbers of scenario.py's bounds, against pirajuba.toml and its model."""
+    import tomllib as _t
+
+    import numpy as np
+
+    from services.base import scenario as S
+    from services.simulator.environment import Environment
+    from services.simulator.model import VehicleModel, make_env
+    from services.simulator.vehicle import DEFAULT_VEHICLE, load_vehicle
+
+    v = load_vehicle()
+    assert math.degrees(v.fins.max_angle) == pytest.approx(S.FIN_MAX_DEG)
+    assert v.motor.max_rpm / 60.0 == pytest.approx(S.PROP_RPS_MAX)
+    # the depth transducer's full scale is just below DEPTH_MAX + 1 m of sea water
+    p_max = _t.loads(DEFAULT_VEHICLE.read_text())["sensors"]["depth"]["p_max_pa"]
+    env = Environment.from_config({}, 0)
+    assert env.water(S.DEPTH_MAX)["pressure"] < p_max < env.water(S.DEPTH_MAX + 1.0)["pressure"]
+    # full power ahead / full reverse, from rest, 60 s at 100 Hz: the speed ends in the bounds, near them
+    m = VehicleModel(v)
+    e = make_env()
+    for n, lo, hi in ((S.PROP_RPS_MAX, 0.95 * S.SPEED_AHEAD, S.SPEED_AHEAD),
+                      (-S.PROP_RPS_MAX, -1.1 * S.SPEED_ASTERN, -0.9 * S.SPEED_ASTERN)):
+        x = m.initial_state(depth=20.0)
+        c = m.command(prop_rps=n)
+        for _ in range(6000):
+            m.step(x, c, 0.01, e)
+        assert np.isfinite(x).all() and lo <= x[0] <= hi, (n, x[0])

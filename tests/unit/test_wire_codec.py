@@ -279,8 +279,9 @@ def test_fuzz_single_byte_mutations_are_caught_or_harmless(name, data):
         out = m.decode(bytes(bad))
     except WireError:
         return
-    # accepted: only an equivalent spelling (e.g. lower-case checksum digit) - same values
-    assert out == ref, (bytes(bad), out, ref)
+    # accepted: only the message itself - decoding takes one spelling of each value
+    # (no lower-case checksum digit, no padding, no leading zero)
+    assert bytes(bad) == good and out == ref, (bytes(bad), out, ref)
 
 
 @settings(max_examples=300, deadline=None)
@@ -392,3 +393,154 @@ def test_the_c_crc_is_the_table_driven_crc(data, init):
     for b in data:
         x ^= b
     assert xor8(data) == x
+
+
+# -- strict decoding: what the format writes, and nothing else ---------------------
+def _sealed(start: bytes, body: bytes, cs=None) -> bytes:
+    return start + body + b"*" + (cs if cs is not None else f"{xor8(body):02X}".encode()) + b"\r\n"
+
+
+GOOD_ACT = b"ACT,3,1600,1500,1600,1500,+600"
+
+
+@pytest.mark.parametrize("body,field,token", [
+    (b"ACT, 3 ,1600,1500,1600,1500,+600", "seq", "' 3 '"),          # spaces around a field
+    (b"ACT,3 ,1600,1500,1600,1500,+600", "seq", "'3 '"),
+    (b"ACT,3, 1600,1500,1600,1500,+600", "pwm1", "' 1600'"),
+    (b"ACT,03,1600,1500,1600,1500,+600", "seq", "'03'"),            # leading zeros
+    (b"ACT,3,01500,1500,1600,1500,+600", "pwm1", "'01500'"),
+    (b"ACT,3,1600,1500,1600,1500,+0600", "rpm", "'+0600'"),
+    (b"ACT,3,1600,1500,1600,1500,600", "rpm", "'600'"),             # %+d without its sign
+    (b"ACT,3,1600,1500,1600,1500,-0", "rpm", "'-0'"),               # %+d writes +0
+    (b"ACT,3,+1600,1500,1600,1500,+600", "pwm1", "'+1600'"),        # %d writes no '+'
+    (b"ACT,+3,1600,1500,1600,1500,+600", "seq", "'+3'"),            # nor does %u
+])
+def test_a_field_not_written_as_its_format_writes_it_is_malformed(body, field, token):
+    data = _sealed(b"#", body)
+    with pytest.raises(WireError) as ei:
+        PROF.decode("actuator_node", data, "receive")
+    e = ei.value
+    assert (e.kind, e.message, e.field) == ("malformed", "act_cmd", field), e
+    # the error names the message, the field and the offending text
+    assert "'act_cmd'" in str(e) and f"field {field!r}" in str(e) and token in str(e), str(e)
+    # the fast path refuses it too (the generic code decides, with the same outcome)
+    m = PROF.messages["act_cmd"]
+    assert m._fast is not None and m._fast.decode(data) is None
+    # and the encoder's own spelling of the same values is taken
+    assert PROF.decode("actuator_node", _sealed(b"#", GOOD_ACT), "receive")[1]["rpm"] == 600
+
+
+def test_the_checksum_is_two_upper_case_hex_digits():
+    body = b"ACT,3,1600,1500,1600,1500,+598"
+    cs = f"{xor8(body):02X}"
+    assert cs != cs.lower()                      # the test needs hex letters in it
+    m = PROF.messages["act_cmd"]
+    assert PROF.decode("actuator_node", _sealed(b"#", body))[1]["rpm"] == 598
+    for bad in (cs.lower(), cs[0] + cs[1].lower(), cs[0].lower() + cs[1]):
+        if bad == cs:
+            continue
+        data = _sealed(b"#", body, bad.encode())
+        with pytest.raises(WireError) as ei:
+            PROF.decode("actuator_node", data)
+        assert ei.value.kind == "checksum" and "act_cmd" in str(ei.value) and repr(bad) in str(ei.value)
+        assert m._fast.decode(data) is None
+    # the generic code (a message without the fast path) is as strict
+    tcm = PROF.messages["tcm2"]
+    assert tcm._fast is None
+    body = b"C330.0P2.5R-12.3T21.5"
+    cs = f"{xor8(body):02X}"
+    assert tcm.decode(_sealed(b"$", body))["heading"] == 330.0
+    if cs != cs.lower():
+        with pytest.raises(WireError, match="upper-case"):
+            tcm.decode(_sealed(b"$", body, cs.lower().encode()))
+
+
+@pytest.mark.parametrize("name,good,bad,field", [
+    ("act_status", b"STA,1,+1.50,-2.00,+0.00,-0.00,+600,0", b"STA,1,1.50,-2.00,+0.00,-0.00,+600,0", "fin1"),
+    ("act_status", b"STA,1,+1.50,-2.00,+0.00,-0.00,+600,0", b"STA,1,+1.5,-2.00,+0.00,-0.00,+600,0", "fin1"),
+    ("act_status", b"STA,1,+1.50,-2.00,+0.00,-0.00,+600,0", b"STA,1,+1.50,-2.000,+0.00,-0.00,+600,0", "fin2"),
+    ("act_status", b"STA,1,+1.50,-2.00,+0.00,-0.00,+600,0", b"STA,1,+1.50,-2.00,+00.00,-0.00,+600,0", "fin3"),
+    ("act_status", b"STA,1,+1.50,-2.00,+0.00,-0.00,+600,0", b"STA,1,+1.50,-2.00,+0.00,-2e0,+600,0", "fin4"),
+    ("ana", b"ANA,7,475,164,164,164,164,410,0", b"ANA,7,475,164,164,164,164,410, 0", "leak"),
+    ("cmd", b"CMD,2,1,45.00,3.00,1.20,+0.00,+0.00,+0", b"CMD,2,1,45.0,3.00,1.20,+0.00,+0.00,+0", "heading"),
+    ("cmd", b"CMD,2,1,45.00,3.00,1.20,+0.00,+0.00,+0", b"CMD,2,01,45.00,3.00,1.20,+0.00,+0.00,+0", "mode"),
+])
+def test_every_ascii_field_is_strict(name, good, bad, field):
+    m = PROF.messages[name]
+    assert m.decode(_sealed(b"#", good))
+    with pytest.raises(WireError) as ei:
+        m.decode(_sealed(b"#", bad))
+    assert ei.value.field == field and ei.value.kind in ("malformed", "out_of_range"), ei.value
+    assert name in str(ei.value)
+
+
+@pytest.mark.parametrize("name,good,bad,field", [
+    ("tcm2", b"C330.0P2.5R-12.3T21.5", b"C330.00P2.5R-12.3T21.5", "heading"),
+    ("tcm2", b"C330.0P2.5R-12.3T21.5", b"C330.0P 2.5R-12.3T21.5", "pitch"),
+    ("gprmc", b"GPRMC,120000.00,A,2330.0000,S,04630.0000,W,1.94,0.0,010126,,,A",
+     b"GPRMC,120000.0,A,2330.0000,S,04630.0000,W,1.94,0.0,010126,,,A", "time"),
+    ("gprmc", b"GPRMC,120000.00,A,2330.0000,S,04630.0000,W,1.94,0.0,010126,,,A",
+     b"GPRMC,120000.00,A,2330.000,S,04630.0000,W,1.94,0.0,010126,,,A", "lat"),
+    ("gprmc", b"GPRMC,120000.00,A,2330.0000,S,04630.0000,W,1.94,0.0,010126,,,A",
+     b"GPRMC,120000.00,A,2330.0000,S,4630.0000,W,1.94,0.0,010126,,,A", "lon"),
+    ("gprmc", b"GPRMC,120000.00,A,2330.0000,S,04630.0000,W,1.94,0.0,010126,,,A",
+     b"GPRMC,120000.00,A,0000.0000,S,04630.0000,W,1.94,0.0,010126,,,A", "lat"),
+    ("gprmc", b"GPRMC,120000.00,A,2330.0000,S,04630.0000,W,1.94,0.0,010126,,,A",
+     b"GPRMC,120000.00,A,2330.0000,S,04630.0000,W,1.94,0.0, 10126,,,A", "date"),
+])
+def test_the_nmea_and_compass_formats_are_strict(name, good, bad, field):
+    m = PROF.messages[name]
+    assert m.decode(_sealed(b"$", good))
+    with pytest.raises(WireError) as ei:
+        m.decode(_sealed(b"$", bad))
+    assert ei.value.field == field and ei.value.kind in ("malformed", "non_numeric"), ei.value
+
+
+def test_strict_rejections_are_counted_by_kind_at_the_inbox():
+    from services.controller_proxy.wire_io import Counters, Inbox, RateLimitedLog
+
+    class _Quiet:
+        def warning(self, *a):
+            pass
+    c = Counters()
+    ib = Inbox(PROF, "actuator_node", transport=None, direction="receive", counters=c,
+               logger=RateLimitedLog(_Quiet()))
+    body = b"ACT,3,1600,1500,1600,1500,+598"
+    cs = f"{xor8(body):02X}".lower().encode()
+    for data in (_sealed(b"#", b"ACT, 3 ,1600,1500,1600,1500,+600"), _sealed(b"#", b"ACT,4,01500,1500,1600,1500,+600"),
+                 _sealed(b"#", b"ACT,5,1600,1500,1600,1500,600"), _sealed(b"#", body, cs)):
+        assert ib.accept(data) is None
+    assert (c.get("malformed"), c.get("checksum"), c.rejected) == (3, 1, 4), dict(c)
+    assert "'rpm'" in ib.last_error or "checksum" in ib.last_error
+    assert ib.accept(_sealed(b"#", b"ACT,6,1600,1500,1600,1500,+600")) is not None
+
+
+@pytest.mark.parametrize("name", [n for n in MESSAGES if isinstance(PROF.messages[n], codec.AsciiMessage)])
+def test_whatever_decodes_is_what_the_encoder_writes(name):
+    """Strictness as a property: a mutated message with its checksum made right
+    either is refused or is, byte for byte, the encoding of the values it decodes to."""
+    msg = PROF.messages[name]
+
+    @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    @given(wire_values(msg), st.data())
+    def run(values, data):
+        b = bytearray(msg.encode(values))
+        for _ in range(data.draw(st.integers(1, 3))):
+            i = data.draw(st.integers(len(msg.start), max(len(msg.start), len(b) - 6)))
+            c = data.draw(st.sampled_from(list(b"0123456789+-. ,NSEWAV")))
+            if data.draw(st.booleans()):
+                b[i] = c
+            else:
+                b.insert(i, c)
+        text = bytes(b)
+        j = text.rfind(b"*")
+        if j < len(msg.start):
+            return
+        body = text[len(msg.start):j]
+        sealed = text[:len(msg.start)] + body + b"*" + f"{xor8(body):02X}".encode() + msg.end.encode()
+        try:
+            back = msg.decode(sealed)
+        except WireError:
+            return
+        assert msg.encode(back) == sealed, (sealed, back)
+    run()

@@ -205,3 +205,43 @@ def test_an_overflowing_mix_is_a_wire_error():
         with pytest.raises(WireError) as e:
             m.from_sample(dict(delta_r=dr, delta_e=0.0, delta_a=da, prop_rps=1.0), {"seq": 1})
         assert e.value.kind == "non_numeric"
+
+
+@pytest.mark.parametrize("name", FASTMSGS)
+def test_both_paths_refuse_every_spelling_the_format_does_not_write(name):
+    """Spaces around a field, a leading zero, a '+' the format does not write or
+    a missing one, a lower-case checksum: the fast path does not take them and
+    the generic code refuses them naming the field - the same outcome either way."""
+    m = PROF.messages[name]
+    if not isinstance(m, codec.AsciiMessage):
+        pytest.skip("binary frame")
+    samples = {"act_cmd": dict(delta_r=0.1, delta_e=-0.05, delta_a=0.01, prop_rps=14.0),
+               "act_status": dict(delta_1=0.1, delta_2=-0.2, delta_3=0.3, delta_4=-0.4, prop_rps=-10.0,
+                                  failsafe=False),
+               "ana": dict(depth=2.5, i_fin_1=0.2, i_fin_2=0.2, i_fin_3=0.2, i_fin_4=0.2, i_motor=2.0, leak=False)}
+    good = m.encode(m.from_sample(samples[name], _ctx()))
+    text = good.decode()
+    head, rest = text.split(m.sep, 1)
+    toks = rest.split(m.cs_prefix)[0].split(m.sep)
+    refused = 0
+    for i, f in enumerate(m.fields):
+        tk = toks[i]
+        signed = tk[0] in "+-"
+        variants = [" " + tk, tk + " ", " " + tk + " ", (tk[0] + "0" + tk[1:]) if signed else "0" + tk]
+        if tk[0] != "-":          # '+' dropped where the format writes it, added where it does not
+            variants.append(tk[1:] if tk[0] == "+" else "+" + tk)
+        for v in variants:
+            bad = (head + m.sep + m.sep.join(toks[:i] + [v] + toks[i + 1:])).encode()
+            payload = _reseal(m, bad + b"*00" + m.end.encode())
+            assert m._fast.decode(payload) is None, payload
+            fast, gen = _outcome(m.decode, payload), _generic(m, m.decode, payload)
+            assert fast == gen and fast[0] == "err", (payload, fast, gen)
+            assert f"field {f.name!r}" in fast[2] and repr(v) in fast[2], fast
+            refused += 1
+    assert refused >= 4 * len(m.fields)
+    # the checksum in lower case, where it has letters
+    cs = good[-4:-2].decode()
+    if cs.lower() != cs:
+        payload = good[:-4] + cs.lower().encode() + m.end.encode()
+        assert m._fast.decode(payload) is None
+        assert _outcome(m.decode, payload)[:2] == _generic(m, m.decode, payload)[:2] == ("err", "checksum")

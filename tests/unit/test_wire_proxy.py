@@ -104,3 +104,72 @@ def test_wire_config_is_checked():
         wire_config({"wire": {"controller": "robot"}}, "x.toml")
     with pytest.raises(ValueError, match="profil"):
         wire_config({"wire": {"profil": "x"}}, "x.toml")
+
+
+# -- operator commands the base link cannot carry --------------------------------
+CMD = dict(seq=0, mode="auto", heading=math.radians(45), depth=3.0, speed=1.2, delta_r=0.0, delta_e=0.0,
+           prop_rps=0.0)
+
+
+def _sent_cmds(px, mu, steps, t0=0.0):
+    """Step the proxy ``steps`` times (10 ms of simulation each) and collect the
+    base link messages the main unit received, as decoded samples."""
+    out = []
+    for i in range(steps):
+        px.step(i, t0 + i * 0.01)
+        out += [a.sample for a in _got(mu, "base_link", 0.0005)]
+    out += [a.sample for a in _got(mu, "base_link")]
+    return out
+
+
+@pytest.mark.parametrize("bad,field,text", [
+    (dict(mode="warp"), "mode", "'warp' is none of ['auto', 'idle', 'manual']"),
+    (dict(depth=math.nan), "depth", "not finite"),
+    (dict(heading=math.inf), "heading", "not finite"),
+    (dict(speed="fast"), "speed", "'fast' is text"),
+])
+def test_a_command_the_base_link_cannot_carry_is_refused_and_the_active_one_stays(rig, caplog, bad, field, text):
+    px, mu, _ = rig
+    assert px.on_command(dict(CMD, t=0.0)) is True
+    px.on_sample("simulator/actuators", dict(ACT, t=0.0, seq=0, k=0))
+    first = _sent_cmds(px, mu, 5)
+    assert [c["mode"] for c in first] == ["auto"]
+    with caplog.at_level("WARNING", logger="hil.wire"):
+        ok = px.on_command(dict(CMD, t=0.1, **bad), key="hil/pirajuba/base/command")
+    assert ok is False
+    assert px.counters["command"] == 1 and px.counters.rejected == 1
+    msg = " ".join(r.getMessage() for r in caplog.records)
+    # the line names the key, the message, the field, the value and what is allowed
+    assert "hil/pirajuba/base/command" in msg and f"field {field!r}" in msg and text in msg, msg
+    assert px.pending_cmds == []                    # never queued, never made active
+    # 2.5 s of simulation later: the valid command was repeated every second, nothing failed
+    later = _sent_cmds(px, mu, 250, t0=0.05)
+    assert [c["mode"] for c in later] == ["auto", "auto"], later
+    assert all(c["heading"] == pytest.approx(math.radians(45), abs=1e-3) and c["depth"] == pytest.approx(3.0)
+               for c in later)
+    assert "encode_error" not in px.counters, dict(px.counters)
+    # a valid command still replaces it
+    assert px.on_command(dict(CMD, t=2.7, mode="idle")) is True
+    assert [c["mode"] for c in _sent_cmds(px, mu, 10, t0=2.7)] == ["idle"]
+
+
+def test_the_wire_proxy_refuses_the_modes_the_bus_controller_refuses(rig):
+    """Both transports take the same operator commands: the bus role's
+    Setpoints.from_command and the wire proxy's check agree on modes and values."""
+    from services.controller_proxy.reference import Setpoints
+
+    px, _, _ = rig
+    for over in (dict(mode=m) for m in ("idle", "auto", "manual", "warp", "AUTO", "", "hold")):
+        c = dict(CMD, t=0.0, **over)
+        try:
+            Setpoints.from_command(c)
+            bus_ok = True
+        except ValueError:
+            bus_ok = False
+        assert (px.check_command(c) is None) is bus_ok, over
+    for name in ("heading", "depth", "speed", "delta_r", "delta_e", "prop_rps"):
+        for v in (math.nan, math.inf, -math.inf):
+            c = dict(CMD, t=0.0, **{name: v})
+            with pytest.raises(ValueError):
+                Setpoints.from_command(c)
+            assert px.check_command(c) is not None and repr(name) in px.check_command(c), (name, v)
