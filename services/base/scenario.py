@@ -4,7 +4,7 @@ A scenario is a TOML file::
 
     name = "default"
     duration = 60.0            # s of simulation time
-    vehicle = "pirajuba"       # optional: a vehicle TOML path; omitted -> Pirajuba
+    vehicle = "pirajuba"       # optional: a vehicle TOML path (relative: to this file); omitted -> Pirajuba
 
     [initial]                  # initial state of the vehicle (bounds: INITIAL_BOUNDS)
     depth = 0.0                # m, [0, 99], above the seabed
@@ -357,7 +357,11 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ScenarioError(f"{p}: not valid TOML ({e})") from None
-    return parse_scenario(data, str(p))
+    sc = parse_scenario(data, str(p))
+    if sc.vehicle and sc.vehicle != "pirajuba" and not Path(sc.vehicle).is_absolute():
+        # a vehicle TOML named in a scenario file sits beside it (as a deploy file's vehicle_file)
+        sc.vehicle = str(p.parent / sc.vehicle)
+    return sc
 
 
 @dataclass

@@ -132,3 +132,22 @@ def test_a_controller_proxy_table_that_cannot_work_is_refused_naming_the_file(tm
     assert r.returncode == 2, r.stderr[-2000:]
     assert f"{tmp_path / 'c.toml'}: " in r.stderr and want in r.stderr, r.stderr
     assert "started simulator" not in r.stderr
+
+
+def test_a_vehicle_named_in_a_scenario_is_found_beside_it(tmp_path):
+    """vehicle = "myveh.toml" in a scenario file: the file next to the scenario, for
+    hil up's check and for the simulator alike, wherever hil up is started."""
+    sc_dir = tmp_path / "scenarios"
+    sc_dir.mkdir()
+    veh = (ROOT / "services/simulator/vehicles/pirajuba.toml").read_text()
+    (sc_dir / "myveh.toml").write_text(veh)
+    (sc_dir / "dive.toml").write_text('vehicle = "myveh.toml"\n' + SHORT_DIVE.format(duration=8.0))
+    r = hil_in(tmp_path, tmp_path, "up", "--headless", "--clock", "lockstep", "--scenario", "scenarios/dive.toml",
+               "--report", "rep.json", timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    rep = json.loads((tmp_path / "rep.json").read_text())
+    assert rep["ok"] and rep["final_state"]["t"] >= 7.9
+    # and a broken one there is reported with the scenario, not the deploy file, before any role starts
+    (sc_dir / "myveh.toml").write_text(veh.replace("[fins]", "[fins]\nbogus_key = 1", 1))
+    r = hil_in(tmp_path, tmp_path, "up", "--headless", "--scenario", "scenarios/dive.toml")
+    assert r.returncode == 2 and "bogus_key" in r.stderr and f"(vehicle of {sc_dir / 'dive.toml'})" in r.stderr, r.stderr
