@@ -17,7 +17,7 @@ def check_run_inputs(d, scenario_path) -> str | None:
     """What the roles will build from the files, built once here so that a bad
     vehicle file or a bad [environment], [sensors.*] or [[faults]] table is
     reported with its file before any process starts (None: all good)."""
-    from services.base.scenario import load_scenario
+    from services.base.scenario import ScenarioError, load_scenario
     from services.simulator.environment import ConfigError as EnvError
     from services.simulator.environment import Environment
     from services.simulator.faults import FaultError
@@ -27,7 +27,10 @@ def check_run_inputs(d, scenario_path) -> str | None:
     from services.base.supervisor import check_role_args
     from services.platform.role import settings as platform_settings
 
-    sc = load_scenario(scenario_path) if scenario_path else load_scenario()
+    try:
+        sc = load_scenario(scenario_path, vehicle_file=d.vehicle_file)
+    except ScenarioError as e:
+        return str(e)
     where = scenario_path or "the default scenario"
     own_vehicle = bool(sc.vehicle and sc.vehicle != "pirajuba")
     try:
@@ -124,10 +127,11 @@ def cmd_up(args) -> int:
         return EXIT_CONFIG
     try:
         d = load_deploy(args.config)
-        sc = load_scenario(args.scenario) if args.scenario else load_scenario()   # the field, not a child
+        sc = load_scenario(args.scenario, vehicle_file=d.vehicle_file)   # the field, not a child
         if args.duration is not None:   # its commands and criteria must fit the shorter (or longer) run
             parse_scenario({**sc.raw, "duration": args.duration},
-                           f"{args.scenario or 'the default scenario'} with --duration {args.duration:g}")
+                           f"{args.scenario or 'the default scenario'} with --duration {args.duration:g}",
+                           d.vehicle_file)
         bad = check_run_inputs(d, args.scenario)
     except (ConfigError, ScenarioError) as e:
         print(f"hil up: {e}", file=sys.stderr)

@@ -13,8 +13,8 @@ every criterion passed, 1 when one failed, 3 when the simulator went silent,
 Without a scenario it is interactive: type commands on stdin, e.g.
 ``auto depth=5 heading=90 speed=1``, ``manual rudder=5 elevator=-2 rps=12``,
 ``idle``, ``quit`` (degrees where a person types them).  Each value is checked
-with the rules and bounds of a scenario's timed commands (scenario.SETPOINT_BOUNDS:
-e.g. rudder within +-30 deg, depth 0..99 m); a command with a bad value is
+with the rules and bounds of a scenario's timed commands (scenario.Envelope of
+the config's vehicle: for Pirajuba rudder within +-30 deg, depth 0..99 m); a command with a bad value is
 refused whole, naming every bad key, its value and the allowed range, and
 nothing is sent.
 
@@ -36,7 +36,8 @@ from protocols import topics
 from services.base.common import (PresenceLog, Stopper, add_common_args, load_config,
                                   setup_logging, zenoh_options)
 from services.base.deploy import HIL_ROLES
-from services.base.scenario import CriteriaEvaluator, ScenarioError, check_mode, load_scenario, setpoint
+from services.base.scenario import (CriteriaEvaluator, Envelope, ScenarioError, check_mode, load_scenario,
+                                    setpoint)
 from services.controller_proxy.reference import MODES, Setpoints
 
 ROLE = "base"
@@ -63,15 +64,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 # --- interactive commands ----------------------------------------------------
 # typed key -> the scenario's [[commands]] key: checked by the same code and bounds
-# (scenario.setpoint, SETPOINT_BOUNDS), degrees where a person types them
+# (scenario.setpoint, the vehicle's Envelope), degrees where a person types them
 _KEYS = {"heading": "heading_deg", "depth": "depth", "speed": "speed",
          "rudder": "delta_r_deg", "elevator": "delta_e_deg", "rps": "prop_rps"}
 
 
-def parse_operator_line(line: str, current: Setpoints, seabed: float | None = None) -> Setpoints:
+def parse_operator_line(line: str, current: Setpoints, seabed: float | None = None,
+                        envelope=None) -> Setpoints:
     """``MODE key=value ...`` -> new set-points (degrees for angles), each value checked
     as in a scenario's timed commands (``seabed``: the scenario's seabed depth, m, if
-    known).  Raises ValueError naming every bad word, its value and the allowed range:
+    known; ``envelope``: the vehicle's, None: Pirajuba's).  Raises ValueError naming every bad word, its value and the allowed range:
     a command is taken whole or not at all."""
     words = line.split()
     if not words:
@@ -96,7 +98,7 @@ def parse_operator_line(line: str, current: Setpoints, seabed: float | None = No
             bad.append(f"{k}={v!r}: expected a number")
             continue
         try:
-            field, kw_value = setpoint(_KEYS[k], x, k, seabed)
+            field, kw_value = setpoint(_KEYS[k], x, k, seabed, envelope)
         except ScenarioError as e:
             bad.append(str(e))
             continue
@@ -129,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     scenario = None
     if args.scenario:
         try:
-            scenario = load_scenario(args.scenario)
+            scenario = load_scenario(args.scenario, vehicle_file=d.vehicle_file)
         except ScenarioError as e:
             log.error(str(e))
             return 2
@@ -281,6 +283,11 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
 
 
 def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
+    try:
+        envelope = Envelope.of(d.vehicle_file)      # the bounds of every typed command
+    except ScenarioError as e:
+        log.error(str(e))
+        return 2
     lines: queue.SimpleQueue = queue.SimpleQueue()
 
     def reader():
@@ -309,7 +316,7 @@ def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
             break
         if line.strip():
             try:
-                sp = parse_operator_line(line, sp)
+                sp = parse_operator_line(line, sp, envelope=envelope)
             except ValueError as e:
                 log.warning(f"command refused: {e}")
             else:

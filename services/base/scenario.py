@@ -6,7 +6,7 @@ A scenario is a TOML file::
     duration = 60.0            # s of simulation time
     vehicle = "pirajuba"       # optional: a vehicle TOML path (relative: to this file); omitted -> Pirajuba
 
-    [initial]                  # initial state of the vehicle (bounds: INITIAL_BOUNDS)
+    [initial]                  # initial state of the vehicle (bounds: Envelope.initial, from the vehicle)
     depth = 0.0                # m, [0, 99], above the seabed
     heading_deg = 0.0          # wrapped to [-180, 180)
     speed = 0.0                # m/s, surge, [-1, 3]
@@ -21,7 +21,7 @@ A scenario is a TOML file::
     t = 0.0                    # s
     mode = "auto"              # idle | auto | manual
     heading_deg = 0.0          # set-points persist until a later command changes them
-    depth = 5.0                # m      (bounds: SETPOINT_BOUNDS; the operator's typed
+    depth = 5.0                # m      (bounds: Envelope.setpoints; the operator's typed
     speed = 1.0                # m/s     commands in the base role obey the same, via setpoint())
     # manual: delta_r_deg, delta_e_deg, prop_rps
 
@@ -65,15 +65,11 @@ QUANTITIES = {
 }
 
 # --- bounds: what the vehicle and its model can represent sensibly ------------------
-# The envelope of Pirajuba (services/simulator/vehicles/pirajuba.toml, the shipped
-# vehicle; tests/unit/test_scenario.py checks these numbers against it and its model).
-# Outside it a state is one the vehicle cannot reach, and the fixed-step RK4 of the
-# simulator does not resolve it: an initial speed of 1000 m/s overflows within a step.
-SPEED_AHEAD = 3.0       # m/s: full power (150 W, 25 1/s) ends at 2.97 m/s in a straight run
-SPEED_ASTERN = 1.0      # m/s: full reverse (-25 1/s) ends at ~1.05 m/s astern
-DEPTH_MAX = 99.0        # m: the depth transducer's full scale, 11 bar absolute ~ 99.5 m of sea water
-FIN_MAX_DEG = 30.0      # deg: the fins' mechanical stop (fins.max_angle_deg)
-PROP_RPS_MAX = 25.0     # 1/s: the motor's 1500 rpm at the propeller (motor.max_rpm)
+# From the vehicle's file (a vehicle is data): Envelope.of(vehicle TOML).  Outside it a
+# state is one the vehicle cannot reach, and the fixed-step RK4 of the simulator does
+# not resolve it: an initial speed of 1000 m/s overflows within a step.  For Pirajuba:
+# full power (25 1/s) ends at 2.97 m/s, full reverse at ~1.05 m/s astern, the depth
+# transducer's full scale (11 bar absolute) is ~99.5 m of sea water, the fins stop at 30 deg.
 OFFSET_MAX = 10e3       # m: the GPS's flat-earth lat/lon (the origin's radii of curvature) is
                         # off by a few metres, its own noise, this far from the origin
 
@@ -91,26 +87,105 @@ class Bound:
                                 f"({self.why})")
 
 
-_SPEED_WHY = f"the vehicle's envelope: {SPEED_AHEAD:g} m/s ahead at full power"
-_DEPTH = Bound(0.0, DEPTH_MAX, "m", "depth positive down, to the depth sensor's full scale")
-# [initial] key -> its bound; None: any finite number (an angle, wrapped to [-180, 180) deg)
-INITIAL_BOUNDS: dict[str, Bound | None] = {
-    "depth": _DEPTH,
-    "heading_deg": None,
-    "speed": Bound(-SPEED_ASTERN, SPEED_AHEAD, "m/s", _SPEED_WHY + f", {SPEED_ASTERN:g} m/s astern"),
-    "north": Bound(-OFFSET_MAX, OFFSET_MAX, "m", "the local frame's flat-earth reach"),
-    "east": Bound(-OFFSET_MAX, OFFSET_MAX, "m", "the local frame's flat-earth reach"),
-}
-# set-point key (scenario units: degrees, m, m/s, 1/s) -> its bound, as INITIAL_BOUNDS
-SETPOINT_BOUNDS: dict[str, Bound | None] = {
-    "heading_deg": None,
-    "depth": _DEPTH,
-    # the auto loops steer with the fins, which act the other way round astern
-    "speed": Bound(0.0, SPEED_AHEAD, "m/s", _SPEED_WHY + "; auto steers ahead only"),
-    "delta_r_deg": Bound(-FIN_MAX_DEG, FIN_MAX_DEG, "deg", "the fins' mechanical stop"),
-    "delta_e_deg": Bound(-FIN_MAX_DEG, FIN_MAX_DEG, "deg", "the fins' mechanical stop"),
-    "prop_rps": Bound(-PROP_RPS_MAX, PROP_RPS_MAX, "1/s", "the motor's maximum speed"),
-}
+@dataclass(frozen=True)
+class Envelope:
+    """What one vehicle can do, from its TOML: speeds at full power ahead and astern
+    (its model run to steady state), the depth sensor's full scale, the fins' stop
+    and the motor's top speed.  ``initial`` and ``setpoints`` are the bounds of a
+    scenario's ``[initial]`` keys and of every set-point, timed or typed (a key
+    bound to None: any finite number, an angle wrapped to [-180, 180) deg)."""
+    vehicle: str
+    speed_ahead: float      # m/s
+    speed_astern: float     # m/s (a magnitude)
+    depth_max: float        # m (inf: no depth sensor)
+    fin_max_deg: float      # deg
+    prop_rps_max: float     # 1/s
+
+    @classmethod
+    def of(cls, vehicle_file: str | Path | None = None) -> "Envelope":
+        """The envelope of a vehicle TOML (None: the shipped Pirajuba); cached per file."""
+        from services.simulator.vehicle import DEFAULT_VEHICLE, VehicleError
+
+        path = Path(vehicle_file) if vehicle_file and str(vehicle_file) != "pirajuba" else DEFAULT_VEHICLE
+        try:
+            key = str(path.resolve())
+            stamp = path.stat().st_mtime_ns
+        except OSError as e:
+            raise ScenarioError(f"{path}: cannot read vehicle file ({e.strerror or e})") from None
+        hit = _ENVELOPES.get(key)
+        if hit is None or hit[0] != stamp:
+            try:
+                hit = _ENVELOPES[key] = (stamp, cls._compute(path))
+            except VehicleError as e:
+                raise ScenarioError(str(e)) from None
+        return hit[1]
+
+    @classmethod
+    def _compute(cls, path: Path) -> "Envelope":
+        import tomllib as _toml
+
+        import numpy as np
+
+        from services.simulator.environment import Environment
+        from services.simulator.model import VehicleModel, make_env
+        from services.simulator.vehicle import load_vehicle
+
+        v = load_vehicle(path)
+        rps = v.motor.max_rpm / 60.0
+        m, e = VehicleModel(v), make_env()
+        speeds = []
+        for n in (rps, -rps):        # full power ahead / astern from rest, 60 s at 10 Hz
+            x = m.initial_state(depth=20.0)     # (the steady speed agrees with 100 Hz's to 1e-9)
+            c = m.command(prop_rps=n)
+            for _ in range(600):
+                m.step(x, c, 0.1, e)
+            # the steady speed, rounded up to 0.1 m/s
+            speeds.append(math.ceil(abs(float(x[0])) * 10.0) / 10.0 if np.isfinite(x[0]) else 0.0)
+        depth_max = math.inf
+        p_max = _toml.loads(path.read_text()).get("sensors", {}).get("depth", {}).get("p_max_pa")
+        if isinstance(p_max, (int, float)) and not isinstance(p_max, bool) and p_max > 0:
+            water = Environment.from_config({}, 0).water
+            lo, hi = 0.0, 12000.0
+            if water(hi)["pressure"] > p_max:
+                for _ in range(60):   # the depth of the full-scale pressure
+                    mid = 0.5 * (lo + hi)
+                    lo, hi = (mid, hi) if water(mid)["pressure"] < p_max else (lo, mid)
+                depth_max = math.floor(lo)
+        return cls(str(path), speeds[0], speeds[1], depth_max, round(math.degrees(v.fins.max_angle), 9), rps)
+
+    @property
+    def initial(self) -> dict[str, Bound | None]:
+        why = f"{Path(self.vehicle).stem}'s envelope: {self.speed_ahead:g} m/s at full power ahead"
+        return {
+            "depth": self._depth,
+            "heading_deg": None,
+            "speed": Bound(-self.speed_astern, self.speed_ahead, "m/s", why + f", {self.speed_astern:g} astern"),
+            "north": Bound(-OFFSET_MAX, OFFSET_MAX, "m", "the local frame's flat-earth reach"),
+            "east": Bound(-OFFSET_MAX, OFFSET_MAX, "m", "the local frame's flat-earth reach"),
+        }
+
+    @property
+    def setpoints(self) -> dict[str, Bound | None]:
+        why = f"{Path(self.vehicle).stem}'s envelope: {self.speed_ahead:g} m/s at full power ahead"
+        fins = Bound(-self.fin_max_deg, self.fin_max_deg, "deg", "the fins' mechanical stop")
+        return {
+            "heading_deg": None,
+            "depth": self._depth,
+            # the auto loops steer with the fins, which act the other way round astern
+            "speed": Bound(0.0, self.speed_ahead, "m/s", why + "; auto steers ahead only"),
+            "delta_r_deg": fins,
+            "delta_e_deg": fins,
+            "prop_rps": Bound(-self.prop_rps_max, self.prop_rps_max, "1/s", "the motor's maximum speed"),
+        }
+
+    @property
+    def _depth(self) -> Bound:
+        return Bound(0.0, self.depth_max, "m", "depth positive down, to the depth sensor's full scale")
+
+
+_ENVELOPES: dict[str, tuple[int, Envelope]] = {}
+INITIAL_KEYS = ("depth", "heading_deg", "speed", "north", "east")
+SETPOINT_KEYS = ("heading_deg", "depth", "speed", "delta_r_deg", "delta_e_deg", "prop_rps")
 # set-point key -> (Setpoints field, given in degrees)
 SETPOINT_FIELDS = {"heading_deg": ("heading", True), "depth": ("depth", False), "speed": ("speed", False),
                    "delta_r_deg": ("delta_r", True), "delta_e_deg": ("delta_e", True),
@@ -225,12 +300,14 @@ def check_mode(v: Any, where: str) -> str:
     return v
 
 
-def setpoint(key: str, v: Any, where: str, seabed: float | None = None) -> tuple[str, float]:
+def setpoint(key: str, v: Any, where: str, seabed: float | None = None,
+             envelope: Envelope | None = None) -> tuple[str, float]:
     """One set-point of an operator command, timed (a scenario's ``[[commands]]``) or
-    typed (the base role's line commands), in scenario units (``SETPOINT_BOUNDS``):
-    checked, -> (Setpoints field, value in SI units and radians; heading wrapped to
-    [-pi, pi)).  ScenarioError names ``where``, the value and the allowed range."""
-    x = _bounded(SETPOINT_BOUNDS, key, v, where, seabed)
+    typed (the base role's line commands), in scenario units, within the vehicle's
+    envelope (None: Pirajuba's): checked, -> (Setpoints field, value in SI units and
+    radians; heading wrapped to [-pi, pi)).  ScenarioError names ``where``, the value
+    and the allowed range."""
+    x = _bounded((envelope or Envelope.of()).setpoints, key, v, where, seabed)
     name, deg = SETPOINT_FIELDS[key]
     if deg:
         x = math.radians(x)
@@ -239,8 +316,11 @@ def setpoint(key: str, v: Any, where: str, seabed: float | None = None) -> tuple
     return name, x
 
 
-def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
-    """Validate a parsed TOML document; raise ScenarioError naming what is wrong."""
+def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>",
+                   vehicle_file: str | None = None) -> Scenario:
+    """Validate a parsed TOML document; raise ScenarioError naming what is wrong.
+    Bounds: the envelope of the vehicle the scenario names, else of `vehicle_file`
+    (the deploy file's), else Pirajuba's."""
     w = f"{source}: "
     known = {"name", "description", "duration", "vehicle", "initial", "environment", "commands", "criteria",
              "sensors", "faults"}
@@ -256,6 +336,11 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
     vehicle = data.get("vehicle")
     if vehicle is not None and not isinstance(vehicle, str):
         raise ScenarioError(f"{w}vehicle = {vehicle!r}: expected a vehicle name or TOML path")
+    try:
+        envelope = Envelope.of(vehicle if vehicle and vehicle != "pirajuba" else vehicle_file)
+    except ScenarioError as e:
+        raise ScenarioError(f"{w}vehicle: {e}") from None
+    initial_bounds, setpoint_bounds = envelope.initial, envelope.setpoints
 
     env = _table(data, "environment", w)
     # the simulator's Environment checks the rest of the table; the seabed is checked
@@ -266,9 +351,9 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
     ini = _table(data, "initial", w)
     initial = {"depth": 0.0, "heading": 0.0, "speed": 0.0, "north": 0.0, "east": 0.0}
     for k, v in ini.items():
-        if k not in INITIAL_BOUNDS:
-            raise ScenarioError(f"{w}initial.{k}: unknown key; expected one of {sorted(INITIAL_BOUNDS)}")
-        x = _bounded(INITIAL_BOUNDS, k, v, f"{w}initial.{k}", seabed)
+        if k not in initial_bounds:
+            raise ScenarioError(f"{w}initial.{k}: unknown key; expected one of {sorted(initial_bounds)}")
+        x = _bounded(initial_bounds, k, v, f"{w}initial.{k}", seabed)
         if k == "heading_deg":
             initial["heading"] = wrap_pi(math.radians(x))
         else:
@@ -297,11 +382,11 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
                 continue
             if k == "mode":
                 cur["mode"] = check_mode(v, f"{cw}.mode")
-            elif k in SETPOINT_BOUNDS:
-                f, x = setpoint(k, v, f"{cw}.{k}", seabed)
+            elif k in setpoint_bounds:
+                f, x = setpoint(k, v, f"{cw}.{k}", seabed, envelope)
                 cur[f] = x
             else:
-                raise ScenarioError(f"{cw}.{k}: unknown key; expected t, mode or one of {sorted(SETPOINT_BOUNDS)}")
+                raise ScenarioError(f"{cw}.{k}: unknown key; expected t, mode or one of {sorted(setpoint_bounds)}")
         cmds.append(TimedCommand(t, Setpoints(**cur)))
 
     crit_raw = data.get("criteria", [])
@@ -346,8 +431,9 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
                     environment=env, commands=cmds, criteria=crits, raw=dict(data))
 
 
-def load_scenario(path: str | Path | None = None) -> Scenario:
-    """Load and validate a scenario file (None: the shipped default)."""
+def load_scenario(path: str | Path | None = None, vehicle_file: str | None = None) -> Scenario:
+    """Load and validate a scenario file (None: the shipped default); `vehicle_file`:
+    the deploy file's vehicle, for the bounds when the scenario names none."""
     p = Path(path) if path is not None else DEFAULT_SCENARIO
     try:
         raw = p.read_bytes()
@@ -357,11 +443,11 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ScenarioError(f"{p}: not valid TOML ({e})") from None
-    sc = parse_scenario(data, str(p))
-    if sc.vehicle and sc.vehicle != "pirajuba" and not Path(sc.vehicle).is_absolute():
+    veh = data.get("vehicle")
+    if isinstance(veh, str) and veh and veh != "pirajuba" and not Path(veh).is_absolute():
         # a vehicle TOML named in a scenario file sits beside it (as a deploy file's vehicle_file)
-        sc.vehicle = str(p.parent / sc.vehicle)
-    return sc
+        data["vehicle"] = str(p.parent / veh)
+    return parse_scenario(data, str(p), vehicle_file)
 
 
 @dataclass

@@ -207,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.scenario:
         from services.base.scenario import ScenarioError, load_scenario
         try:
-            scenario = load_scenario(args.scenario)
+            scenario = load_scenario(args.scenario, vehicle_file=d.vehicle_file)
         except ScenarioError as e:
             log.error(str(e))
             return 2

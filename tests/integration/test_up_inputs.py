@@ -150,4 +150,5 @@ def test_a_vehicle_named_in_a_scenario_is_found_beside_it(tmp_path):
     # and a broken one there is reported with the scenario, not the deploy file, before any role starts
     (sc_dir / "myveh.toml").write_text(veh.replace("[fins]", "[fins]\nbogus_key = 1", 1))
     r = hil_in(tmp_path, tmp_path, "up", "--headless", "--scenario", "scenarios/dive.toml")
-    assert r.returncode == 2 and "bogus_key" in r.stderr and f"(vehicle of {sc_dir / 'dive.toml'})" in r.stderr, r.stderr
+    assert r.returncode == 2 and "bogus_key" in r.stderr, r.stderr
+    assert f"{sc_dir / 'dive.toml'}: vehicle: {sc_dir / 'myveh.toml'}" in r.stderr, r.stderr

@@ -191,9 +191,9 @@ def test_status_line_shows_depth_heading_speed_and_roles():
 
 # --- bounds on the initial state and on the commands (timed and typed) ----------
 @pytest.mark.parametrize("key, value, rng", [
-    ("speed", "1000", r"\[-1, 3\] m/s"),
-    ("speed", "1e9", r"\[-1, 3\] m/s"),
-    ("speed", "-5", r"\[-1, 3\] m/s"),
+    ("speed", "1000", r"\[-1.1, 3\] m/s"),
+    ("speed", "1e9", r"\[-1.1, 3\] m/s"),
+    ("speed", "-5", r"\[-1.1, 3\] m/s"),
     ("depth", "150", r"\[0, 99\] m"),
     ("depth", "-2", r"\[0, 99\] m"),
     ("north", "1e6", r"\[-10000, 10000\] m"),
@@ -277,31 +277,33 @@ def test_typed_commands_obey_the_scenario_rules_whole_or_not_at_all():
         parse_operator_line("auto depth=30", sp, seabed=20.0)
 
 
-def test_bounds_are_the_shipped_vehicle_envelope():
-    """The numbers of scenario.py's bounds, against pirajuba.toml and its model."""
-    import tomllib as _t
-
+def test_the_envelope_comes_from_the_vehicle_file(tmp_path):
+    """Scenario bounds are the vehicle's data: Pirajuba's numbers from its TOML and its
+    model, and another vehicle file gives other bounds (a scenario naming it, or the
+    deploy file's vehicle_file)."""
     import numpy as np
 
     from services.base import scenario as S
-    from services.simulator.environment import Environment
-    from services.simulator.model import VehicleModel, make_env
-    from services.simulator.vehicle import DEFAULT_VEHICLE, load_vehicle
+    from services.simulator.vehicle import DEFAULT_VEHICLE
 
-    v = load_vehicle()
-    assert math.degrees(v.fins.max_angle) == pytest.approx(S.FIN_MAX_DEG)
-    assert v.motor.max_rpm / 60.0 == pytest.approx(S.PROP_RPS_MAX)
-    # the depth transducer's full scale is just below DEPTH_MAX + 1 m of sea water
-    p_max = _t.loads(DEFAULT_VEHICLE.read_text())["sensors"]["depth"]["p_max_pa"]
-    env = Environment.from_config({}, 0)
-    assert env.water(S.DEPTH_MAX)["pressure"] < p_max < env.water(S.DEPTH_MAX + 1.0)["pressure"]
-    # full power ahead / full reverse, from rest, 60 s at 100 Hz: the speed ends in the bounds, near them
-    m = VehicleModel(v)
-    e = make_env()
-    for n, lo, hi in ((S.PROP_RPS_MAX, 0.95 * S.SPEED_AHEAD, S.SPEED_AHEAD),
-                      (-S.PROP_RPS_MAX, -1.1 * S.SPEED_ASTERN, -0.9 * S.SPEED_ASTERN)):
-        x = m.initial_state(depth=20.0)
-        c = m.command(prop_rps=n)
-        for _ in range(6000):
-            m.step(x, c, 0.01, e)
-        assert np.isfinite(x).all() and lo <= x[0] <= hi, (n, x[0])
+    e = S.Envelope.of()
+    assert e.fin_max_deg == pytest.approx(30.0) and e.prop_rps_max == pytest.approx(25.0)
+    assert 99.0 <= e.depth_max < 100.0                  # 11 bar absolute of sea water
+    assert 2.9 < e.speed_ahead < 3.1 and 0.95 < e.speed_astern < 1.15
+    assert np.isfinite(e.speed_ahead) and S.Envelope.of(DEFAULT_VEHICLE) is e    # cached
+    # a vehicle with a 40 deg fin stop and a slower motor
+    text = DEFAULT_VEHICLE.read_text()
+    other = text.replace("max_angle_deg = 30.0", "max_angle_deg = 40.0")
+    other = re.sub(r"(?m)^max_rpm = [0-9.]+", "max_rpm = 900.0", other)
+    assert other != text and "max_rpm = 900.0" in other
+    (tmp_path / "other.toml").write_text(other)
+    o = S.Envelope.of(tmp_path / "other.toml")
+    assert o.fin_max_deg == pytest.approx(40.0) and o.prop_rps_max == pytest.approx(15.0)
+    assert o.speed_ahead < e.speed_ahead
+    cmd = "duration = 10\n[[commands]]\nt = 0\nmode = 'manual'\ndelta_r_deg = 35\n"
+    (tmp_path / "sc.toml").write_text(cmd)
+    with pytest.raises(S.ScenarioError, match=r"delta_r_deg = 35: must be within \[-30, 30\] deg"):
+        S.load_scenario(tmp_path / "sc.toml")
+    assert S.load_scenario(tmp_path / "sc.toml", vehicle_file=str(tmp_path / "other.toml")).commands
+    (tmp_path / "sc2.toml").write_text('vehicle = "other.toml"\n' + cmd)
+    assert S.load_scenario(tmp_path / "sc2.toml").commands     # the vehicle beside the scenario
