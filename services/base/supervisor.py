@@ -178,6 +178,8 @@ class Supervisor:
         self._lock = threading.Lock()
         self.events: list[str] = []
         self.configs: dict[str, dict | None] = {}
+        self.t_alive: float | None = None    # time.monotonic() when every role was up
+        self.t_end: float | None = None      # ... when the run ended (before the roles stop)
 
     # -- process handling ------------------------------------------------------
     def _role_args(self, role: str) -> list[str]:
@@ -326,6 +328,7 @@ class Supervisor:
                     rc = EXIT_DIED
                     break
                 if set(roles) <= up:
+                    self.t_alive = time.monotonic()
                     log.info(f"all roles alive after {time.monotonic() - t0:.2f} s: {', '.join(roles)}")
                     self._say_where_to_look()
                     if run_file is not None:
@@ -355,6 +358,7 @@ class Supervisor:
                     rc = EXIT_DIED
                     break
                 self.stop_event.wait(0.05)
+            self.t_end = time.monotonic()
             # let every role's health catch up with the end of the run (one more sample)
             if rc == 0 and not self.stop_event.is_set():
                 t_end = time.monotonic()
@@ -433,8 +437,11 @@ class Supervisor:
 
     def report(self, result: dict | None, alive_end: set, rc: int, wall: float) -> dict:
         roles = {}
+        span = (self.t_end - self.t_alive) if self.t_alive is not None and self.t_end is not None else None
         for r, p in self.procs.items():
             h = self.health.get(r, {})
+            # whole-run rates (health's rate_in/rate_out cover its last window only)
+            per_s = (lambda n: None if n is None or not span or span <= 0 else n / span)
             roles[r] = {
                 # alive to the end of the run; the base ends the run itself when its scenario is over
                 "alive": ((r in alive_end) or (r == "base" and p.exit_code in (0, 1))) and not p.died,
@@ -443,6 +450,8 @@ class Supervisor:
                 "pid": p.popen.pid,
                 "samples_in": h.get("samples_in"),
                 "samples_out": h.get("samples_out"),
+                "rate_in_run": per_s(h.get("samples_in")),     # samples/s from all alive to the end
+                "rate_out_run": per_s(h.get("samples_out")),
                 "health": h,
                 "config": self.configs.get(r),
                 "log": str(p.log_path),

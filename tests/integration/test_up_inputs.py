@@ -85,7 +85,7 @@ def test_a_tool_beside_hil_up_joins_its_bus(tmp_path):
     (work / "dive.toml").write_text(SHORT_DIVE.format(duration=25.0))
     env = _env(tmp_path)
     up = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--headless", "--scenario", "dive.toml",
-                           "--run-dir", "rd"], cwd=str(work), env=env, start_new_session=True,
+                           "--run-dir", "rd", "--report", "rep.json"], cwd=str(work), env=env, start_new_session=True,
                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         assert wait_until(lambda: list((tmp_path / "runs").glob("up-*.json")), 40), "no run file"
@@ -111,6 +111,12 @@ def test_a_tool_beside_hil_up_joins_its_bus(tmp_path):
             os.killpg(up.pid, 15)
         up.wait(30)
     assert list((tmp_path / "runs").glob("up-*.json")) == []
+    # the report of the interrupted run: whole-run rates, the controller's commands at ~100 Hz
+    rep = json.loads((work / "rep.json").read_text())
+    assert rep["interrupted"] and rep["exit"] == 143
+    cp = rep["roles"]["controller_proxy"]
+    assert 50 <= cp["rate_out_run"] <= 150, cp
+    assert rep["roles"]["simulator"]["rate_in_run"] >= 50, rep["roles"]["simulator"]
 
 
 @pytest.mark.parametrize("edit, want", [
