@@ -212,7 +212,7 @@ def run_once(topics: int, rate: float, seconds: float, workdir: Path, flush_inte
     from services.runtime.session import Mesh, free_port
 
     mesh = Mesh.local(["recorder", "benchpub"], ports=[free_port(), free_port()])
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p))
     out = workdir / f"bench-{topics}x{rate:g}.mcap"
     cnt = workdir / "count.bin"
     if bare:

@@ -165,11 +165,14 @@ def _read(path: Path) -> dict:
 
 def load_profile(profile: str | Path = "pirajuba", file: str = "profile.toml",
                  overrides: dict | None = None) -> Profile:
-    """Load ``protocols/profiles/<profile>/<file>`` (or a directory / file path)."""
+    """Load ``protocols/profiles/<profile>/<file>`` for a bare name that names a shipped
+    profile, else the directory / file path (a bare name is looked up in the current
+    directory only when no shipped profile has it)."""
     from protocols.topics import REGISTRY
 
     p = Path(profile)
-    if not p.exists() and not p.is_absolute() and "/" not in str(profile):
+    if not p.is_absolute() and "/" not in str(profile) and ((PROFILES_DIR / str(profile)).exists()
+                                                            or not p.exists()):
         p = PROFILES_DIR / str(profile)
     if p.is_dir():
         p = p / file

@@ -122,12 +122,11 @@ class Envelope:
 
     @classmethod
     def _compute(cls, path: Path) -> "Envelope":
-        import tomllib as _toml
-
         import numpy as np
 
         from services.simulator.environment import Environment
         from services.simulator.model import VehicleModel, make_env
+        from services.simulator.sensors import SensorSuite
         from services.simulator.vehicle import load_vehicle
 
         v = load_vehicle(path)
@@ -142,14 +141,14 @@ class Envelope:
             # the steady speed, rounded up to 0.1 m/s
             speeds.append(math.ceil(abs(float(x[0])) * 10.0) / 10.0 if np.isfinite(x[0]) else 0.0)
         depth_max = math.inf
-        p_max = _toml.loads(path.read_text()).get("sensors", {}).get("depth", {}).get("p_max_pa")
-        if isinstance(p_max, (int, float)) and not isinstance(p_max, bool) and p_max > 0:
+        depth = SensorSuite(v, {}, 0).by_name.get("depth")   # the vehicle's depth sensor, defaults filled in
+        if depth is not None and depth.enabled and math.isfinite(depth.p_max):
             water = Environment.from_config({}, 0).water
             lo, hi = 0.0, 12000.0
-            if water(hi)["pressure"] > p_max:
+            if water(hi)["pressure"] > depth.p_max:
                 for _ in range(60):   # the depth of the full-scale pressure
                     mid = 0.5 * (lo + hi)
-                    lo, hi = (mid, hi) if water(mid)["pressure"] < p_max else (lo, mid)
+                    lo, hi = (mid, hi) if water(mid)["pressure"] < depth.p_max else (lo, mid)
                 depth_max = math.floor(lo)
         return cls(str(path), speeds[0], speeds[1], depth_max, round(math.degrees(v.fins.max_angle), 9), rps)
 

@@ -41,6 +41,32 @@ EXIT_FAILED, EXIT_CONFIG, EXIT_DIED, EXIT_NOT_UP = 1, 2, 3, 4
 LOOP_ROLES = ("simulator", "controller_proxy")   # the closed loop's critical path
 
 
+RUN_DIR_PREFIX = "hil-up-"
+KEEP_RUN_DIRS = 20     # default run dirs (logs, the dashboard's .rrd) kept in the temp dir
+
+
+def prune_run_dirs(keep: int = KEEP_RUN_DIRS, tmp: str | None = None) -> list[Path]:
+    """Remove all but the newest `keep` default run dirs (``<tmp>/hil-up-*``) of
+    earlier ``hil up`` runs, never one a live run still uses; the removed ones."""
+    import shutil
+
+    base = Path(tmp or tempfile.gettempdir())
+    live = {str(Path(r.get("run_dir", "")).resolve()) for r in runs.live_runs()}
+    try:
+        dirs = [d for d in base.glob(RUN_DIR_PREFIX + "*") if d.is_dir() and not d.is_symlink()
+                and d.stat().st_uid == os.getuid()]
+        dirs.sort(key=lambda d: d.stat().st_mtime, reverse=True)
+    except OSError:
+        return []
+    gone = []
+    for d in dirs[keep:]:
+        if str(d.resolve()) in live:
+            continue
+        shutil.rmtree(d, ignore_errors=True)
+        gone.append(d)
+    return gone
+
+
 PLACEHOLDER = re.compile(r"\{([A-Za-z_][A-Za-z0-9_]*)\}")
 
 
@@ -165,7 +191,9 @@ class Supervisor:
         self.clock = clock
         self.headless = headless
         self.report_path = os.path.abspath(report) if report else None
-        self.run_dir = Path(run_dir).resolve() if run_dir else Path(tempfile.mkdtemp(prefix="hil-up-"))
+        if not run_dir:
+            prune_run_dirs()
+        self.run_dir = Path(run_dir).resolve() if run_dir else Path(tempfile.mkdtemp(prefix=RUN_DIR_PREFIX))
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.status = status
         self.extra_args = extra_args or {}
@@ -222,7 +250,8 @@ class Supervisor:
         env = dict(os.environ)
         env.update(mesh.env(role))
         env["PYTHONUNBUFFERED"] = "1"
-        env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+        # (no empty entry: that would be the current directory, which PYTHONSAFEPATH keeps out)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH", "")) if p)
         # roles run in the user's directory, so that relative paths (in files too) mean
         # what they meant to `hil up`; safe path: that directory is not on sys.path
         env["PYTHONSAFEPATH"] = "1"

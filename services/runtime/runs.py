@@ -9,8 +9,9 @@ to the newest live run it finds there, and says so on stderr.  The five HIL
 roles never do: ``hil run simulator`` keeps its well-known port.
 
 The runs dir is ``$HIL_RUNS_DIR``, else ``$XDG_RUNTIME_DIR/hil``, else
-``<tmp>/hil-<uid>``.  A run file whose process is gone (a supervisor killed by
-SIGKILL) is ignored and removed.
+``<tmp>/hil-<uid>``; one not owned by this user alone (another user's, or group- or
+world-writable) is not used.  A run file whose process is gone (a supervisor killed
+by SIGKILL) is ignored and removed.
 """
 from __future__ import annotations
 
@@ -34,6 +35,16 @@ def runs_dir() -> Path:
     return Path(tempfile.gettempdir()) / f"hil-{os.getuid()}"
 
 
+def _ours(d: Path) -> bool:
+    """The runs dir is this user's and only this user's (nobody else can plant a run
+    file that points our tools at their endpoints)."""
+    try:
+        st = d.stat()
+    except OSError:
+        return False
+    return st.st_uid == os.getuid() and not st.st_mode & 0o022
+
+
 def publish(endpoints: list[str], vehicle: str, run_dir: str) -> Path | None:
     """Write this process's run file (atomically); its path, or None when the
     runs dir cannot be written (the run goes on; tools then need --connect)."""
@@ -43,6 +54,8 @@ def publish(endpoints: list[str], vehicle: str, run_dir: str) -> Path | None:
             "run_dir": str(run_dir), "endpoints": list(endpoints)}
     try:
         d.mkdir(parents=True, exist_ok=True, mode=0o700)
+        if not _ours(d):
+            return None
         tmp = path.with_suffix(".tmp")
         tmp.write_text(json.dumps(body))
         os.replace(tmp, path)
@@ -74,8 +87,11 @@ def _alive(pid) -> bool:
 def live_runs() -> list[dict]:
     """The live runs, oldest first (stale run files are removed)."""
     out = []
+    d = runs_dir()
+    if not _ours(d):
+        return []
     try:
-        files = sorted(runs_dir().glob("up-*.json"))
+        files = sorted(d.glob("up-*.json"))
     except OSError:
         return []
     for f in files:

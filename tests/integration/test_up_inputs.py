@@ -24,7 +24,8 @@ def _env(tmp_path):
 
 
 def hil_in(cwd, tmp_path, *args, timeout=60):
-    return subprocess.run([sys.executable, "-m", "services.cli", *map(str, args)], cwd=str(cwd),
+    # -P: as the `hil` script, the user's directory is not on the supervisor's sys.path
+    return subprocess.run([sys.executable, "-P", "-m", "services.cli", *map(str, args)], cwd=str(cwd),
                           env=_env(tmp_path), capture_output=True, text=True, timeout=timeout)
 
 
@@ -35,6 +36,10 @@ def test_relative_paths_are_the_users_directorys(tmp_path):
     work.mkdir()
     (work / "dive.toml").write_text(SHORT_DIVE.format(duration=6.0))
     (work / "lab.toml").write_text((ROOT / "deploy/local.toml").read_text())
+    # what a user's directory may hold: a module named like the standard library's, and
+    # a folder named like the wire profile; the roles use neither
+    (work / "queue.py").write_text("raise ImportError('the user directory is on sys.path')\n")
+    (work / "pirajuba").mkdir()
     r = hil_in(work, tmp_path, "up", "--headless", "--clock", "lockstep", "--scenario", "dive.toml",
                "--config", "lab.toml", "--run-dir", "rd", "--report", "out/report.json", timeout=120)
     assert r.returncode == 0, r.stderr[-3000:]

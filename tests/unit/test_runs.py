@@ -31,3 +31,36 @@ def test_a_tool_joins_the_newest_live_run_and_stale_files_go(tmp_path, monkeypat
     assert f"connects to the hil up run of pid {os.getpid()} (the newest of 2" in err and "/tmp/run-a" in err
     runs.withdraw(mine)
     assert not mine.exists() and runs.attach_endpoints("topic-1") == ["tcp/127.0.0.1:17002"]
+
+
+def test_old_default_run_dirs_are_pruned_but_never_a_live_runs(tmp_path, monkeypatch):
+    import os
+    import time
+
+    from services.base.supervisor import prune_run_dirs
+
+    monkeypatch.setenv(runs.ENV_RUNS, str(tmp_path / "runs"))
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    dirs = []
+    for i in range(6):
+        d = tmp / f"hil-up-{i}"
+        d.mkdir()
+        (d / "simulator.log").write_text("x")
+        os.utime(d, (time.time() - 1000 + i, time.time() - 1000 + i))   # hil-up-5 newest
+        dirs.append(d)
+    (tmp / "other-dir").mkdir()
+    runs.publish(["tcp/127.0.0.1:17003"], "pirajuba", str(dirs[0]))       # the oldest is in use
+    gone = prune_run_dirs(keep=3, tmp=str(tmp))
+    assert sorted(d.name for d in gone) == ["hil-up-1", "hil-up-2"]
+    assert sorted(p.name for p in tmp.iterdir()) == ["hil-up-0", "hil-up-3", "hil-up-4", "hil-up-5", "other-dir"]
+
+
+def test_a_runs_dir_others_can_write_is_not_used(tmp_path, monkeypatch):
+    d = tmp_path / "shared"
+    d.mkdir()
+    monkeypatch.setenv(runs.ENV_RUNS, str(d))
+    assert runs.publish(["tcp/127.0.0.1:17004"], "pirajuba", "/tmp/r") is not None
+    assert len(runs.live_runs()) == 1
+    d.chmod(0o777)
+    assert runs.live_runs() == [] and runs.publish(["tcp/127.0.0.1:17004"], "pirajuba", "/tmp/r") is None
