@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import queue
 import signal
 import sys
@@ -25,6 +26,9 @@ def add_common_args(p: argparse.ArgumentParser) -> None:
                    help="deployment config TOML (default deploy/local.toml)")
     p.add_argument("--vehicle-name", metavar="NAME", default=None,
                    help="key prefix hil/NAME/... (default: the config's vehicle)")
+    p.add_argument("--vehicle-file", metavar="TOML", default=None,
+                   help="vehicle TOML (default: the config's vehicle_file, or Pirajuba); hil up passes "
+                        "a scenario's own vehicle to every role this way")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     add_zenoh_args(p)
 
@@ -68,6 +72,8 @@ def load_config(args, role: str, log: logging.Logger) -> Deploy | None:
         return None
     if getattr(args, "vehicle_name", None):
         d.vehicle = args.vehicle_name
+    if getattr(args, "vehicle_file", None):
+        d.vehicle_file = os.path.abspath(args.vehicle_file)
     return d
 
 

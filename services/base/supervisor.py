@@ -41,6 +41,19 @@ EXIT_FAILED, EXIT_CONFIG, EXIT_DIED, EXIT_NOT_UP = 1, 2, 3, 4
 LOOP_ROLES = ("simulator", "controller_proxy")   # the closed loop's critical path
 
 
+def scenario_vehicle(path: str | None) -> str | None:
+    """The vehicle TOML a scenario file names (resolved beside it), or None."""
+    if not path:
+        return None
+    try:
+        from services.base.scenario import load_scenario
+
+        v = load_scenario(path).vehicle
+    except Exception:          # hil up checked it; a role says what is wrong with it
+        return None
+    return os.path.abspath(v) if v and v != "pirajuba" else None
+
+
 RUN_DIR_PREFIX = "hil-up-"
 KEEP_RUN_DIRS = 20     # default run dirs (logs, the dashboard's .rrd) kept in the temp dir
 
@@ -206,6 +219,7 @@ class Supervisor:
         self._lock = threading.Lock()
         self.events: list[str] = []
         self.configs: dict[str, dict | None] = {}
+        self.vehicle_file = scenario_vehicle(self.scenario)
         self.t_alive: float | None = None    # time.monotonic() when every role was up
         self.t_end: float | None = None      # ... when the run ended (before the roles stop)
 
@@ -245,8 +259,10 @@ class Supervisor:
         return a
 
     def _start(self, role: str, mesh) -> Proc:
+        # the scenario's own vehicle, if it names one, for every role alike
+        veh = ["--vehicle-file", self.vehicle_file] if self.vehicle_file else []
         argv = [sys.executable, "-m", f"services.{role}", "--config", self.d.path,
-                "--vehicle-name", self.d.vehicle] + self._role_args(role)
+                "--vehicle-name", self.d.vehicle] + veh + self._role_args(role)
         env = dict(os.environ)
         env.update(mesh.env(role))
         env["PYTHONUNBUFFERED"] = "1"

@@ -72,7 +72,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="at most this many samples per topic per second of simulation time (default 50; 0: all)")
     d.add_argument("--window", type=float, default=None,
                    help="time-series window, s (default 0: the whole run)")
-    d.add_argument("--vehicle-file", metavar="TOML", default=None, help="vehicle geometry (default: the config's)")
     d.add_argument("--duration", type=float, default=None, help="exit after S s of wall time")
     return p
 

@@ -90,7 +90,6 @@ def add_record_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--foxglove-rate", type=float, default=50.0,
                    help="rate of the derived Foxglove /tf and /vehicle/pose messages, Hz (0: none)")
     p.add_argument("--key", default=None, help="key expression to record (default hil/{vehicle}/**)")
-    p.add_argument("--vehicle-file", default=None, help="vehicle TOML to attach (default: the config's, or Pirajuba)")
     p.add_argument("--scenario", default=None, help="scenario file name, for the metadata")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--stats", metavar="FILE", default=None, help="write counters as JSON here, every 0.2 s")

@@ -158,6 +158,9 @@ def test_a_vehicle_named_in_a_scenario_is_found_beside_it(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     rep = json.loads((tmp_path / "rep.json").read_text())
     assert rep["ok"] and rep["final_state"]["t"] >= 7.9
+    # every role was given that vehicle (the controller's feed-forward, the dashboard's hull, ...)
+    for role in ("simulator", "controller_proxy", "platform", "interface", "base"):
+        assert f"--vehicle-file {sc_dir / 'myveh.toml'}" in r.stderr.split(f"started {role} (pid", 1)[1].split("\n")[0]
     # and a broken one there is reported with the scenario, not the deploy file, before any role starts
     (sc_dir / "myveh.toml").write_text(veh.replace("[fins]", "[fins]\nbogus_key = 1", 1))
     r = hil_in(tmp_path, tmp_path, "up", "--headless", "--scenario", "scenarios/dive.toml")
