@@ -13,11 +13,11 @@ from services.base.deploy import HIL_ROLES
 MAX_RATE = 10000.0  # Hz, as deploy files allow
 
 
-def check_run_inputs(d, scenario_path) -> str | None:
-    """What the roles will build from the files, built once here so that a bad
-    vehicle file or a bad [environment], [sensors.*] or [[faults]] table is
-    reported with its file before any process starts (None: all good)."""
-    from services.base.scenario import ScenarioError, load_scenario
+def check_run_inputs(d, sc, where: str) -> str | None:
+    """What the roles will build from the files (deploy `d`, the loaded scenario `sc`
+    of file `where`), built once here so that a bad vehicle file or a bad
+    [environment], [sensors.*] or [[faults]] table is reported with its file before
+    any process starts (None: all good)."""
     from services.simulator.environment import ConfigError as EnvError
     from services.simulator.environment import Environment
     from services.simulator.faults import FaultError
@@ -28,15 +28,9 @@ def check_run_inputs(d, scenario_path) -> str | None:
     from services.platform.role import settings as platform_settings
 
     try:
-        sc = load_scenario(scenario_path, vehicle_file=d.vehicle_file)
-    except ScenarioError as e:
-        return str(e)
-    where = scenario_path or "the default scenario"
-    own_vehicle = bool(sc.vehicle and sc.vehicle != "pirajuba")
-    try:
-        veh = load_vehicle(sc.vehicle if own_vehicle else d.vehicle_file)
+        veh = load_vehicle(sc.vehicle or d.vehicle_file)
     except VehicleError as e:
-        return f"{e} (vehicle of {where if own_vehicle else d.path})"
+        return f"{e} (vehicle of {where if sc.vehicle else d.path})"
     try:
         Environment.from_config(sc.environment, d.seed)
         SensorSuite(veh, sc.raw, d.seed)          # its sensor tables and [[faults]]
@@ -128,11 +122,11 @@ def cmd_up(args) -> int:
     try:
         d = load_deploy(args.config)
         sc = load_scenario(args.scenario, vehicle_file=d.vehicle_file)   # the field, not a child
+        where = args.scenario or "the default scenario"
         if args.duration is not None:   # its commands and criteria must fit the shorter (or longer) run
-            parse_scenario({**sc.raw, "duration": args.duration},
-                           f"{args.scenario or 'the default scenario'} with --duration {args.duration:g}",
+            parse_scenario({**sc.raw, "duration": args.duration}, f"{where} with --duration {args.duration:g}",
                            d.vehicle_file)
-        bad = check_run_inputs(d, args.scenario)
+        bad = check_run_inputs(d, sc, where)
     except (ConfigError, ScenarioError) as e:
         print(f"hil up: {e}", file=sys.stderr)
         return EXIT_CONFIG

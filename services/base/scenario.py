@@ -245,7 +245,7 @@ class Scenario:
     name: str
     duration: float
     path: str | None = None
-    vehicle: str | None = None
+    vehicle: str | None = None       # a vehicle TOML of the scenario's own (None: the deploy file's)
     initial: dict = field(default_factory=dict)      # depth, heading (rad), speed, north, east
     environment: dict = field(default_factory=dict)
     commands: list[TimedCommand] = field(default_factory=list)
@@ -335,8 +335,10 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>",
     vehicle = data.get("vehicle")
     if vehicle is not None and not isinstance(vehicle, str):
         raise ScenarioError(f"{w}vehicle = {vehicle!r}: expected a vehicle name or TOML path")
+    if vehicle in ("", "pirajuba"):
+        vehicle = None           # the shipped vehicle: Scenario.vehicle is a TOML of the scenario's own
     try:
-        envelope = Envelope.of(vehicle if vehicle and vehicle != "pirajuba" else vehicle_file)
+        envelope = Envelope.of(vehicle or vehicle_file)
     except ScenarioError as e:
         raise ScenarioError(f"{w}vehicle: {e}") from None
     initial_bounds, setpoint_bounds = envelope.initial, envelope.setpoints

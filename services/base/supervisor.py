@@ -51,7 +51,7 @@ def scenario_vehicle(path: str | None) -> str | None:
         v = load_scenario(path).vehicle
     except Exception:          # hil up checked it; a role says what is wrong with it
         return None
-    return os.path.abspath(v) if v and v != "pirajuba" else None
+    return os.path.abspath(v) if v else None
 
 
 RUN_DIR_PREFIX = "hil-up-"

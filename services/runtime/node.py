@@ -309,8 +309,6 @@ class Subscriber:
         self._node = node
         self._decoder = codec.Decoder(self.topic) if self.topic is not None else None
         self._decoders: dict[str, codec.Decoder] = {}
-        #: the C path of this subscription's one topic (Decoder.fast), inlined in _decode
-        self._fast = self._decoder.fast if self._decoder is not None else None
         self._wake_key = None if callback is not None else _wake_key(self.key)
         if callback is not None or self._wake_key is None:
             # callback mode, or a key expression no wake-up key fits: decode on Zenoh's thread
@@ -362,23 +360,6 @@ class Subscriber:
     def _decode(self, zs):
         """The Received of a data sample; None when rejected (counted) or not a PUT;
         the token (an int) of a wake-up sample."""
-        fast = self._fast
-        if fast is not None:     # one topic with a C decoder: a valid sample takes these lines alone
-            try:
-                sample = _asdict(fast(zs.payload.to_bytes()))
-                seq = sample["seq"]
-            except Exception:    # empty (a wake-up, a DELETE), refused, or odd: the full path decides
-                pass
-            else:
-                key = self.key
-                last_seq = self._last_seq
-                last = last_seq.get(key)
-                self._received += 1
-                if last is not None and seq != last + 1:
-                    self._seq_jump(seq, last)
-                self._overflow = False
-                last_seq[key] = seq
-                return _received(Received, (key, sample, _pc()))
         try:
             b = zs.payload.to_bytes()
             if not b:   # a wake-up, a DELETE (never has a payload), or an empty PUT (rejected below)
@@ -401,7 +382,14 @@ class Subscriber:
                 key = self.key
                 topic = self.topic
             try:
-                sample = dec(b)
+                fast = dec.fast          # Decoder.__call__'s C path, inlined (every received sample)
+                if fast is not None:
+                    try:
+                        sample = _asdict(fast(b))
+                    except _MS_ERRORS:
+                        sample = dec(b)
+                else:
+                    sample = dec(b)
             except SampleError as e:
                 msg = str(e)
                 pre = topic.suffix + ": "
@@ -470,14 +458,12 @@ class Subscriber:
                 self._dropped += 1
         buf.append(it)
 
-    def _pump(self, zs=None) -> None:
-        """Take what the channel holds (after `zs`, one already taken from it)."""
+    def _pump(self) -> None:
         try_recv = self._try_recv
         try:
+            zs = try_recv()
             if zs is None:
-                zs = try_recv()
-                if zs is None:
-                    return
+                return
             got = []
             while zs is not None:
                 got.append(zs)
@@ -521,17 +507,12 @@ class Subscriber:
         if timeout is None:
             ok = self._take.acquire()
         else:
-            t_end = _pc() + timeout
-            ok = self._take.acquire(timeout > 0, timeout if timeout > 0 else -1)
+            t_end = time.perf_counter() + timeout
+            ok = self._take.acquire(blocking=timeout > 0, timeout=timeout if timeout > 0 else -1)
         if not ok:
             return None
         try:
-            try:
-                zs = self._try_recv()            # (_pump's first step, inlined: usually nothing)
-            except Exception:                    # the session closed: recv() below says so
-                zs = None
-            if zs is not None:
-                self._pump(zs)
+            self._pump()
             if buf:
                 return buf.popleft()
             if timeout is not None and timeout <= 0:

@@ -72,9 +72,7 @@ class Simulation:
         from services.simulator.vehicle import load_vehicle
         from services.simulator.model import VehicleModel, make_env
 
-        veh_path = (scenario.vehicle if scenario and scenario.vehicle and scenario.vehicle != "pirajuba"
-                    else deploy.vehicle_file)
-        self.vehicle = load_vehicle(veh_path)
+        self.vehicle = load_vehicle(getattr(scenario, "vehicle", None) or deploy.vehicle_file)
         self.model = VehicleModel(self.vehicle)
         ini = scenario.initial if scenario else {}
         self.x = self.model.initial_state(depth=ini.get("depth", 0.0), heading=ini.get("heading", 0.0),

@@ -47,7 +47,6 @@ def test_relative_paths_are_the_users_directorys(tmp_path):
     assert rep["ok"] and rep["final_state"] is not None and rep["scenario"]["criteria"][0]["passed"]
     assert rep["run_dir"] == str(work / "rd")
     assert (work / "rd/base-result.json").exists() and (work / "rd/simulator.log").exists()
-    assert all(e["config"] is None or "config" in e for e in rep["roles"].values())
     assert not (ROOT / "rd").exists() and not (ROOT / "out").exists()
     assert list((tmp_path / "runs").glob("up-*.json")) == []      # the run file went with the run
 

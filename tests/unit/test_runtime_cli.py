@@ -1,4 +1,5 @@
 """hil topic helpers: readable samples, rate meter, bad options, echo's note when nothing came."""
+import contextlib
 import subprocess
 import sys
 import threading
@@ -84,8 +85,9 @@ def test_echo_timeout_on_an_empty_bus_says_so(mesh, capsys):
     assert "no role is alive" in err
 
 
-def test_echo_timeout_names_the_roles_alive_and_the_keys_seen(mesh, capsys):
-    m = mesh(["echo", "simulator"])
+@contextlib.contextmanager
+def ticking_simulator(m):
+    """A simulator node on mesh `m` putting its clock every 20 ms while the block runs."""
     stop = threading.Event()
     with Node("simulator", zenoh=m.options("simulator")) as sim:
         clock = sim.publisher(topics.CLOCK)
@@ -98,10 +100,16 @@ def test_echo_timeout_names_the_roles_alive_and_the_keys_seen(mesh, capsys):
         th = threading.Thread(target=tick, daemon=True)
         th.start()
         try:
-            rc = main(["topic", "echo", "simulator/states", "--timeout", "1.5", *m.args("echo")])   # a typo
+            yield sim
         finally:
             stop.set()
             th.join(5)
+
+
+def test_echo_timeout_names_the_roles_alive_and_the_keys_seen(mesh, capsys):
+    m = mesh(["echo", "simulator"])
+    with ticking_simulator(m):
+        rc = main(["topic", "echo", "simulator/states", "--timeout", "1.5", *m.args("echo")])   # a typo
     assert rc == 1
     out, err = capsys.readouterr()
     assert out == ""
@@ -112,22 +120,8 @@ def test_echo_timeout_names_the_roles_alive_and_the_keys_seen(mesh, capsys):
 
 def test_echo_with_samples_prints_them_and_says_nothing_else(mesh, capsys):
     m = mesh(["echo", "simulator"])
-    stop = threading.Event()
-    with Node("simulator", zenoh=m.options("simulator")) as sim:
-        clock = sim.publisher(topics.CLOCK)
-
-        def tick():
-            k = 0
-            while not stop.wait(0.02):
-                clock.put({"k": k, "dt": 0.01, "mode": "realtime"}, 0.01 * k)
-                k += 1
-        th = threading.Thread(target=tick, daemon=True)
-        th.start()
-        try:
-            rc = main(["topic", "echo", "simulator/clock", "--count", "3", "--timeout", "20", *m.args("echo")])
-        finally:
-            stop.set()
-            th.join(5)
+    with ticking_simulator(m):
+        rc = main(["topic", "echo", "simulator/clock", "--count", "3", "--timeout", "20", *m.args("echo")])
     assert rc == 0
     out, err = capsys.readouterr()
     assert len([ln for ln in out.splitlines() if ln.startswith("hil/pirajuba/simulator/clock ")]) == 3
