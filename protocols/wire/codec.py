@@ -79,6 +79,22 @@ class WireField:
                             message, self.name)
 
 
+def _check_limits(message: str, name: str, key: str, in_ctx: bool, x, v: float, lo, hi, integer: bool,
+                  fields) -> None:
+    """Raise out_of_range when wire value v (from x) lies beyond [lo, hi] (an integer
+    field: once rounded)."""
+    # an integer field takes what rounds into its range; a float one, its range give or take
+    # a rounding of the scale (a limit given in degrees comes back from radians)
+    tol = 0.5 if integer else 1e-9 * max(1.0, abs(lo or 0.0), abs(hi or 0.0))
+    if (lo is None or v >= lo - tol) and (hi is None or v <= hi + tol):
+        return
+    unit = next((f.unit for f in fields if f.name == name), "")
+    u = f" {unit}" if unit else ""
+    raise WireError("out_of_range", f"{_source(key, in_ctx)} = {x!r} is {v:g}{u} on the wire, outside "
+                    f"[{'-inf' if lo is None else f'{lo:g}'}, {'inf' if hi is None else f'{hi:g}'}]{u}",
+                    message, name)
+
+
 def _field_from_table(t: dict, where: str, binary: bool) -> WireField:
     if not isinstance(t, dict) or "name" not in t:
         raise ProfileError(f"{where}: each field is a table with at least 'name'")
@@ -124,6 +140,17 @@ def _field_from_table(t: dict, where: str, binary: bool) -> WireField:
             raise ProfileError(f"{w}: free text fields ('%s') are only allowed as constants")
     if f.min is not None and f.max is not None and f.min > f.max:
         raise ProfileError(f"{w}: min {f.min} > max {f.max}")
+    if isinstance(f.fmt, textfmt.Printf) and f.fmt.conv in "fF":
+        # a value saturated at a limit is written on the format's grid: a limit off the
+        # grid would be sent as a value beyond it, which the receiver then refuses
+        for side, lim, inside in (("min", f.min, math.ceil), ("max", f.max, math.floor)):
+            if lim is None:
+                continue
+            q = 10.0 ** f.fmt.prec
+            on = round(lim * q) / q
+            if abs(on - lim) > 1e-9 * max(1.0, abs(lim)):
+                raise ProfileError(f"{w}: {side} = {lim:g} is not a value format {f.fmt.spec!r} writes; "
+                                   f"write it on the format's grid, e.g. {side} = {inside(lim * q) / q:.{f.fmt.prec}f}")
     return f
 
 
@@ -202,9 +229,11 @@ class Message:
         self._pinv_rows = tuple(tuple(float(c) for c in r) for r in self.mix_pinv)
 
     # -- sample mapping ----------------------------------------------------
-    def from_sample(self, sample: dict, ctx: dict | None = None) -> dict:
+    def from_sample(self, sample: dict, ctx: dict | None = None, saturate: bool = True) -> dict:
         """Wire values from sample fields (SI) and context values ($name).
-        Values beyond a field's limits are saturated, as the device would."""
+        Values beyond a field's limits are saturated, as the device would; with
+        ``saturate=False`` (an operator's command, which must go out as given or
+        not at all) such a value raises WireError ``out_of_range`` instead."""
         ctx = ctx or {}
         src = sample
         if self.mix_m is not None:
@@ -243,6 +272,8 @@ class Message:
                                 self.name, name)
             if wrap:
                 v = v % wrap
+            if not saturate:
+                _check_limits(self.name, name, key, in_ctx, x, v, lo, hi, integer, self.fields)
             if lo is not None and v < lo:
                 v = lo
             if hi is not None and v > hi:

@@ -30,7 +30,7 @@ from .errors import ProfileError, WireError
 _PRINTF = re.compile(r"^%([-+ 0#]*)(\d*)(?:\.(\d+))?([diuxXfFeEgGs])$")
 _INT = re.compile(r"^[+-]?\d+$")
 _UINT = re.compile(r"^\+?\d+$")
-_HEX = re.compile(r"^[0-9A-Fa-f]+$")
+_HEX = re.compile(r"^\+?(?:0[xX])?[0-9A-Fa-f]+$")   # '+' and '0x' as the '+' and '#' flags write them
 _FLOAT = re.compile(r"^[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?$")
 _EPOCH = _dt.date(1970, 1, 1)
 
@@ -61,6 +61,7 @@ class Printf(TextFormat):
         self.numeric = self.conv != "s"
         self.integer = self.conv in "diuxX"
         self.unsigned = self.conv in "uxX"
+        self.prec = int(m.group(3)) if m.group(3) else (6 if self.conv in "fFeEgG" else 0)
         self._ispec = spec.replace("u", "d").replace("i", "d")
 
     def encode(self, value) -> list[str]:
@@ -71,7 +72,11 @@ class Printf(TextFormat):
             return [self._ispec % v]
         if self.conv == "s":
             return [self.spec % str(value)]
-        return [self.spec % float(value)]
+        text = self.spec % float(value)
+        if abs(value) > 1e307 and not math.isfinite(float(text)):
+            # e.g. '%.2e' writes 1.797e308 as '1.80e+308', which reads back as infinity
+            raise WireError("out_of_range", f"{value!r} is written {text!r}, beyond the largest number ({self.spec})")
+        return [text]
 
     def decode(self, tokens, message, field):
         raw = tokens[0]

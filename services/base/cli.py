@@ -45,18 +45,20 @@ def check_run_inputs(d, sc, where: str) -> str | None:
         except ValueError as e:
             return str(e)
     if "controller_proxy" in d.start:
-        return check_controller_proxy(d)
+        return check_controller_proxy(d, sc, where)
     return None
 
 
-def check_controller_proxy(d) -> str | None:
+def check_controller_proxy(d, sc=None, where: str | None = None) -> str | None:
     """The [controller_proxy] table as the role reads it (transport, gains, the
-    wire table, its profile and endpoints), checked before any role starts."""
+    wire table, its profile and endpoints), checked before any role starts; with
+    a scenario `sc` (of file `where`), that the wire's base link message can carry
+    each of its timed commands, which the proxy would otherwise refuse in the run."""
     import socket
 
     from protocols.wire import ProfileError, load_profile
     from services.controller_proxy.reference import Gains
-    from services.controller_proxy.wire_proxy import wire_config
+    from services.controller_proxy.wire_proxy import command_fault, command_message, wire_config
 
     cfg = d.role("controller_proxy")
     transport = cfg.get("transport", "bus")
@@ -76,6 +78,12 @@ def check_controller_proxy(d) -> str | None:
         prof = load_profile(w.get("profile", "pirajuba"), overrides=w.get("endpoints"))
     except (ValueError, ProfileError) as e:
         return f"{d.path}: controller_proxy.wire: {e}"
+    m = command_message(prof, w.get("command_message", "cmd"))
+    for i, c in enumerate(sc.commands if sc is not None and m is not None else ()):
+        why = command_fault(prof, m, {**c.setpoints.as_command(), "t": c.t})
+        if why is not None:
+            return (f"{where}: commands[{i}] (t = {c.t:g} s, {c.setpoints.mode}): the wire profile "
+                    f"{prof.name!r} ({d.path}) cannot carry it: {why}")
     if w.get("controller", "stand_in") == "stand_in":
         return None              # every socket on free loopback ports, the stand-in's too
     for e in prof.endpoints.values():

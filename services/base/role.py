@@ -7,8 +7,9 @@ plan is re-sent until the controller's config reports having all of it, then
 the base's own config says ``plan = "delivered"``, which is the simulator's
 start signal), follows the state, judges the pass criteria and, at the end
 of the scenario, writes its result (``--result FILE.json``) and exits 0 when
-every criterion passed, 1 when one failed, 3 when the simulator went silent,
-4 when a role never came up.
+every criterion passed, 1 when one failed, 2 when the controller_proxy refused
+one of its commands (the error names the command and the reason), 3 when the
+simulator went silent, 4 when a role never came up.
 
 Without a scenario it is interactive: type commands on stdin, e.g.
 ``auto depth=5 heading=90 speed=1``, ``manual rudder=5 elevator=-2 rps=12``,
@@ -16,7 +17,8 @@ Without a scenario it is interactive: type commands on stdin, e.g.
 with the rules and bounds of a scenario's timed commands (scenario.Envelope of
 the config's vehicle: for Pirajuba rudder within +-30 deg, depth 0..99 m); a command with a bad value is
 refused whole, naming every bad key, its value and the allowed range, and
-nothing is sent.
+nothing is sent.  A command the controller_proxy refuses (say, one its wire
+profile cannot carry) is reported with the proxy's reason.
 
 On a TTY (or with ``--status``) a live status line shows time, depth, heading,
 speed and which roles are alive.
@@ -38,10 +40,12 @@ from services.base.common import (PresenceLog, Stopper, add_common_args, load_co
 from services.base.deploy import HIL_ROLES
 from services.base.scenario import (CriteriaEvaluator, Envelope, ScenarioError, check_mode, load_scenario,
                                     setpoint)
+from services.controller_proxy.operator import refusal_of
 from services.controller_proxy.reference import MODES, Setpoints
 
 ROLE = "base"
-EXIT_FAILED, EXIT_SILENT, EXIT_NOT_UP = 1, 3, 4
+ACK_WAIT = 2.0          # s: how long a typed command is watched for the controller's refusal
+EXIT_FAILED, EXIT_REFUSED, EXIT_SILENT, EXIT_NOT_UP = 1, 2, 3, 4
 SHORT = {"simulator": "sim", "controller_proxy": "ctl", "platform": "plat", "interface": "intf",
          "base": "base", "recorder": "rec"}
 
@@ -108,11 +112,6 @@ def parse_operator_line(line: str, current: Setpoints, seabed: float | None = No
     return Setpoints(**kw)
 
 
-def _cmd_fields(sp: Setpoints) -> dict:
-    return {"mode": sp.mode, "heading": sp.heading, "depth": sp.depth, "speed": sp.speed,
-            "delta_r": sp.delta_r, "delta_e": sp.delta_e, "prop_rps": sp.prop_rps}
-
-
 def status_line(s: dict | None, alive: set[str]) -> str:
     roles = " ".join(SHORT[r] if r in alive else "-" * len(SHORT[r]) for r in HIL_ROLES)
     if s is None:
@@ -168,16 +167,22 @@ def main(argv: list[str] | None = None) -> int:
         return _interactive(node, d, states, pub, show, stopper, presence, log)
 
 
-def _deliver_plan(node, scenario, pub, stopper, timeout: float, log) -> bool:
-    """Send every timed command until the controller reports having them all."""
-    want = len({(c.t, *_cmd_fields(c.setpoints).values()) for c in scenario.commands})
+def _deliver_plan(node, scenario, pub, stopper, timeout: float, log) -> bool | str:
+    """Send every timed command until the controller reports having them all (True);
+    False on a timeout; the controller's reason when it refused one of them."""
+    want = len({(c.t, *c.setpoints.as_command().values()) for c in scenario.commands})
     t0 = time.monotonic()
     while not stopper.stop and time.monotonic() - t0 < timeout:
         for c in scenario.commands:
-            pub.put(_cmd_fields(c.setpoints), c.t)
+            pub.put(c.setpoints.as_command(), c.t)
         deadline = time.monotonic() + 0.5
         while time.monotonic() < deadline and not stopper.stop:
             cc = node.query_config("controller_proxy", timeout=0.3) or {}
+            if cc.get("operator_refused"):
+                for c in scenario.commands:
+                    why = refusal_of(cc, c.t, c.setpoints.as_command())
+                    if why is not None:
+                        return f"its command at t={c.t:g} s ({c.setpoints.mode}): {why}"
             if cc.get("operator_commands", 0) >= want:
                 return True
             time.sleep(0.02)
@@ -199,7 +204,11 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
         log.error(f"roles not up within {alive_timeout:g} s: {', '.join(missing)}")
         return EXIT_NOT_UP
     if scenario.commands and "controller_proxy" in wait_roles:
-        if not _deliver_plan(node, scenario, pub, stopper, alive_timeout, log):
+        got = _deliver_plan(node, scenario, pub, stopper, alive_timeout, log)
+        if isinstance(got, str):
+            log.error(f"the controller_proxy refused the scenario {scenario.name!r}, {got}")
+            return EXIT_REFUSED
+        if not got:
             if stopper.stop:
                 return 0
             log.error("the controller_proxy did not acknowledge the scenario's commands "
@@ -299,6 +308,8 @@ def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
     sp = Setpoints()
     last = None
     last_show = 0.0
+    sent = None           # (t, fields, line, when) of the last command, until the controller's word on it
+    last_ask = 0.0
     if not show:
         print("operator: type e.g. 'auto depth=5 heading=90 speed=1', 'manual rudder=5 rps=12', 'idle', 'quit'",
               flush=True)
@@ -320,9 +331,20 @@ def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
             except ValueError as e:
                 log.warning(f"command refused: {e}")
             else:
-                pub.put(_cmd_fields(sp), last["t"] if last else 0.0)
+                t_cmd = last["t"] if last else 0.0
+                pub.put(sp.as_command(), t_cmd)
                 log.info(f"command sent: {line.strip()}")
+                sent = (t_cmd, sp.as_command(), line.strip(), time.monotonic())
         now = time.monotonic()
+        if sent is not None and now - sent[3] >= 0.2 and now - last_ask >= 0.25:
+            # the controller has refused it (outside what it can carry) or taken it: say so if refused
+            last_ask = now
+            why = refusal_of(node.query_config("controller_proxy", timeout=0.3), sent[0], sent[1])
+            if why is not None:
+                log.warning(f"the controller_proxy refused the command {sent[2]!r}: {why}")
+                sent = None
+            elif now - sent[3] > ACK_WAIT:
+                sent = None
         if show and now - last_show > 0.2:
             last_show = now
             sys.stdout.write("\r" + status_line(last, node.alive()) + "\x1b[K")

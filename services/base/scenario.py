@@ -177,6 +177,29 @@ class Envelope:
             "prop_rps": Bound(-self.prop_rps_max, self.prop_rps_max, "1/s", "the motor's maximum speed"),
         }
 
+    def command_fault(self, c: Mapping[str, Any]) -> str | None:
+        """Why a COMMAND sample (SI units, radians) lies outside this envelope, every
+        bad field named with its value and range; None when it lies inside.  The
+        controller_proxy's check of what reaches it over the bus, whoever sent it
+        (the base checks its own commands the same way, in scenario units)."""
+        bounds = self.setpoints
+        bad = []
+        for key, (name, deg) in SETPOINT_FIELDS.items():
+            b = bounds[key]
+            if b is None or name not in c:
+                continue
+            try:
+                x = float(c[name])
+            except (TypeError, ValueError):
+                bad.append(f"{name} = {c[name]!r}: not a number")
+                continue
+            v = math.degrees(x) if deg else x
+            tol = 1e-9 * max(1.0, abs(b.lo), abs(b.hi))   # a bound sent in degrees comes back in radians
+            if not (b.lo - tol <= v <= b.hi + tol):
+                unit = " deg" if deg else f" {b.unit}"
+                bad.append(f"{name} = {v:g}{unit}: must be within [{b.lo:g}, {b.hi:g}] {b.unit} ({b.why})")
+        return "; ".join(bad) or None
+
     @property
     def _depth(self) -> Bound:
         return Bound(0.0, self.depth_max, "m", "depth positive down, to the depth sensor's full scale")

@@ -461,8 +461,9 @@ class Supervisor:
             if self.signal is not None:
                 rc = 128 + self.signal
             elif base is not None and base.exit_code not in (0, None):
-                rc = EXIT_FAILED if base.exit_code == 1 else EXIT_DIED
-                if base.exit_code != 1:
+                # a criterion failed (1), a command refused (2: the scenario does not fit the config)
+                rc = {1: EXIT_FAILED, 2: EXIT_CONFIG}.get(base.exit_code, EXIT_DIED)
+                if base.exit_code not in (1, 2):
                     log.error(f"base ended with exit code {base.exit_code}:\n" + self.log_tail("base"))
         report = self.report(result, alive_end, rc, time.monotonic() - t0)
         if self.report_path:

@@ -109,6 +109,11 @@ class Setpoints:
             kw[name] = v
         return cls(**kw)
 
+    def as_command(self) -> dict:
+        """The fields of a COMMAND sample (without its header), from_command's inverse."""
+        return {"mode": self.mode, "heading": self.heading, "depth": self.depth, "speed": self.speed,
+                "delta_r": self.delta_r, "delta_e": self.delta_e, "prop_rps": self.prop_rps}
+
 
 @dataclass(frozen=True)
 class Command:

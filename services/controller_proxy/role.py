@@ -9,7 +9,9 @@ Operator commands carry in ``t`` the simulation time from which they hold:
 they are queued and applied at the first state with ``t >= command t``, so a
 scenario published ahead of time takes effect at the same step in every run
 (lockstep repeats bit for bit).  A command that is malformed (bad mode, not
-finite) is refused whole, logged with what was wrong, and counted in health.
+finite) or outside the vehicle's envelope (services.base.scenario.Envelope) is
+refused whole, logged with what was wrong, counted in health and listed with
+its reason in the role's config (``operator_refusals``), where the base finds it.
 
 The control law is a pure class; the vehicle's ASCII/UDP wire protocol will
 later sit between this role and the controller, which then becomes its own
@@ -25,6 +27,8 @@ import sys
 from protocols import topics
 from services.base.common import (PresenceLog, Stopper, add_common_args, load_config,
                                   setup_logging, zenoh_options)
+from services.base.scenario import Envelope, ScenarioError
+from services.controller_proxy.operator import OperatorLedger
 from services.controller_proxy.reference import Gains, ReferenceController, Setpoints
 
 ROLE = "controller_proxy"
@@ -104,6 +108,11 @@ def main(argv: list[str] | None = None) -> int:
         log.error(f"cannot build the vehicle model for the feed-forward: {e}")
         return 2
     ctrl = ReferenceController(gains, cruise_rps=cruise)
+    try:
+        envelope = Envelope.of(d.vehicle_file)   # operator commands outside it are refused whole
+    except ScenarioError as e:
+        log.error(str(e))
+        return 2
     dt_nom = 1.0 / (args.rate or d.rate)
 
     from services.runtime.node import Node
@@ -111,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         node = Node(role=ROLE, vehicle=d.vehicle, zenoh=zenoh_options(args, d, ROLE),
                     config={"controller": "reference", "gains": gains.__dict__, "dt": dt_nom,
-                            "operator_commands": 0}, announce="later")
+                            **OperatorLedger().config()}, announce="later")
     except Exception as e:
         log.error(f"cannot open the Zenoh session: {e}")
         return 2
@@ -128,8 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         last_t = None
         saved = None            # controller inner state before the last answered step
         prev_t = None
-        seen: set = set()       # operator commands received (t + fields), for the ack
-        refused: set = set()    # operator commands refused (as the wire transport counts them: once)
+        ledger = OperatorLedger()   # operator commands taken / refused (each once), for the base
         base_cfg = {"controller": "reference", "gains": gains.__dict__, "dt": dt_nom}
         state_t = None
         n = 0
@@ -137,25 +145,23 @@ def main(argv: list[str] | None = None) -> int:
             item = state_sub.get(timeout=0.05)
             for it in op_sub.drain_items():
                 c = it.sample
+                if ledger.known(c):
+                    continue          # the operator re-sends its plan until we acknowledge it
                 try:
                     sp = Setpoints.from_command(c)
+                    why = envelope.command_fault(c)
+                    if why is not None:
+                        raise ValueError(f"outside the vehicle's envelope: {why}")
                 except ValueError as e:
-                    raw = tuple(sorted((k, v) for k, v in c.items() if k != "seq"))
-                    if raw in refused:
-                        continue      # the operator re-sends its plan: counted and logged once
-                    if len(refused) >= 10000:
-                        refused.clear()
-                    refused.add(raw)
+                    ledger.refuse(c, str(e))   # counted and logged once, never applied in part
                     h.add_rejected(1)
                     log.warning(f"operator command refused ({it.key}, t={c.get('t')!r}): {e}")
+                    node.set_config({**base_cfg, **ledger.config()})
                     continue
-                ident = (c["t"], sp.mode, sp.heading, sp.depth, sp.speed, sp.delta_r, sp.delta_e, sp.prop_rps)
-                if ident in seen:
-                    continue          # the operator re-sends its plan until we acknowledge it
-                seen.add(ident)
+                ledger.take(c)
                 if sp.mode == "auto":
                     ctrl.feedforward_rps(sp.speed)   # the model's cruise_rps takes a while: now, not in a step
-                node.set_config({**base_cfg, "operator_commands": len(seen)})
+                node.set_config({**base_cfg, **ledger.config()})
                 if not sched.add(c["t"], sp, state_t):
                     log.warning(f"operator command for t={c['t']:.3f} s arrived late (state at "
                                 f"t={state_t:.3f} s): applied now")

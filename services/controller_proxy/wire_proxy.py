@@ -18,10 +18,12 @@ benchmark).  One control cycle ("tick") per simulator step:
 Operator commands (topics.COMMAND) go to the controller over the base link
 message when simulation time reaches their ``t`` (so lockstep runs repeat),
 and the active one is repeated every ``command_repeat`` s of simulation time.
-A command the base link message cannot carry (a mode its enumeration lacks,
-a value that is not finite) is refused whole when it arrives
-(:meth:`WireProxy.on_command`): counted as ``command``, logged, and the
-previous command stays active.
+A command outside the vehicle's envelope, or one the base link message cannot
+carry (a mode its enumeration lacks, a value that is not finite or beyond the
+message's limits), is refused whole when it arrives
+(:meth:`WireProxy.on_command`): counted as ``command``, logged, listed with
+its reason in the role's config (``operator_refusals``, which the base reads)
+and the previous command stays active.
 
 :func:`run_wire` is the Zenoh loop of the role in wire mode; with
 ``controller = "stand_in"`` it starts the reference controller as its own
@@ -48,14 +50,40 @@ import time
 
 from protocols import topics
 from protocols.wire import Profile, WireError, load_profile
+from .operator import OperatorLedger
 from .wire_io import Counters, Inbox, PtySerial, RateLimitedLog, UdpEndpoint
 
 log = logging.getLogger("hil.wire")
 
 
+def command_fault(profile: Profile, m, sample: dict, temperature: float | None = None) -> str | None:
+    """Why message `m` of `profile` (its base link message) cannot carry this operator
+    command (None: it can).  The command is encoded once, as it would go out: a mode
+    the profile's enumeration does not have, a value that is not finite or beyond the
+    message's limits, a missing field..."""
+    try:
+        t = float(sample.get("t", 0.0))
+        if not math.isfinite(t):
+            return f"t = {sample.get('t')!r} is not finite"
+        temp = float(profile.context.get("temperature", 20.0)) if temperature is None else temperature
+        ctx = dict(profile.time_context(t), seq=0, temperature=temp, k=0)
+        m.encode(m.from_sample(sample, ctx, saturate=False))    # as given or not at all
+    except (WireError, ValueError, TypeError, OverflowError) as e:
+        return str(e)
+    return None
+
+
+def command_message(profile: Profile, name: str = "cmd"):
+    """The message `name` when an endpoint of `profile` sends it (the base link), else None."""
+    for e in profile.endpoints.values():
+        if name in e.send:
+            return profile.messages[name]
+    return None
+
+
 class WireProxy:
     def __init__(self, profile: Profile, tick_message: str = "act_status", command_message: str = "cmd",
-                 pty_links: dict | None = None, command_repeat: float = 1.0, logger=None):
+                 pty_links: dict | None = None, command_repeat: float = 1.0, logger=None, envelope=None):
         self.profile = profile
         self.counters = Counters()
         self.log = RateLimitedLog(logger or log)
@@ -97,6 +125,8 @@ class WireProxy:
         self.pending_cmds: list[tuple[float, dict]] = []
         self.active_cmd: dict | None = None
         self.command_repeat = command_repeat
+        self.envelope = envelope            # the vehicle's (services.base.scenario.Envelope), or None
+        self.refusal: str | None = None     # why on_command refused the last command it refused
         self.t_cmd_sent: float | None = None
         self._time_ctx: tuple[float, dict] | None = None
         # HIL_WIRE_TRACE=FILE: every message sent and accepted, one line each (k, direction, endpoint, bytes)
@@ -175,25 +205,20 @@ class WireProxy:
         """Why the base link message cannot carry this operator command (None: it can).
         The command is encoded once, as it would go out: a mode the profile's
         enumeration does not have, a value that is not finite, a missing field..."""
+        if self.envelope is not None:
+            why = self.envelope.command_fault(sample)
+            if why is not None:
+                return f"outside the vehicle's envelope: {why}"
         if self.command is None:
             return None
-        m = self.command[1]
-        try:
-            t = float(sample.get("t", 0.0))
-            if not math.isfinite(t):
-                return f"t = {sample.get('t')!r} is not finite"
-            ctx = dict(self.profile.time_context(t), seq=0, temperature=self.temperature, k=0)
-            m.encode(m.from_sample(sample, ctx))
-        except (WireError, ValueError, TypeError, OverflowError) as e:
-            return str(e)
-        return None
+        return command_fault(self.profile, self.command[1], sample, self.temperature)
 
     def on_command(self, sample: dict, key: str | None = None) -> bool:
         """An operator command; goes out when simulation time reaches its t.
         One the base link message cannot carry is refused whole (counted as
         ``command``, logged with what was wrong and ``key``, the sample's key
         expression): it never becomes the active command, the previous one stays."""
-        why = self.check_command(sample)
+        why = self.refusal = self.check_command(sample)
         if why is not None:
             self.counters.add("command")
             self.log.warn("command", f"operator command refused ({key or topics.COMMAND.suffix}, "
@@ -378,6 +403,7 @@ def run_wire(args, d, log_, rc_cfg: dict) -> int:
     """The controller_proxy role with ``transport = "wire"`` (called by role.main)."""
     from protocols.wire import ProfileError
     from services.base.common import Stopper, zenoh_options
+    from services.base.scenario import Envelope, ScenarioError
     from services.runtime.node import Node
 
     try:
@@ -394,8 +420,13 @@ def run_wire(args, d, log_, rc_cfg: dict) -> int:
     dt = 1.0 / d.rate
     answer_wait = float(w.get("answer_wait", min(0.02, 0.5 * dt) if d.clock == "realtime" else 0.05))
     try:
+        envelope = Envelope.of(d.vehicle_file)      # operator commands outside it are refused whole
+    except ScenarioError as e:
+        log_.error(str(e))
+        return 2
+    try:
         proxy = WireProxy(prof, w.get("tick_message", "act_status"), w.get("command_message", "cmd"),
-                          w.get("pty_links"), float(w.get("command_repeat", 1.0)), log_)
+                          w.get("pty_links"), float(w.get("command_repeat", 1.0)), log_, envelope=envelope)
     except OSError as e:
         log_.error(f"cannot open the wire endpoints of profile {prof.name!r}: {e}")
         return 2
@@ -417,7 +448,7 @@ def run_wire(args, d, log_, rc_cfg: dict) -> int:
                     "dt": dt, "endpoints": proxy.addresses()}
         try:
             node = Node(role="controller_proxy", vehicle=d.vehicle, zenoh=zenoh_options(args, d, "controller_proxy"),
-                        config={**base_cfg, "operator_commands": 0, "wire": dict(proxy.counters)},
+                        config={**base_cfg, **OperatorLedger().config(), "wire": dict(proxy.counters)},
                         announce="later")
         except Exception as e:
             log_.error(f"cannot open the Zenoh session: {e}")
@@ -493,8 +524,7 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
     node.announce()          # alive once subscribed
     h = node.health
     h.period = 1.0 / d.rate
-    seen: set = set()
-    refused: set = set()                   # operator commands the base link cannot carry
+    ledger = OperatorLedger()              # operator commands taken / refused, in the config for the base
     answered: dict | None = None       # the last command published, for a re-sent step
     rejected_seen = 0
     n = 0
@@ -526,16 +556,13 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
             pending = pending[-PENDING_MAX:]
         for it in op_sub.drain_items():
             c = it.sample
-            ident = tuple(sorted((k, v) for k, v in c.items() if k != "seq"))
-            if ident in seen or ident in refused:
+            if ledger.known(c):
                 continue                        # the operator re-sends its plan until acknowledged
             if proxy.on_command(c, it.key):
-                seen.add(ident)                 # acknowledged (operator_commands) only when taken
+                ledger.take(c)                  # acknowledged (operator_commands) only when taken
             else:
-                if len(refused) >= 10000:       # a flood of distinct bad commands cannot grow it without bound
-                    refused.clear()
-                refused.add(ident)              # counted and logged once, never taken
-            node.set_config({**base_cfg, "operator_commands": len(seen), "wire": dict(proxy.counters)})
+                ledger.refuse(c, proxy.refusal or "refused")   # counted and logged once, never taken
+            node.set_config({**base_cfg, **ledger.config(), "wire": dict(proxy.counters)})
         if tick is not None:
             k, t = int(tick["k"]), float(tick["t"])
             t_begin = time.perf_counter()
@@ -578,5 +605,5 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
         if n % 50 == 0:
             presence.poll()
             if h.publish_if_due(proxy.t or 0.0, d.health_interval):
-                node.set_config({**base_cfg, "operator_commands": len(seen), "wire": dict(proxy.counters)})
+                node.set_config({**base_cfg, **ledger.config(), "wire": dict(proxy.counters)})
     return 0

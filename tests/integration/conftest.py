@@ -59,6 +59,15 @@ def hil_up(spawn, tmp_path):
     return run
 
 
+def user_env(tmp_path: Path) -> dict:
+    """The environment of a user's shell: the repository importable, no bus wiring of
+    the test's own, and this test's runs directory (tools find only its hil up runs)."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT), HIL_RUNS_DIR=str(tmp_path / "runs"))
+    for k in ("HIL_ZENOH", "ZENOH_CONFIG"):
+        env.pop(k, None)
+    return env
+
+
 def bus_config(path: Path) -> Path:
     """deploy/local.toml with the reference controller on the bus (no wire protocol):
     the five roles of issue 3, each one process."""

@@ -1,6 +1,7 @@
 """The base role, a real process, interactive: a typed command with a value out
 of its range is refused whole with the key, value and range, and nothing of it
-reaches the bus; a good one is sent."""
+reaches the bus; a good one is sent; one the controller refuses is reported
+with the controller's reason."""
 from __future__ import annotations
 
 import math
@@ -10,7 +11,7 @@ import time
 import pytest
 
 from protocols import topics
-from tests.integration.conftest import role_argv, wait_until
+from tests.integration.conftest import ROOT, bus_config, role_argv, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -45,5 +46,42 @@ def test_typed_commands_out_of_range_are_refused_and_not_sent(spawn, mesh):
         assert "command refused: depth = -50: must be within [0, 99] m" in log
         assert "speed = 99: must be within [0, 3] m/s" in log
         assert math.isfinite(c["t"])
+    finally:
+        node.close()
+
+
+def test_a_typed_command_the_controller_refuses_is_reported_with_its_reason(spawn, mesh, tmp_path):
+    """The proxy's vehicle tops out at 10 rev/s; the base's (Pirajuba) at 25: the
+    base sends 'manual rps=12', the proxy refuses it, and the operator reads why."""
+    from services.runtime.node import Node
+
+    small = tmp_path / "small.toml"
+    small.write_text((ROOT / "services/simulator/vehicles/pirajuba.toml").read_text().replace(
+        "max_rpm = 1500.0", "max_rpm = 600.0"))
+    cfg = bus_config(tmp_path / "c.toml")
+    m = mesh(["controller_proxy", "base", "test"])
+    proxy = spawn(role_argv("controller_proxy", "--config", cfg, "--vehicle-file", small),
+                  env=m.env("controller_proxy"))
+    node = Node("test", zenoh=m.options("test"))
+    try:
+        assert node.wait_for(["controller_proxy"], 60), proxy.log()[-2000:]
+        base = spawn(role_argv("base", "--config", cfg, "--no-status"), env=m.env("base"), stdin=subprocess.PIPE)
+        assert wait_until(lambda: "base" in node.alive(), 60), base.log()[-3000:]
+        time.sleep(0.5)
+        base.stdin.write(b"manual rps=12\n")
+        base.stdin.flush()
+        assert wait_until(lambda: "refused the command" in base.log(), 15), base.log()[-3000:]
+        base.stdin.write(b"manual rps=8\n")       # within both: taken, and no word of refusal
+        base.stdin.flush()
+        assert wait_until(lambda: (node.query_config("controller_proxy", 0.5) or {}).get("operator_commands") == 1,
+                          15)
+        time.sleep(1.0)
+        base.stdin.write(b"quit\n")
+        base.stdin.close()
+        assert base.wait(timeout=20) == 0, base.log()[-3000:]
+        lines = [ln for ln in base.log().splitlines() if "refused the command" in ln]
+        assert len(lines) == 1, lines
+        assert ("the controller_proxy refused the command 'manual rps=12': outside the vehicle's envelope: "
+                "prop_rps = 12 1/s: must be within [-10, 10] 1/s") in lines[0]
     finally:
         node.close()

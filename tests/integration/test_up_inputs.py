@@ -11,22 +11,15 @@ import time
 
 import pytest
 
-from tests.integration.conftest import ROOT, SHORT_DIVE, wait_until
+from tests.integration.conftest import ROOT, SHORT_DIVE, user_env, wait_until
 
 pytestmark = pytest.mark.integration
-
-
-def _env(tmp_path):
-    env = dict(os.environ, PYTHONPATH=str(ROOT), HIL_RUNS_DIR=str(tmp_path / "runs"))
-    for k in ("HIL_ZENOH", "ZENOH_CONFIG"):
-        env.pop(k, None)
-    return env
 
 
 def hil_in(cwd, tmp_path, *args, timeout=60):
     # -P: as the `hil` script, the user's directory is not on the supervisor's sys.path
     return subprocess.run([sys.executable, "-P", "-m", "services.cli", *map(str, args)], cwd=str(cwd),
-                          env=_env(tmp_path), capture_output=True, text=True, timeout=timeout)
+                          env=user_env(tmp_path), capture_output=True, text=True, timeout=timeout)
 
 
 def test_relative_paths_are_the_users_directorys(tmp_path):
@@ -87,7 +80,7 @@ def test_a_tool_beside_hil_up_joins_its_bus(tmp_path):
     work = tmp_path / "work"
     work.mkdir()
     (work / "dive.toml").write_text(SHORT_DIVE.format(duration=25.0))
-    env = _env(tmp_path)
+    env = user_env(tmp_path)
     up = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--headless", "--scenario", "dive.toml",
                            "--run-dir", "rd", "--report", "rep.json"], cwd=str(work), env=env, start_new_session=True,
                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

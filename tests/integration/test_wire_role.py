@@ -104,6 +104,8 @@ def test_a_command_the_base_link_cannot_carry_is_refused_by_the_role(wire_role):
     time.sleep(0.2)
     c = cfg()
     assert c["operator_commands"] == 1, c          # the refused one is not acknowledged
+    assert c["operator_refused"] == 1 and c["operator_refusals"][0]["t"] == 1.0, c   # the base reads why
+    assert "field 'mode'" in c["operator_refusals"][0]["why"], c
     assert "encode_error" not in c["wire"], c
     key = topics.COMMAND.key(node.vehicle)
     assert wait_until(lambda: "operator command refused" in p.log(), 5), p.log()[-2000:]

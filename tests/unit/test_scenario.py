@@ -307,3 +307,45 @@ def test_the_envelope_comes_from_the_vehicle_file(tmp_path):
     assert S.load_scenario(tmp_path / "sc.toml", vehicle_file=str(tmp_path / "other.toml")).commands
     (tmp_path / "sc2.toml").write_text('vehicle = "other.toml"\n' + cmd)
     assert S.load_scenario(tmp_path / "sc2.toml").commands     # the vehicle beside the scenario
+
+
+def test_a_bus_command_outside_the_envelope_names_every_bad_field():
+    """Envelope.command_fault: the controller_proxy's check of a COMMAND sample (SI,
+    radians) from whoever published it; the fins' stop given in degrees holds in
+    radians too."""
+    from services.base.scenario import Envelope
+
+    e = Envelope.of()
+    ok = {"mode": "manual", "heading": 3.0, "depth": 5.0, "speed": 1.0, "delta_r": math.radians(30),
+          "delta_e": math.radians(-30), "prop_rps": -25.0}
+    assert e.command_fault(ok) is None
+    why = e.command_fault(dict(ok, depth=150.0, delta_e=math.radians(31), speed=-0.5))
+    assert why == "; ".join([
+        "depth = 150 m: must be within [0, 99] m (depth positive down, to the depth sensor's full scale)",
+        "speed = -0.5 m/s: must be within [0, 3] m/s (pirajuba's envelope: 3 m/s at full power ahead; "
+        "auto steers ahead only)",
+        "delta_e = 31 deg: must be within [-30, 30] deg (the fins' mechanical stop)"])
+    assert "prop_rps = 26 1/s" in e.command_fault(dict(ok, prop_rps=26.0))
+
+
+def test_the_ledger_lists_each_refusal_once_with_its_reason():
+    from services.controller_proxy.operator import KEEP, OperatorLedger, refusal_of
+
+    led = OperatorLedger()
+    good = {"mode": "auto", "depth": 5.0, "t": 0.0, "seq": 0}
+    bad = {"mode": "auto", "depth": 500.0, "t": 2.0, "seq": 1}
+    assert not led.known(good)
+    led.take(good)
+    led.refuse(bad, "depth too deep")
+    assert led.known(dict(good, seq=7)) and led.known(dict(bad, seq=8))     # a re-sent plan: seen
+    assert not led.known(dict(bad, t=3.0))
+    cfg = led.config()
+    assert (cfg["operator_commands"], cfg["operator_refused"]) == (1, 1)
+    assert refusal_of(cfg, 2.0, {"mode": "auto", "depth": 500.0}) == "depth too deep"
+    assert refusal_of(cfg, 2.0, {"mode": "auto", "depth": 5.0}) is None       # another command at that t
+    assert refusal_of(cfg, 0.0, {"mode": "auto", "depth": 5.0}) is None       # the taken one
+    assert refusal_of(None, 2.0, {}) is None and refusal_of({"operator_refusals": ["x", {"t": "?"}]}, 2.0, {}) is None
+    for i in range(KEEP + 5):
+        led.refuse({"mode": "auto", "t": 10.0 + i}, f"r{i}")
+    assert len(led.config()["operator_refusals"]) == KEEP and led.refused == KEEP + 6
+    assert led.config()["operator_refusals"][-1]["why"] == f"r{KEEP + 4}"

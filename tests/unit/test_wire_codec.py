@@ -124,6 +124,27 @@ def test_pwm_scaling_matches_the_documented_servo_law():
     assert (w["pwm1"], w["pwm2"], w["rpm"]) == (2000, 1000, 3000)
 
 
+def test_an_operator_command_beyond_a_limit_is_refused_not_saturated():
+    """saturate=False (the base link: an operator's command goes out as given or not
+    at all): a value beyond a field's limits raises, naming the field, the sample
+    field, the value on the wire and the limits; one on the limit, or that rounds
+    into an integer field's range, goes out."""
+    msg = PROF.messages["cmd"]
+    ctx = dict(PROF.time_context(1.0), seq=0, temperature=20.0, k=0)
+    base = dict(mode="manual", heading=0.0, depth=0.0, speed=0.0, delta_r=0.0, delta_e=0.0, prop_rps=0.0)
+    assert msg.from_sample(dict(base, prop_rps=50.0), ctx, saturate=False)["rpm"] == 3000
+    assert msg.from_sample(dict(base, prop_rps=50.008), ctx, saturate=False)["rpm"] == 3000   # 3000.48 rounds in
+    assert msg.from_sample(dict(base, prop_rps=-60.0), ctx)["rpm"] == -3000                  # the default saturates
+    with pytest.raises(WireError) as e:
+        msg.from_sample(dict(base, prop_rps=-60.0), ctx, saturate=False)
+    assert e.value.kind == "out_of_range"
+    assert str(e.value) == ("out_of_range: message 'cmd', field 'rpm': sample field 'prop_rps' = -60.0 is -3600 "
+                            "1/min on the wire, outside [-3000, 3000] 1/min")
+    assert msg.from_sample(dict(base, delta_r=math.radians(60)), ctx, saturate=False)["rudder"] == pytest.approx(60)
+    with pytest.raises(WireError, match=r"field 'rudder': sample field 'delta_r' = .* is 60.5 deg on the wire"):
+        msg.from_sample(dict(base, delta_r=math.radians(60.5)), ctx, saturate=False)
+
+
 @FAST
 @given(lat=st.floats(-89.99, 89.99), lon=st.floats(-179.99, 179.99), t=st.floats(0, 3e5),
        sog=st.floats(0, 10), cog=st.floats(-7, 7), fix=st.booleans(), sats=st.integers(0, 24),
@@ -345,6 +366,10 @@ def test_doubles_and_big_endian_binary_from_a_lab_profile(tmp_path):
     ('[endpoints.e]\nsend = ["ghost"]', "ghost"),
     ('[endpoints.e]\nlocal = "localhost"', "host:port"),
     ('name = [', "TOML"),
+    ('[messages.a]\nkind = "ascii"\ntag = "A"\nfields = [{name="x", format="%.1f", max=0.05}]',
+     "field 'x': max = 0.05 is not a value format '%.1f' writes; write it on the format's grid, e.g. max = 0.0"),
+    ('[messages.a]\nkind = "ascii"\ntag = "A"\nfields = [{name="x", format="%+.2f", min=-359.999}]',
+     "min = -359.999 is not a value format '%+.2f' writes; write it on the format's grid, e.g. min = -359.99"),
 ])
 def test_bad_profiles_are_refused_with_a_clear_message(tmp_path, snippet, needle):
     with pytest.raises(ProfileError) as ei:
@@ -383,6 +408,27 @@ def test_encoding_any_sample_only_raises_wire_error(where, data):
     except WireError:
         return
     m.decode(out)      # what it built is a valid message of its own kind
+
+
+@pytest.mark.parametrize("spec", ["%x", "%#x", "%#X", "%+x", "%d", "%+05d", "%.2e", "%+.3E", "%.3g", "%#.4g",
+                                  "%+.1f", "%#.0f", "%08.3f"])
+@settings(max_examples=150, deadline=None)
+@given(x=st.one_of(st.floats(allow_nan=False, allow_infinity=False), st.sampled_from([1.7976931348623157e308,
+                                                                                   -1.79e308, 0.0, -0.0])))
+def test_what_a_format_writes_it_reads_back_as_written(spec, x):
+    """Every printf format of a profile: what the encoder writes decodes (strictly) to
+    a value the encoder writes the same way, or the encoder refuses the value (a
+    float that would be written as beyond the largest number)."""
+    f = textfmt.make(spec)
+    if f.integer:
+        x = min(max(x, 0.0 if f.unsigned else -2.0 ** 53), 2.0 ** 53)
+    try:
+        tokens = f.encode(x)
+    except WireError as e:
+        assert e.kind == "out_of_range" and abs(x) > 1e307, (spec, x, e)
+        return
+    v = f.decode(tokens, "m", "f")
+    assert f.encode(v) == tokens, (spec, x, tokens, v)
 
 
 @given(st.binary(max_size=300), st.sampled_from([0x0000, 0xFFFF, 0x1D0F]))

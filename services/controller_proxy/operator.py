@@ -1,0 +1,75 @@
+"""What the controller_proxy did with the operator's commands, for the operator to see.
+
+The base re-sends its plan until the proxy reports having every command
+(``operator_commands`` in the proxy's config queryable).  A command the proxy
+refuses (outside the vehicle's envelope, a mode or value the wire cannot carry)
+is never taken, so without word of the refusal the base could only time out.
+The ledger keeps the refusals too: ``operator_refused`` (how many distinct
+commands) and ``operator_refusals``, the newest few with their ``t``, their
+fields and why, which the base matches against the commands it sent.
+"""
+from __future__ import annotations
+
+from typing import Mapping
+
+KEEP = 10            # refusals listed in the config (the newest)
+MAX_IDENTS = 10000   # a flood of distinct commands cannot grow the sets without bound
+
+
+def ident(c: Mapping) -> tuple:
+    """A command's identity: every field but its sequence number (the base re-sends)."""
+    return tuple(sorted((k, v) for k, v in c.items() if k != "seq"))
+
+
+def command_fields(c: Mapping) -> dict:
+    """The fields of a command as the ledger lists it (no header)."""
+    return {k: v for k, v in c.items() if k not in ("seq", "t")}
+
+
+class OperatorLedger:
+    """Operator commands seen once each: taken or refused (with the reason)."""
+
+    def __init__(self):
+        self._taken: set = set()
+        self._refused: set = set()
+        self.taken = 0
+        self.refused = 0
+        self.refusals: list[dict] = []
+
+    def known(self, c: Mapping) -> bool:
+        """Seen before (a re-sent plan): neither taken nor refused again."""
+        i = ident(c)
+        return i in self._taken or i in self._refused
+
+    def take(self, c: Mapping) -> None:
+        if len(self._taken) >= MAX_IDENTS:
+            self._taken.clear()
+        self._taken.add(ident(c))
+        self.taken += 1
+
+    def refuse(self, c: Mapping, why: str) -> None:
+        if len(self._refused) >= MAX_IDENTS:
+            self._refused.clear()
+        self._refused.add(ident(c))
+        self.refused += 1
+        self.refusals.append({"t": c.get("t"), "command": command_fields(c), "why": why})
+        del self.refusals[:-KEEP]
+
+    def config(self) -> dict:
+        """The entries of the proxy's config queryable."""
+        return {"operator_commands": self.taken, "operator_refused": self.refused,
+                "operator_refusals": list(self.refusals)}
+
+
+def refusal_of(cfg: Mapping | None, t: float, fields: Mapping) -> str | None:
+    """The reason the proxy (config `cfg`) gives for refusing the command (t, fields), or None."""
+    for r in (cfg or {}).get("operator_refusals") or ():
+        if not isinstance(r, Mapping):
+            continue
+        try:
+            same_t = abs(float(r.get("t")) - float(t)) <= 1e-9
+        except (TypeError, ValueError):
+            continue
+        if same_t and r.get("command") == dict(fields):
+            return str(r.get("why"))
+    return None

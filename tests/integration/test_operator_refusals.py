@@ -1,0 +1,115 @@
+"""A scenario command the controller_proxy refuses ends the base's run at once,
+with the proxy's reason, instead of a wait for an acknowledgement that never
+comes; and `hil up` refuses such a scenario before any role starts.
+
+Two ways a command the base finds good can be refused by the proxy: the proxy's
+vehicle has a smaller envelope (bus transport), or the wire profile's base link
+cannot carry the value (wire transport: a value beyond a field's limits is not
+saturated for an operator's command, it is refused)."""
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import sys
+import time
+
+import pytest
+
+from tests.integration.conftest import ROOT, bus_config, role_argv, user_env
+
+pytestmark = pytest.mark.integration
+
+SCENARIO = """
+name = "full ahead"
+duration = 5
+[[commands]]
+t = 0.0
+mode = "auto"
+depth = 1.0
+speed = 1.0
+[[commands]]
+t = 1.0
+mode = "manual"
+prop_rps = 12
+"""
+
+
+def _slow_profile(tmp_path):
+    """The shipped profile with the base link's rpm limited to +-600 1/min (10 rev/s)."""
+    d = tmp_path / "slow"
+    shutil.copytree(ROOT / "protocols/profiles/pirajuba", d)
+    bl = d / "base_link.toml"
+    text, n = re.subn(r'(sample = "prop_rps", scale = "rps2rpm", unit = "1/min", )min = -3000, max = 3000',
+                      r"\1min = -600, max = 600", bl.read_text())
+    assert n == 1
+    bl.write_text(text)
+    return d
+
+
+def _small_vehicle(tmp_path):
+    """Pirajuba with a propeller that tops out at 600 rpm (10 rev/s)."""
+    v = tmp_path / "small.toml"
+    text, n = re.subn(r"(?m)^max_rpm = 1500\.0", "max_rpm = 600.0",
+                      (ROOT / "services/simulator/vehicles/pirajuba.toml").read_text())
+    assert n == 1
+    v.write_text(text)
+    return v
+
+
+@pytest.mark.parametrize("transport", ["bus", "wire"])
+def test_the_base_ends_with_the_proxys_reason_for_refusing_a_command(spawn, mesh, tmp_path, transport):
+    from services.runtime.node import Node
+
+    sc = tmp_path / "s.toml"
+    sc.write_text(SCENARIO)
+    extra = []
+    if transport == "bus":
+        cfg = bus_config(tmp_path / "c.toml")
+        extra = ["--vehicle-file", _small_vehicle(tmp_path)]
+        want = "outside the vehicle's envelope: prop_rps = 12 1/s: must be within [-10, 10] 1/s"
+    else:
+        cfg = tmp_path / "c.toml"
+        cfg.write_text((ROOT / "deploy/local.toml").read_text().replace(
+            'profile = "pirajuba"', f'profile = "{_slow_profile(tmp_path)}"'))
+        want = "field 'rpm': sample field 'prop_rps' = 12.0 is 720 1/min on the wire, outside [-600, 600] 1/min"
+    m = mesh(["controller_proxy", "base", "test"])
+    proxy = spawn(role_argv("controller_proxy", "--config", cfg, "--clock", "lockstep", *extra),
+                  env=m.env("controller_proxy"))
+    node = Node("test", zenoh=m.options("test"))
+    try:
+        assert node.wait_for(["controller_proxy"], 60), proxy.log()[-2000:]
+        t0 = time.monotonic()
+        base = spawn(role_argv("base", "--config", cfg, "--scenario", sc, "--wait-roles", "controller_proxy",
+                               "--alive-timeout", "60", "--no-status"), env=m.env("base"))
+        try:
+            rc = base.wait(timeout=50)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"the base kept waiting:\n{base.log()[-3000:]}")
+        assert rc == 2, base.log()[-3000:]
+        assert time.monotonic() - t0 < 45            # not the 60 s acknowledgement timeout
+        line = next((ln for ln in base.log().splitlines() if "refused the scenario" in ln), "")
+        assert "its command at t=1 s (manual)" in line and want in line, base.log()[-3000:]
+        cc = node.query_config("controller_proxy", timeout=2.0)
+        assert cc["operator_commands"] == 1 and cc["operator_refused"] == 1, cc    # the good one taken
+        (r,) = cc["operator_refusals"]
+        assert r["t"] == 1.0 and r["command"]["prop_rps"] == 12.0 and want in r["why"], r
+        assert proxy.poll() is None                   # the proxy goes on, holding the good command
+    finally:
+        node.close()
+
+
+def test_hil_up_refuses_a_scenario_the_wire_profile_cannot_carry(tmp_path):
+    sc = tmp_path / "s.toml"
+    sc.write_text(SCENARIO)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text((ROOT / "deploy/local.toml").read_text().replace(
+        'profile = "pirajuba"', f'profile = "{_slow_profile(tmp_path)}"'))
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "services.cli", "up", "--headless", "--config", str(cfg),
+                        "--scenario", str(sc), "--run-dir", str(tmp_path / "rd")],
+                       capture_output=True, text=True, timeout=60, env=user_env(tmp_path))
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert (f"{sc}: commands[1] (t = 1 s, manual): the wire profile 'pirajuba' ({cfg}) cannot carry it: "
+            "out_of_range: message 'cmd', field 'rpm'") in r.stderr, r.stderr[-2000:]
+    assert "started simulator" not in r.stderr and time.monotonic() - t0 < 30
