@@ -22,6 +22,7 @@ def check_run_inputs(d, sc, where: str) -> str | None:
     from services.simulator.environment import Environment
     from services.simulator.faults import FaultError
     from services.simulator.sensors import SensorSuite
+    from services.simulator.step_rate import check_step_rate
     from services.simulator.vehicle import VehicleError, load_vehicle
 
     from services.base.supervisor import check_role_args
@@ -29,8 +30,11 @@ def check_run_inputs(d, sc, where: str) -> str | None:
 
     try:
         veh = load_vehicle(sc.vehicle or d.vehicle_file)
+        too_slow = check_step_rate(d.rate, sc.vehicle or d.vehicle_file)   # the simulator's own check
     except VehicleError as e:
         return f"{e} (vehicle of {where if sc.vehicle else d.path})"
+    if too_slow:
+        return f"{too_slow} ({d.path})"
     try:
         Environment.from_config(sc.environment, d.seed)
         SensorSuite(veh, sc.raw, d.seed)          # its sensor tables and [[faults]]
@@ -127,8 +131,13 @@ def cmd_up(args) -> int:
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         print(f"hil up: --duration {args.duration!r}: expected a positive number of seconds", file=sys.stderr)
         return EXIT_CONFIG
+    if args.rate is not None and not (0 < args.rate <= MAX_RATE):
+        print(f"hil up: --rate {args.rate!r}: expected a number of Hz in (0, {MAX_RATE:g}]", file=sys.stderr)
+        return EXIT_CONFIG
     try:
         d = load_deploy(args.config)
+        if args.rate is not None:
+            d.rate = args.rate
         sc = load_scenario(args.scenario, vehicle_file=d.vehicle_file)   # the field, not a child
         where = args.scenario or "the default scenario"
         if args.duration is not None:   # its commands and criteria must fit the shorter (or longer) run
@@ -147,11 +156,6 @@ def cmd_up(args) -> int:
         if bad:
             print(f"hil up: {bad}", file=sys.stderr)
             return EXIT_CONFIG
-    if args.rate is not None:
-        if not (0 < args.rate <= MAX_RATE):
-            print(f"hil up: --rate {args.rate!r}: expected a number of Hz in (0, {MAX_RATE:g}]", file=sys.stderr)
-            return EXIT_CONFIG
-        d.rate = args.rate
     extra = {}
     if args.rate is not None:
         extra = {"simulator": ["--rate", repr(args.rate)], "controller_proxy": ["--rate", repr(args.rate)]}

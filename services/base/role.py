@@ -175,9 +175,13 @@ def _deliver_plan(node, scenario, pub, stopper, timeout: float, log) -> bool | s
     while not stopper.stop and time.monotonic() - t0 < timeout:
         for c in scenario.commands:
             pub.put(c.setpoints.as_command(), c.t)
+        sent = pub.seq - 1                  # the proxy has read this round once it reports this seq
         deadline = time.monotonic() + 0.5
         while time.monotonic() < deadline and not stopper.stop:
             cc = node.query_config("controller_proxy", timeout=0.3) or {}
+            if not isinstance(cc.get("operator_seq"), int) or cc["operator_seq"] < sent:
+                time.sleep(0.02)            # (its counts may still be a previous session's)
+                continue
             if cc.get("operator_refused"):
                 for c in scenario.commands:
                     why = refusal_of(cc, c.t, c.setpoints.as_command())

@@ -249,6 +249,7 @@ class Supervisor:
         elif role == "recorder" and self.record:
             from services.recorder.role import start_recorder_args
             a += start_recorder_args(self.record, scenario=self.scenario)
+            a += ["--clock", self.clock, "--rate", repr(float(d.rate))]     # for the recording's metadata
         # [ROLE] args / headless_args of the config, {run_dir} filled in (checked by check_role_args)
         cfg = d.role(role)
         a += [fill_run_dir(x, self.run_dir) for x in cfg.get("args", [])]
@@ -334,6 +335,9 @@ class Supervisor:
         start = list(d.start)
         if self.record and "recorder" not in start:
             start.append("recorder")
+        if "recorder" in start:          # first up, last down: it records every role's first and last samples
+            start.remove("recorder")
+            start.insert(0, "recorder")
         for r in start:
             if r not in HIL_ROLES and r != "recorder":
                 continue
@@ -422,33 +426,38 @@ class Supervisor:
                     except Exception:
                         pass
         finally:
-            # our handler stays in place while the roles stop: a second Ctrl-C must not cut it short
-            stop_all([p.popen for p in self.procs.values()], d.stop_grace)
+            # our handler stays in place while the roles stop: a second Ctrl-C must not cut it short;
+            # the recorder stops after the others, so that their closing samples are in its file
+            rec = [p for p in self.procs.values() if p.role == "recorder"]
+            for group in ([p for p in self.procs.values() if p.role != "recorder"], rec):
+                if not group:
+                    continue
+                stop_all([p.popen for p in group], d.stop_grace)
+                if hsub is not None:
+                    self._final_health(hsub, {p.role for p in group if p.role != "base"})
             for p in self.procs.values():
                 if p.exit_code is None:
                     p.exit_code = p.popen.returncode
-            if hsub is not None:
-                # each role publishes its final counters as it closes: take them for the report
-                # (a periodic sample after the end of the run may not have come)
-                t_stop = time.monotonic()
-                final: set[str] = set()
-                want = {r for r in self.procs if r != "base"}
-                # every role has exited, so its closing sample is sent: wait a moment for it to
-                # arrive (a periodic one already queued must not count as the last), then
-                # until each role's has come, at most 0.5 s
-                while True:
-                    for item in hsub.drain_items():
-                        self._on_health(item)
-                        final.add(item.key.split("/")[2])
-                    waited = time.monotonic() - t_stop
-                    if waited >= 0.5 or (waited >= 0.1 and want <= final):
-                        break
-                    time.sleep(0.02)
             if node is not None:
                 node.close()
             runs.withdraw(run_file)
             for s, h in old.items():
                 signal.signal(s, h)
+        # a role that failed as it stopped (a recorder that could not finish its file, a dashboard
+        # that could not save) fails the run like a death during it: its data is not all there
+        for p in self.procs.values():
+            if p.role == "base" or p.died or p.exit_code in (0, None):
+                continue
+            if p.exit_code < 0 and -p.exit_code in (signal.SIGTERM, signal.SIGINT) and rc != 0:
+                continue                 # stopped by our signal before it could handle it (not up yet)
+            p.died = True
+            how = (f"was ended by {signal.Signals(-p.exit_code).name} (SIGKILL: not stopped "
+                   f"{d.stop_grace:g} s after SIGTERM)" if p.exit_code == -signal.SIGKILL else
+                   f"was ended by {signal.Signals(-p.exit_code).name}" if p.exit_code < 0 else
+                   f"exited with code {p.exit_code}")
+            log.error(f"role {p.role} failed as it stopped: it {how}:\n" + self.log_tail(p.role))
+            if rc == 0:
+                rc = EXIT_DIED
         # results
         base = self.procs.get("base")
         rp = self.run_dir / "base-result.json"
@@ -477,6 +486,23 @@ class Supervisor:
         self.summary(report)
         return rc
 
+    def _final_health(self, hsub, want: set[str]) -> None:
+        """Each role publishes its final counters as it closes: take them for the report
+        (a periodic sample after the end of the run may not have come).  The roles in
+        `want` have exited, so their closing samples are sent: wait a moment for them to
+        arrive (a periodic one already queued must not count as the last), then until
+        each has come, at most 0.5 s."""
+        t_stop = time.monotonic()
+        final: set[str] = set()
+        while True:
+            for item in hsub.drain_items():
+                self._on_health(item)
+                final.add(item.key.split("/")[2])
+            waited = time.monotonic() - t_stop
+            if waited >= 0.5 or (waited >= 0.1 and want <= final):
+                return
+            time.sleep(0.02)
+
     def _drain_health(self, hsub) -> None:
         for item in hsub.drain_items():
             self._on_health(item)
@@ -503,8 +529,15 @@ class Supervisor:
                 "log": str(p.log_path),
             }
         sc = (result or {}).get("scenario")
+        # samples a role's subscribers missed (seq gaps) or refused, by role: said at the top,
+        # not only in each role's health (a realtime publisher drops rather than block its loop)
+        missed = {r: e["health"].get("gaps", 0) for r, e in roles.items() if (e["health"] or {}).get("gaps")}
+        rejected = {r: e["health"].get("rejected", 0) for r, e in roles.items()
+                    if (e["health"] or {}).get("rejected")}
         return {
             "ok": rc == 0,
+            "samples_missed": missed,
+            "samples_rejected": rejected,
             "exit": rc,
             "clock": self.clock,
             "rate": self.d.rate,
@@ -528,6 +561,14 @@ class Supervisor:
             tet = f"TET p99 {h['tet_p99'] * 1e3:.3f} ms, overruns {h['overruns']}" if h else "no health"
             print(f"  {r:17s} {'alive' if e['alive'] else 'DEAD ':5s}  in {e['samples_in']}  out {e['samples_out']}  {tet}",
                   file=out)
+        for what, key, where in (("missed by seq", "samples_missed", "samples lost on the bus"),
+                                 ("rejected", "samples_rejected", "malformed or out of range")):
+            by = rep.get(key) or {}
+            if by:
+                each = ", ".join(f"{r} {n}" for r, n in sorted(by.items()))
+                print(f"  data: {sum(by.values())} samples {what} ({each}; {where}: see the role's log"
+                      + (", and `hil recording info` of the recording" if "recorder" in by else "") + ")",
+                      file=out)
         fs = rep.get("final_state")
         if fs:
             import math

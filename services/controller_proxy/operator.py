@@ -6,7 +6,11 @@ refuses (outside the vehicle's envelope, a mode or value the wire cannot carry)
 is never taken, so without word of the refusal the base could only time out.
 The ledger keeps the refusals too: ``operator_refused`` (how many distinct
 commands) and ``operator_refusals``, the newest few with their ``t``, their
-fields and why, which the base matches against the commands it sent.
+fields and why, which the base matches against the commands it sent; and
+``operator_seq``, the newest command's seq, so that the base counts an
+acknowledgement only once the proxy has read what it just sent.  A command
+whose seq went back starts a new operator session (a base restarted against a
+proxy that stayed up): the old session's commands are forgotten.
 """
 from __future__ import annotations
 
@@ -35,6 +39,25 @@ class OperatorLedger:
         self.taken = 0
         self.refused = 0
         self.refusals: list[dict] = []
+        self.last_seq: int | None = None    # the newest command's seq (the operator's publisher)
+
+    def new_session(self, c: Mapping) -> bool:
+        """True when command `c` comes from a new operator session: its seq went back (or repeated)
+        (a base restarted, whose publisher counts from 0 again).  The ledger then
+        forgets the old session's commands, so that the new plan is taken and
+        acknowledged, not mistaken for the old one re-sent; the caller drops the old
+        session's pending and active commands."""
+        seq = c.get("seq")
+        if not isinstance(seq, int):
+            return False
+        back = self.last_seq is not None and seq <= self.last_seq   # (one publisher never repeats a seq)
+        self.last_seq = seq
+        if back:
+            self._taken.clear()
+            self._refused.clear()
+            self.taken = self.refused = 0
+            self.refusals.clear()
+        return back
 
     def known(self, c: Mapping) -> bool:
         """Seen before (a re-sent plan): neither taken nor refused again."""
@@ -58,7 +81,7 @@ class OperatorLedger:
     def config(self) -> dict:
         """The entries of the proxy's config queryable."""
         return {"operator_commands": self.taken, "operator_refused": self.refused,
-                "operator_refusals": list(self.refusals)}
+                "operator_refusals": list(self.refusals), "operator_seq": self.last_seq}
 
 
 def refusal_of(cfg: Mapping | None, t: float, fields: Mapping) -> str | None:

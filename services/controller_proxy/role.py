@@ -145,7 +145,12 @@ def main(argv: list[str] | None = None) -> int:
             item = state_sub.get(timeout=0.05)
             for it in op_sub.drain_items():
                 c = it.sample
+                if ledger.new_session(c):
+                    log.info(f"operator commands from a new session ({it.key} seq went back to {c['seq']}): "
+                             "the last session's commands dropped")
+                    sched = CommandSchedule()
                 if ledger.known(c):
+                    node.set_config({**base_cfg, **ledger.config()})
                     continue          # the operator re-sends its plan until we acknowledge it
                 try:
                     sp = Setpoints.from_command(c)

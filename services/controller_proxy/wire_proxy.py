@@ -89,13 +89,19 @@ class WireProxy:
         self.log = RateLimitedLog(logger or log)
         self.transports: dict[str, object] = {}
         self.inboxes: dict[str, Inbox] = {}
+        self.trace = None
         try:
             for name, e in profile.endpoints.items():
                 if e.transport == "pty":
                     self.transports[name] = PtySerial(e.baud, name, (pty_links or {}).get(name), self.counters)
                 else:
-                    ep = UdpEndpoint(e.local, e.remote, e.allow, e.max_size, e.max_rate, name,
-                                     self.counters, self.log)
+                    try:
+                        ep = UdpEndpoint(e.local, e.remote, e.allow, e.max_size, e.max_rate, name,
+                                         self.counters, self.log)
+                    except OSError as err:       # name the endpoint and the address it could not take
+                        host, port = e.local if e.local else ("?", "?")
+                        raise OSError(err.errno, f"endpoint {name!r}: cannot bind local {host}:{port}: "
+                                                 f"{err.strerror or err}") from None
                     self.transports[name] = ep
                     if e.receive:
                         self.inboxes[name] = Inbox(profile, name, ep, "receive", self.counters, self.log)
@@ -187,7 +193,9 @@ class WireProxy:
         for endpoint, m in self.routes.get(suffix, ()):
             rate = self.profile.endpoints[endpoint].rate_hz
             key = f"{endpoint}/{m.name}"
-            if rate > 0 and key in self.last_t and t - self.last_t[key] < 1.0 / rate - 1e-9:
+            # paced in simulation time; a time earlier than the last one sent (a new run, a stale
+            # sample from the last one) is not "too soon": it restarts the pacing
+            if rate > 0 and key in self.last_t and 0.0 <= t - self.last_t[key] < 1.0 / rate - 1e-9:
                 continue
             merged = {}
             for tp in reversed(m.topics):
@@ -241,8 +249,19 @@ class WireProxy:
             if self._send(self.command[0], self.command[1], self.active_cmd, t):
                 self.t_cmd_sent = t
 
+    def new_operator_session(self) -> None:
+        """A new operator (a base restarted): the old one's pending and active commands go."""
+        self.pending_cmds.clear()
+        self.active_cmd = None
+        self.t_cmd_sent = None
+
     def step(self, k: int, t: float) -> bool:
         """The step's control cycle: operator command if due, then the tick message."""
+        if self.t is not None and t < self.t - 1e-9:      # a new run: the last one's samples are stale
+            self.log.logger.info(f"simulation time went back ({self.t:.3f} -> {float(t):.3f} s): a new run, the "
+                          "cached samples of the last one dropped")
+            self.cache.clear()
+            self.last_t.clear()
         self.t = float(t)
         self._flush_commands(self.t)
         self.k = int(k)
@@ -428,7 +447,8 @@ def run_wire(args, d, log_, rc_cfg: dict) -> int:
         proxy = WireProxy(prof, w.get("tick_message", "act_status"), w.get("command_message", "cmd"),
                           w.get("pty_links"), float(w.get("command_repeat", 1.0)), log_, envelope=envelope)
     except OSError as e:
-        log_.error(f"cannot open the wire endpoints of profile {prof.name!r}: {e}")
+        log_.error(f"cannot open the wire endpoints of profile {prof.name!r}: {e.strerror or e} (the profile's "
+                   f"[endpoints.NAME] local, or controller_proxy.wire.endpoints.NAME.local in {d.path})")
         return 2
     child = None
     stopper = Stopper()
@@ -556,7 +576,12 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
             pending = pending[-PENDING_MAX:]
         for it in op_sub.drain_items():
             c = it.sample
+            if ledger.new_session(c):
+                log_.info(f"operator commands from a new session ({it.key} seq went back to {c['seq']}): "
+                          "the last session's commands dropped")
+                proxy.new_operator_session()
             if ledger.known(c):
+                node.set_config({**base_cfg, **ledger.config(), "wire": dict(proxy.counters)})
                 continue                        # the operator re-sends its plan until acknowledged
             if proxy.on_command(c, it.key):
                 ledger.take(c)                  # acknowledged (operator_commands) only when taken

@@ -342,6 +342,12 @@ def main(argv: list[str] | None = None) -> int:
             dash.close()
             rec.flush(timeout_sec=10.0)
             rec.disconnect()
+        except RuntimeError as e:            # a sink that could not take the data: say which
+            where = f" {args.save}" if args.save else ""
+            lg.error(f"cannot finish the dashboard recording{where}: {e} (a full disk, a file size limit? "
+                     "the role's log has the writer's own error); what was written before stays readable "
+                     "(rerun rrd print --continue-on-error)")
+            rc = 1
         finally:
             node.close()
     return rc

@@ -14,6 +14,9 @@ from .writer import is_clock_key, sample_header
 def info(path: str | Path) -> dict:
     """Summary of one recording (works on unfinished files too).
 
+    ``late_start``: registry channels whose first sample is not seq 0, as (topic,
+    first seq): that many samples were published before the recording began.
+
     Per channel: message count, seq range, ``gaps`` = samples missing between
     consecutive seq numbers (in receive order), ``gap_list`` = the first ones
     as (after_seq, missing), ``resets`` = times seq went backwards (a
@@ -81,6 +84,10 @@ def info(path: str | Path) -> dict:
         "ahead": ahead,
         "channels": out_ch,
         "gaps": sum(c["gaps"] for c in out_ch),
+        # registry channels whose first sample is not seq 0: that many were published before
+        # the recording began (a recorder started after its publisher), as (topic, first seq)
+        "late_start": [(c["topic"], c["first_seq"]) for c in out_ch
+                       if c["encoding"] == "msgpack" and c["schema"] and c["first_seq"]],
         "metadata": rec.metadata(),
         "attachments": [(name, mt, len(data)) for name, mt, data in rec.attachments()],
     }
@@ -107,12 +114,18 @@ def format_info(d: dict) -> str:
     for name, mt, size in d["attachments"]:
         lines.append(f"attached:  {name} ({mt}, {size} bytes)")
     lines.append(f"messages:  {d['messages']} on {len(d['channels'])} channels, {d['gaps']} missing by seq")
+    late = d.get("late_start") or []
+    if late:
+        lines.append(f"           {len(late)} channels start after seq 0: {sum(n for _, n in late)} samples were "
+                     "published before the recording began (not in the file)")
     w = max([len(c["topic"]) for c in d["channels"]] + [7])
     lines.append(f"  {'channel':<{w}}  {'count':>8}  {'rate/Hz':>8}  {'seq':>17}  {'gaps':>6}  {'resets':>6}")
     for c in d["channels"]:
         seq = f"{c['first_seq']}..{c['last_seq']}" if c["last_seq"] is not None else "-"
         lines.append(f"  {c['topic']:<{w}}  {c['count']:>8}  {c['rate_hz']:>8.1f}  {seq:>17}  "
                      f"{c['gaps']:>6}  {c['resets']:>6}")
+        if c["encoding"] == "msgpack" and c["schema"] and c["first_seq"]:
+            lines.append(f"  {'':<{w}}    starts at seq {c['first_seq']}: {c['first_seq']} earlier not recorded")
         for after, miss in c["gap_list"][:5]:
             lines.append(f"  {'':<{w}}    gap: {miss} missing after seq {after}")
     return "\n".join(lines)

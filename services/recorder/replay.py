@@ -190,6 +190,11 @@ def cmd_replay(args) -> int:
         print(f"hil replay: {e}", file=sys.stderr)
         return 2
     vehicle = args.vehicle_name or rec0.metadata().get("hil", {}).get("vehicle") or "pirajuba"
+    for f in files:
+        if not Recording(f).complete:
+            print(f"hil replay: {f} is unfinished (no footer: its recorder was killed or its disk filled): "
+                  "replaying the samples of its complete chunks; `hil recording recover` makes it a valid file",
+                  file=sys.stderr)
     try:
         _matcher(args.only, vehicle)
     except ValueError as e:

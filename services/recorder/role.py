@@ -33,6 +33,7 @@ import os
 import struct
 import sys
 import time
+from collections import deque
 from pathlib import Path
 
 from protocols import topics
@@ -90,7 +91,11 @@ def add_record_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--foxglove-rate", type=float, default=50.0,
                    help="rate of the derived Foxglove /tf and /vehicle/pose messages, Hz (0: none)")
     p.add_argument("--key", default=None, help="key expression to record (default hil/{vehicle}/**)")
-    p.add_argument("--scenario", default=None, help="scenario file name, for the metadata")
+    p.add_argument("--scenario", default=None,
+                   help="the run's scenario file: its name in the metadata, the file itself attached")
+    p.add_argument("--clock", choices=("realtime", "lockstep"), default=None,
+                   help="the run's clock mode, for the metadata (default: config)")
+    p.add_argument("--rate", type=float, default=None, help="the run's step rate, Hz, for the metadata (default: config)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--stats", metavar="FILE", default=None, help="write counters as JSON here, every 0.2 s")
     p.add_argument("--count-file", metavar="FILE", default=None,
@@ -171,10 +176,21 @@ def run(args, d, zopts, log) -> int:
         except OSError as e:
             log.error(f"--vehicle-file {vfile}: {e}")
             return EXIT_CONFIG
+    if args.clock:
+        d.clock = args.clock         # the run's, as the supervisor started the simulator
+    if args.rate:
+        d.rate = args.rate
+    attach = []
+    if args.scenario and Path(args.scenario).is_file():
+        try:                         # the scenario itself: commands, criteria, environment, faults
+            attach.append((Path(args.scenario).name, "application/toml", Path(args.scenario).read_bytes()))
+        except OSError as e:
+            log.error(f"--scenario {args.scenario}: {e.strerror or e}")
+            return EXIT_CONFIG
     md = run_metadata(vehicle=vehicle, vehicle_file=vfile, config=d.as_dict(), scenario=args.scenario,
-                      extra={"config_file": str(d.path), "argv": sys.argv})
+                      extra={"config_file": str(d.path), "argv": sys.argv, "clock": d.clock, "rate": d.rate})
     try:
-        rec = McapRecorder(out, metadata=md, vehicle_toml=vtoml,
+        rec = McapRecorder(out, metadata=md, vehicle_toml=vtoml, attachments=attach,
                            vehicle_toml_name=Path(vfile).name if vfile else "vehicle.toml",
                            chunk_bytes=int(args.chunk_kb * 1024), flush_interval=args.flush_interval,
                            rotate_bytes=int(args.rotate_mb * 1e6) if args.rotate_mb else None,
@@ -197,6 +213,7 @@ def run(args, d, zopts, log) -> int:
     write_batch = rec.write_batch
     cset = counter.set
     time_ns = time.time_ns
+    import numpy as np
     import zenoh
 
     PUT = zenoh.SampleKind.PUT
@@ -211,7 +228,7 @@ def run(args, d, zopts, log) -> int:
 
     def drain() -> None:
         # poll mode: Zenoh queued the samples without the GIL; take them all in one go.
-        # (A DELETE has an empty payload: not a sample, skipped.)
+        # (A DELETE has an empty payload: not a sample, skipped.  An empty PUT is kept.)
         batch = []
         add = batch.append
         try:
@@ -222,6 +239,8 @@ def run(args, d, zopts, log) -> int:
                 payload = zs.payload.to_bytes()
                 if payload:
                     add((str(zs.key_expr), payload))
+                elif zs.kind == PUT:      # an empty sample: recorded, and counted as without t/seq
+                    add((str(zs.key_expr), payload))
         finally:
             if batch:
                 write_batch(batch, time_ns())
@@ -230,8 +249,32 @@ def run(args, d, zopts, log) -> int:
 
     health_iv = args.health_interval or d.health_interval
     hpub = node.publisher(topics.HEALTH[ROLE])
+    poll = args.rx == "poll"
+    tets: deque[float] = deque(maxlen=2000)   # drain durations: the TET of the poll loop
+    cpu0, wall0, rx0 = time.process_time(), time.monotonic(), 0
+
+    def publish_health(now: float) -> None:
+        nonlocal cpu0, wall0, rx0
+        cpu1, wall1 = time.process_time(), now
+        dt = max(wall1 - wall0, 1e-9)
+        snap = rec.snapshot()
+        cpu = (cpu1 - cpu0) / dt
+        tt = np.fromiter(tets, float) if tets else np.zeros(1)
+        tets.clear()
+        p50, p99 = (float(v) for v in np.percentile(tt, [50, 99]))
+        try:
+            hpub.put({"period": args.drain_interval if poll else health_iv,
+                      "tet_p50": p50, "tet_p99": p99, "tet_max": float(tt.max()),
+                      "cpu": cpu, "cpu_max": cpu, "overruns": 0, "steps": snap["chunks"],  # cpu: process CPU / wall
+                      "rate_in": (snap["received"] - rx0) / dt, "rate_out": 0.0,
+                      "samples_in": snap["received"], "samples_out": hpub.sent,
+                      "gaps": snap["gaps"], "rejected": snap["invalid"]}, t=rec.last_t_ns / 1e9)
+        except Exception as e:   # never let the health sample stop the recording
+            log.warning(f"health: {e}")
+        cpu0, wall0, rx0 = cpu1, wall1, snap["received"]
+
+    failure: OSError | None = None
     try:
-        poll = args.rx == "poll"
         if poll:
             sub = node.session.declare_subscriber(key, zenoh.handlers.FifoChannel(200_000))
             try_recv = sub.try_recv
@@ -240,64 +283,68 @@ def run(args, d, zopts, log) -> int:
         node.announce()      # alive once subscribed: a run that waits for the recorder loses nothing
         log.info(f"recording {key} -> {rec.path}")
         last_house = 0.0
-        from collections import deque
-
-        import numpy as np
-
-        tets: deque[float] = deque(maxlen=2000)   # drain durations: the TET of the poll loop
         t_start = time.monotonic()
         last_stats = last_health = 0.0
-        cpu0, wall0, rx0 = time.process_time(), time.monotonic(), 0
-        while not stopper.stop:
+        try:
+            while not stopper.stop:
+                if poll:
+                    t_d = time.perf_counter()
+                    drain()
+                    tets.append(time.perf_counter() - t_d)
+                    stopper.event.wait(args.drain_interval)
+                else:
+                    stopper.event.wait(0.05)
+                now = time.monotonic()
+                if now - last_house < 0.05:
+                    continue
+                last_house = now
+                rec.tick()
+                if args.stats and now - last_stats >= 0.2:
+                    last_stats = now
+                    snap = rec.snapshot()
+                    snap["subscriber_received"] = n_rx[0]
+                    snap["wall"] = time.time()
+                    _write_json_atomic(args.stats, snap)
+                if now - last_health >= health_iv:
+                    publish_health(now)
+                    last_health = now
+                if args.duration and now - t_start >= args.duration:
+                    break
             if poll:
-                t_d = time.perf_counter()
                 drain()
-                tets.append(time.perf_counter() - t_d)
-                stopper.event.wait(args.drain_interval)
-            else:
-                stopper.event.wait(0.05)
-            now = time.monotonic()
-            if now - last_house < 0.05:
-                continue
-            last_house = now
-            rec.tick()
-            if args.stats and now - last_stats >= 0.2:
-                last_stats = now
-                snap = rec.snapshot()
-                snap["subscriber_received"] = n_rx[0]
-                snap["wall"] = time.time()
-                _write_json_atomic(args.stats, snap)
-            if now - last_health >= health_iv:
-                cpu1, wall1 = time.process_time(), now
-                dt = max(wall1 - wall0, 1e-9)
-                snap = rec.snapshot()
-                cpu = (cpu1 - cpu0) / dt
-                tt = np.fromiter(tets, float) if tets else np.zeros(1)
-                tets.clear()
-                p50, p99 = (float(v) for v in np.percentile(tt, [50, 99]))
-                try:
-                    hpub.put({"period": args.drain_interval if poll else health_iv,
-                              "tet_p50": p50, "tet_p99": p99, "tet_max": float(tt.max()),
-                              "cpu": cpu, "cpu_max": cpu, "overruns": 0, "steps": snap["chunks"],  # cpu: process CPU / wall
-                              "rate_in": (snap["received"] - rx0) / dt, "rate_out": 0.0,
-                              "samples_in": snap["received"], "samples_out": hpub.sent,
-                              "gaps": snap["gaps"], "rejected": snap["invalid"]}, t=rec.last_t_ns / 1e9)
-                except Exception as e:   # never let the health sample stop the recording
-                    log.warning(f"health: {e}")
-                cpu0, wall0, rx0 = cpu1, wall1, snap["received"]
-                last_health = now
-            if args.duration and now - t_start >= args.duration:
-                break
-        if poll:
-            drain()
+        except OSError as e:         # the disk is full, the file too large, the device gone ...
+            failure = e
         sub.undeclare()
     finally:
-        rec.close()
+        finished = False
+        try:
+            rec.close()
+            finished = True
+        except OSError as e:
+            failure = failure or e
+        if failure is None:
+            publish_health(time.monotonic())   # the final counters, for the supervisor's report
         node.close()
     snap = rec.snapshot()
+    if failure is not None:
+        where = getattr(failure, "filename", None) or rec.path
+        if finished:
+            then = (f"the recording stopped there and is complete up to that moment: {snap['received']} "
+                    f"samples, sim time up to {rec.last_t_ns / 1e9:.3f} s, in {', '.join(snap['files'])}")
+        else:
+            then = (f"{snap['flushed']} of {snap['received']} samples are in closed chunks on disk (sim time up "
+                    f"to {rec.last_t_ns / 1e9:.3f} s); the file is unfinished: `hil recording recover {rec.path}` "
+                    "keeps its complete chunks")
+        log.error(f"cannot write {where}: {failure.strerror or failure}; {then}")
+        return 1
     if args.stats:
         snap["closed"] = True
         _write_json_atomic(args.stats, snap)
+    late = snap["late_start"]
     log.info(f"recorded {snap['received']} samples on {snap['channels']} channels "
              f"({snap['invalid']} without t/seq, {snap['gaps']} missing by seq) -> {', '.join(snap['files'])}")
+    if late:
+        log.info(f"{len(late)} channels start after seq 0 ({sum(n for _, n in late)} samples were published "
+                 "before the recorder subscribed, and are not in the file): "
+                 + ", ".join(f"{k} from seq {n}" for k, n in late[:8]) + (" ..." if len(late) > 8 else ""))
     return 0

@@ -252,6 +252,7 @@ class ChannelStats:
     count: int = 0
     invalid: int = 0
     last_seq: int | None = None
+    first_seq: int | None = None    # the first sample's seq: > 0, that many were published before we began
     gaps: int = 0
 
 
@@ -279,6 +280,7 @@ class McapRecorder:
 
     def __init__(self, path: str | os.PathLike, *, metadata: dict[str, str] | None = None,
                  vehicle_toml: bytes | None = None, vehicle_toml_name: str = "vehicle.toml",
+                 attachments: list[tuple[str, str, bytes]] | None = None,
                  chunk_bytes: int = 256 * 1024, flush_interval: float = 0.25,
                  rotate_bytes: int | None = None, rotate_seconds: float | None = None,
                  foxglove_rate: float = 50.0, compression: str = "zstd"):
@@ -292,6 +294,7 @@ class McapRecorder:
         self.metadata = dict(metadata or {})
         self.vehicle_toml = vehicle_toml
         self.vehicle_toml_name = vehicle_toml_name
+        self.attachments = list(attachments or [])     # (name, media type, data): the scenario file, ...
         self.chunk_bytes = int(chunk_bytes)
         self.flush_ns = int(flush_interval * 1e9)
         self.rotate_bytes = int(rotate_bytes) if rotate_bytes else None
@@ -332,6 +335,8 @@ class McapRecorder:
         if self.vehicle_toml is not None:
             w.add_attachment(create_time=now, log_time=now, name=self.vehicle_toml_name,
                              media_type="application/toml", data=self.vehicle_toml)
+        for name, media_type, data in self.attachments:
+            w.add_attachment(create_time=now, log_time=now, name=name, media_type=media_type, data=data)
         self._w = w
         self._add = w.add_message
         self._hot: dict[str, tuple[int, ChannelStats, bool]] = {}
@@ -434,7 +439,10 @@ class McapRecorder:
             elif pub_ns > self._any_t_ns:
                 self._any_t_ns = pub_ns
             last = cs.last_seq
-            if last is not None and seq != last + 1 and seq > last:
+            if last is None:
+                if cs.first_seq is None:
+                    cs.first_seq = seq
+            elif seq != last + 1 and seq > last:
                 cs.gaps += seq - last - 1
             cs.last_seq = seq
         self._add(cid, recv_ns, payload, pub_ns, seq & _U32)
@@ -518,4 +526,6 @@ class McapRecorder:
             return {"received": received, "written": received + st.foxglove, "invalid": st.invalid,
                     "flushed": st.flushed, "foxglove": st.foxglove, "chunks": st.chunks,
                     "files": list(st.files), "channels": len(self.channels),
-                    "gaps": sum(c.gaps for c in self.channels.values())}
+                    "gaps": sum(c.gaps for c in self.channels.values()),
+                    # channels whose first recorded sample is not seq 0: (key, first seq)
+                    "late_start": sorted((k, c.first_seq) for k, c in self.channels.items() if c.first_seq)}

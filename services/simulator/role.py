@@ -55,6 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_common_args(p)
     p.add_argument("--clock", choices=("realtime", "lockstep"), default=None)
     p.add_argument("--rate", type=float, default=None, help="step rate, Hz (default: config)")
+    p.add_argument("--any-rate", action="store_true",
+                   help="run even below the vehicle's lowest stable step rate (to study integration error)")
     p.add_argument("--duration", type=float, default=None, help="stop stepping after S s of simulation time")
     p.add_argument("--scenario", metavar="FILE", default=None,
                    help="scenario TOML: initial state and environment table")
@@ -214,6 +216,21 @@ def main(argv: list[str] | None = None) -> int:
     if not (rate > 0 and math.isfinite(rate)):
         log.error(f"--rate {rate!r}: expected a positive number of Hz")
         return 2
+    # the fixed-step RK4 must resolve the vehicle's fastest damped mode (step_rate.py);
+    # the vehicle is the one Simulation builds: the scenario's own, else the deploy file's
+    from services.simulator.step_rate import check_step_rate
+    from services.simulator.vehicle import VehicleError
+    try:
+        too_slow = check_step_rate(rate, getattr(scenario, "vehicle", None) or d.vehicle_file)
+    except (VehicleError, ValueError) as e:
+        log.error(f"cannot build the simulation: {e}")
+        return 2
+    if too_slow and not args.any_rate:
+        log.error(too_slow)
+        return 2
+    if too_slow:
+        log.warning(f"{too_slow} -- running anyway (--any-rate): expect integration error, "
+                    "and a diverging run ends with exit 6")
     for name in ("duration", "command_timeout"):
         v = getattr(args, name)
         if v is not None and not (v > 0 and math.isfinite(v)):

@@ -1,4 +1,5 @@
-"""A scenario command the controller_proxy refuses ends the base's run at once,
+"""The base and the controller_proxy agree on the operator's commands.  A scenario
+command the controller_proxy refuses ends the base's run at once,
 with the proxy's reason, instead of a wait for an acknowledgement that never
 comes; and `hil up` refuses such a scenario before any role starts.
 
@@ -16,7 +17,7 @@ import time
 
 import pytest
 
-from tests.integration.conftest import ROOT, bus_config, role_argv, user_env
+from tests.integration.conftest import ROOT, bus_config, role_argv, user_env, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -113,3 +114,65 @@ def test_hil_up_refuses_a_scenario_the_wire_profile_cannot_carry(tmp_path):
     assert (f"{sc}: commands[1] (t = 1 s, manual): the wire profile 'pirajuba' ({cfg}) cannot carry it: "
             "out_of_range: message 'cmd', field 'rpm'") in r.stderr, r.stderr[-2000:]
     assert "started simulator" not in r.stderr and time.monotonic() - t0 < 30
+
+
+PLAN_A = """
+name = "manual"
+duration = 5
+[[commands]]
+t = 0.0
+mode = "manual"
+prop_rps = 5
+"""
+PLAN_B = """
+name = "auto"
+duration = 5
+[[commands]]
+t = 0.0
+mode = "auto"
+depth = 2.0
+speed = 1.0
+"""
+
+
+def test_a_restarted_base_gets_its_own_plan_taken_by_a_proxy_that_stayed_up(spawn, mesh, tmp_path):
+    """As on a lab bench: the controller_proxy stays up, the base is started again with
+    another scenario.  Its commands carry the same t as the last one's, so without the
+    session rule they were taken for the old plan re-sent: acknowledged at once and
+    never applied.  Here the second plan replaces the first (the controller answers a
+    state with the reference loops, not the first plan's manual propeller)."""
+    from protocols import topics
+    from services.runtime.node import Node
+    from services.runtime.probe import blank
+
+    cfg = bus_config(tmp_path / "c.toml")
+    m = mesh(["controller_proxy", "base", "simulator"])
+    proxy = spawn(role_argv("controller_proxy", "--config", cfg, "--clock", "realtime"), env=m.env("controller_proxy"))
+    node = Node("simulator", zenoh=m.options("simulator"))
+    try:
+        assert node.wait_for(["controller_proxy"], 60), proxy.log()[-2000:]
+        cmds = node.subscribe(topics.ACTUATOR_CMD, maxlen=100)
+        states = node.publisher(topics.STATE)
+        for name, text in (("a", PLAN_A), ("b", PLAN_B)):
+            (tmp_path / f"{name}.toml").write_text(text)
+            base = spawn(role_argv("base", "--config", cfg, "--scenario", tmp_path / f"{name}.toml",
+                                   "--wait-roles", "controller_proxy", "--stall-timeout", "1", "--no-status"),
+                         env=m.env("base"))
+            assert wait_until(lambda: "plan delivered" in base.log() or base.poll() is not None, 40), base.log()
+            assert "plan delivered" in base.log(), base.log()[-2000:]
+            base.wait(timeout=30)                        # silent simulator: it ends by itself
+        cc = node.query_config("controller_proxy", timeout=2.0)
+        assert cc["operator_commands"] == 1 and cc["operator_seq"] is not None, cc
+        assert "new session" in proxy.log(), proxy.log()[-2000:]
+        s = blank(topics.STATE)
+        s.update(qw=1.0, z=2.0, u=1.0, speed=1.0, k=50)
+        got: list[dict] = []
+
+        def answered():
+            states.put(s, 0.5)
+            got.extend(cmds.drain())
+            return bool(got)
+        assert wait_until(answered, 10, 0.1), proxy.log()[-2000:]
+        assert got[-1]["source"] == "reference", got[-1]    # plan b's auto, not plan a's manual
+    finally:
+        node.close()

@@ -177,15 +177,16 @@ def test_bad_samples_on_the_bus_are_recorded_counted_and_do_not_stop_the_recorde
         health = node.subscribe(T.HEALTH["recorder"])
         assert wait_until(lambda: stats.exists() and json.loads(stats.read_text())["received"] >= 8, timeout=20)
         h = health.get(timeout=5)
-        while h is not None and h["rejected"] < 3:
+        while h is not None and h["rejected"] < 4:
             h = health.get(timeout=5)
-        assert h is not None and h["rejected"] == 3, h       # the empty put is not a sample
+        assert h is not None and h["rejected"] == 4, h       # the empty put too: kept and counted, as the
+        # runtime's subscribers count it (only a DELETE, which has no payload, is not a sample)
         assert rec.poll() is None                             # still running
     finally:
         node.close()
     _stop(spawn, rec)
     got = _by_key(out)
-    assert [x.data for x in got[T.STATE.key(V)]] == [b"\xc1\xc1", b"not msgpack", b"\x93\x01\x02\x03"]
+    assert [x.data for x in got[T.STATE.key(V)]] == [b"\xc1\xc1", b"", b"not msgpack", b"\x93\x01\x02\x03"]
     assert all(x.sequence == 0 and x.publish_time == 0 for x in got[T.STATE.key(V)])
     assert [x.sequence for x in got[T.CLOCK.key(V)]] == [0, 1, 2, 3, 4]
 
@@ -250,3 +251,46 @@ def msgpack_decode(b: bytes) -> dict:
     import msgpack
 
     return msgpack.unpackb(b, raw=False)
+
+
+def test_a_write_failure_names_the_file_and_how_to_recover_it(spawn, mesh, tmp_path):
+    """The recorder may write at most 300 kB (RLIMIT_FSIZE, as a full disk would
+    stop it): it ends with exit 1 and one error line naming the file, what is on
+    disk and the command that makes the file valid, not a traceback."""
+    import resource
+
+    from services.recorder.recover import recover
+    from services.runtime.node import Node
+
+    def small_files():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000))
+    m = mesh(["recorder", "simulator"])
+    out = tmp_path / "full.mcap"
+    rec = spawn.python(["-m", "services.recorder", "--out", str(out), "--compression", "none",
+                        *m.args("recorder")], preexec_fn=small_files)
+    node = Node("simulator", vehicle=V, zenoh=m.options("simulator"))
+    try:
+        assert node.wait_for(["recorder"], 30.0), rec.log()[-2000:]
+        from protocols import topics as T
+        from services.runtime.probe import blank
+
+        pub = node.publisher(T.STATE, block=True)
+        s = blank(T.STATE)
+        k = 0
+        while rec.poll() is None and k < 200_000:     # ~460 B a sample: the limit within ~1000
+            s["k"] = k
+            pub.put(s, t=k * 0.01)
+            k += 1
+            if k % 200 == 0:
+                time.sleep(0.01)
+        assert rec.wait(timeout=30) == 1, rec.log()[-3000:]
+    finally:
+        node.close()
+    log = rec.log()
+    assert "Traceback" not in log, log[-3000:]
+    (line,) = [ln for ln in log.splitlines() if " error: " in ln]
+    assert f"cannot write {out}: File too large" in line, line
+    assert f"`hil recording recover {out}` keeps its complete chunks" in line, line
+    assert "samples are in closed chunks on disk" in line
+    fixed = recover(out, tmp_path / "fixed.mcap")
+    assert fixed.messages > 100 and not fixed.was_complete, fixed

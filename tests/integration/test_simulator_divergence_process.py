@@ -15,7 +15,8 @@ pytestmark = pytest.mark.integration
 
 def test_a_diverging_model_ends_the_run_with_one_clear_line(spawn, mesh, tmp_path):
     """A 1 Hz step is far too long for the fixed-step RK4 at 3 m/s: the state blows
-    up within a few steps (the scenario itself is within every bound).  The test
+    up within a few steps (the scenario itself is within every bound; --any-rate
+    passes the start-up check that would refuse the rate).  The test
     node is the operator (role ``base``): it gives the start once it sees the
     simulator's initial state, so every state of the run reaches it."""
     from services.runtime.node import Node
@@ -26,7 +27,7 @@ def test_a_diverging_model_ends_the_run_with_one_clear_line(spawn, mesh, tmp_pat
     node = Node("base", zenoh=m.options("base"), config={"plan": "none"})
     try:
         states = node.subscribe(topics.STATE, maxlen=1000)
-        sim = spawn(role_argv("simulator", "--clock", "realtime", "--rate", "1", "--scenario", sc,
+        sim = spawn(role_argv("simulator", "--clock", "realtime", "--rate", "1", "--any-rate", "--scenario", sc,
                               "--wait-operator"), env=m.env("simulator"))
         assert wait_until(lambda: states.latest() is not None, 60), sim.log()[-3000:]
         states.drain()
@@ -57,7 +58,7 @@ def test_a_diverging_model_ends_a_lockstep_run_too(spawn, mesh, tmp_path):
     sc = write_scenario(tmp_path / "fast.toml", "duration = 30.0\n[initial]\ndepth = 5.0\nspeed = 3.0\n")
     m = mesh(["simulator", "controller_proxy"])
     ctl = spawn(role_argv("controller_proxy", "--clock", "lockstep", "--rate", "1"), env=m.env("controller_proxy"))
-    sim = spawn(role_argv("simulator", "--clock", "lockstep", "--rate", "1", "--scenario", sc),
+    sim = spawn(role_argv("simulator", "--clock", "lockstep", "--rate", "1", "--any-rate", "--scenario", sc),
                 env=m.env("simulator"))
     assert wait_until(lambda: sim.poll() is not None, 60), sim.log()[-3000:] + ctl.log()[-2000:]
     log = sim.log()

@@ -44,7 +44,7 @@ def test_relative_paths_are_the_users_directorys(tmp_path):
     assert list((tmp_path / "runs").glob("up-*.json")) == []      # the run file went with the run
 
 
-@pytest.mark.parametrize("case", ["duration", "placeholder", "platform", "report"])
+@pytest.mark.parametrize("case", ["duration", "placeholder", "platform", "report", "rate"])
 def test_inputs_that_cannot_work_are_refused_before_any_role_starts(tmp_path, case):
     work = tmp_path / "work"
     work.mkdir()
@@ -63,6 +63,9 @@ def test_inputs_that_cannot_work_are_refused_before_any_role_starts(tmp_path, ca
         (work / "c.toml").write_text(text)
         args += ["--config", "c.toml"]
         want = "platform.limits.roll_deg = -25.0: expected a positive number"
+    elif case == "rate":          # the simulator's fixed-step RK4 would not resolve the fin servos
+        args += ["--rate", "5"]
+        want = "step rate 5 Hz is below pirajuba's lowest stable rate of 12.1 Hz"
     else:
         (work / "afile").write_text("")
         args += ["--report", "afile/report.json"]

@@ -123,3 +123,23 @@ def test_closed_stdout_ends_quietly(tmp_path):
     assert head == one[:10]
     assert rc == 141, (rc, err[-2000:])
     assert err == "", err[-2000:]
+
+
+def test_a_channel_that_starts_after_seq_0_is_named_with_what_is_not_in_the_file(tmp_path):
+    """A recorder started after its publishers: what was published before it began
+    is not in the file; the info and the writer's own counters say how much, per
+    channel (a seq gap is only ever seen between two recorded samples)."""
+    path = tmp_path / "late.mcap"
+    rec = McapRecorder(path, metadata=run_metadata(vehicle=V))
+    for j, seq in enumerate((53, 54, 55)):           # the controller's commands from seq 53
+        cmd = T.ACTUATOR_CMD
+        rec.write(cmd.key(V), encode(cmd, _blank(cmd, t=j * 0.01, seq=seq, source="wire")), T0_NS + j)
+    for k in range(3):                                # the state from seq 0
+        rec.write(K_STATE, encode(T.STATE, _blank(T.STATE, t=k * 0.01, seq=k, k=k, qw=1.0)), T0_NS + 10 + k)
+    assert rec.snapshot()["late_start"] == [(T.ACTUATOR_CMD.key(V), 53)]
+    rec.close()
+    d = info(path)
+    assert d["late_start"] == [(T.ACTUATOR_CMD.key(V), 53)] and d["gaps"] == 0
+    text = format_info(d)
+    assert "1 channels start after seq 0: 53 samples were published before the recording began" in text
+    assert "starts at seq 53: 53 earlier not recorded" in text

@@ -173,3 +173,52 @@ def test_the_wire_proxy_refuses_the_modes_the_bus_controller_refuses(rig):
             with pytest.raises(ValueError):
                 Setpoints.from_command(c)
             assert px.check_command(c) is not None and repr(name) in px.check_command(c), (name, v)
+
+
+def test_an_endpoint_that_cannot_bind_is_named_and_nothing_stays_open():
+    """A local address in use (a second proxy on the same ports): OSError naming the
+    endpoint and the address (it was an AttributeError from the clean-up)."""
+    import socket
+
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    try:
+        prof = load_profile("pirajuba")
+        names = list(prof.endpoints)
+        for e in prof.endpoints.values():
+            e.local = ("127.0.0.1", 0)
+        last = names[-1]
+        prof.endpoints[last].local = taken.getsockname()
+        with pytest.raises(OSError) as ei:
+            WireProxy(prof)
+        assert f"endpoint {last!r}: cannot bind local 127.0.0.1:{taken.getsockname()[1]}" in str(ei.value)
+        assert "Address already in use" in str(ei.value)
+    finally:
+        taken.close()
+
+
+def test_a_new_run_is_paced_from_its_own_start(rig):
+    """Simulation time going back (a simulator restarted against a proxy that stayed
+    up, or a stale sample of the last run): the sensors go out from the new run's
+    start, not once it has passed the last run's end."""
+    px, mu, prof = rig
+    compass = dict(heading=0.1, pitch=0.0, roll=0.0, valid=True)
+    for k in range(5200, 5300):          # the last run: t = 52.00 .. 52.99 s
+        px.on_sample("simulator/sensors/compass", dict(compass, t=k * 0.01, seq=k))
+    px.step(5299, 52.99)
+    assert len(_got(mu, "compass")) == 10
+    px.step(0, 0.0)                      # the new run
+    for k in range(100):
+        px.on_sample("simulator/sensors/compass", dict(compass, t=k * 0.01, seq=k))
+    assert len(_got(mu, "compass")) == 10                                      # 10 Hz again, from t = 0
+
+
+def test_a_new_operator_session_drops_the_last_ones_commands(rig):
+    px, mu, prof = rig
+    base = dict(heading=0.0, depth=0.0, speed=0.0, delta_r=0.0, delta_e=0.0, prop_rps=0.0)
+    assert px.on_command(dict(base, t=0.0, mode="manual", prop_rps=5.0))
+    assert px.on_command(dict(base, t=30.0, mode="auto", depth=3.0, speed=1.0))
+    px.step(0, 0.0)
+    assert px.active_cmd["mode"] == "manual" and len(px.pending_cmds) == 1
+    px.new_operator_session()
+    assert px.active_cmd is None and px.pending_cmds == []

@@ -1,0 +1,75 @@
+"""`hil up` loses no data without saying so: the recorder is up before any other
+role and stops after them all, so every role's first and last samples are in
+the file; the recording says how the run was made; and a role that cannot
+finish its output (here the dashboard's .rrd on a full disk) fails the run."""
+from __future__ import annotations
+
+import json
+import resource
+import subprocess
+import sys
+
+import msgpack
+import pytest
+
+from tests.integration.conftest import SHORT_DIVE, user_env
+
+pytestmark = pytest.mark.integration
+
+ROLES = ("simulator", "controller_proxy", "platform", "interface", "base")
+
+
+def _up(tmp_path, *args, limit=None, timeout=120):
+    def pre():
+        if limit:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    return subprocess.run([sys.executable, "-m", "services.cli", "up", "--headless", *map(str, args)],
+                          cwd=str(tmp_path), env=user_env(tmp_path), capture_output=True, text=True,
+                          timeout=timeout, preexec_fn=pre)
+
+
+def test_the_recording_holds_every_roles_first_and_last_samples(tmp_path):
+    from mcap.reader import make_reader
+
+    (tmp_path / "dive.toml").write_text(SHORT_DIVE.format(duration=6.0))
+    r = _up(tmp_path, "--clock", "lockstep", "--scenario", "dive.toml", "--record", "rec", "--report", "r.json",
+            "--run-dir", "rd")
+    assert r.returncode == 0, r.stderr[-3000:]
+    rep = json.loads((tmp_path / "r.json").read_text())
+    (f,) = (tmp_path / "rec").glob("*.mcap")
+    seqs: dict[str, list[int]] = {}
+    n_bus = 0
+    with open(f, "rb") as fh:
+        reader = make_reader(fh)
+        for _, ch, msg in reader.iter_messages():
+            if ch.topic.startswith("hil/"):
+                n_bus += 1
+                seqs.setdefault(ch.topic, []).append(msgpack.unpackb(msg.data)["seq"])
+        md = {m.name: m.metadata for m in reader.iter_metadata()}["hil"]
+        attached = {a.name: a.data for a in reader.iter_attachments()}
+    for role in ROLES:
+        s = seqs[f"hil/pirajuba/{role}/health"]
+        assert s[0] == 0 and s == list(range(len(s))), (role, s[:5])           # from the first, none missing
+        assert s[-1] == rep["roles"][role]["health"]["seq"], (role, s[-1])     # to the closing one
+    assert seqs["hil/pirajuba/simulator/state"][0] == 0
+    # the recorder's closing counters reached the report: everything it took in is in the file
+    assert rep["roles"]["recorder"]["health"]["samples_in"] == n_bus
+    assert rep["samples_missed"] == {} and rep["roles"]["recorder"]["exit_code"] == 0
+    # how the run was made, from the file alone
+    assert (md["clock"], float(md["rate"])) == ("lockstep", 100.0), md
+    assert attached["dive.toml"] == (tmp_path / "dive.toml").read_bytes()
+    assert "pirajuba.toml" in attached
+
+
+def test_a_dashboard_that_cannot_write_its_recording_fails_the_run(tmp_path):
+    """The files this run may write are limited to 1.5 MB (RLIMIT_FSIZE): the .rrd of
+    60 s of dashboard is larger, so the interface cannot finish it.  Before, the run
+    said OK with exit 0."""
+    (tmp_path / "dive.toml").write_text(SHORT_DIVE.format(duration=60.0))
+    r = _up(tmp_path, "--clock", "lockstep", "--scenario", "dive.toml", "--report", "r.json", "--run-dir", "rd",
+            limit=1_500_000)
+    assert r.returncode == 3, r.stderr[-3000:]
+    assert "FAILED (exit 3)" in r.stderr
+    assert ("role interface failed as it stopped" in r.stderr or "role interface died" in r.stderr), r.stderr[-3000:]
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert not rep["ok"] and rep["roles"]["interface"]["died"] and rep["roles"]["interface"]["exit_code"] != 0
