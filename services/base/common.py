@@ -170,6 +170,7 @@ class PresenceLog:
         self.log = log
         self.watch = set(watch)
         self.lost: dict[str, float] = {}
+        self.outages: list[dict] = []    # every loss of a watched role: {role, lost, back (None: not back)}
         node.on_presence(lambda role, alive: self.q.put((role, alive, time.time())))
 
     def poll(self) -> list[tuple[str, bool, float]]:
@@ -182,9 +183,14 @@ class PresenceLog:
             if role not in self.watch:
                 continue
             if alive:
-                self.lost.pop(role, None)
+                if self.lost.pop(role, None) is not None:
+                    for o in reversed(self.outages):
+                        if o["role"] == role and o["back"] is None:
+                            o["back"] = ts
+                            break
                 self.log.info(f"presence: {role} up (noticed at {ts:.3f})")
             else:
                 self.lost[role] = ts
+                self.outages.append({"role": role, "lost": ts, "back": None})
                 self.log.warning(f"presence: {role} lost (noticed at {ts:.3f})")
             out.append((role, alive, ts))

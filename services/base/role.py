@@ -207,6 +207,13 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
         missing = sorted(set(wait_roles) - node.alive())
         log.error(f"roles not up within {alive_timeout:g} s: {', '.join(missing)}")
         return EXIT_NOT_UP
+    if "simulator" in wait_roles:
+        sim_cfg = node.query_config("simulator", timeout=2.0) or {}
+        if sim_cfg.get("run") == "running":
+            log.error("the simulator is already running, so this scenario would not start at t = 0: start "
+                      f"it as `hil run simulator --scenario {scenario.path or 'FILE'} --wait-operator`, "
+                      "then the base (hil up does both)")
+            return EXIT_REFUSED
     if scenario.commands and "controller_proxy" in wait_roles:
         got = _deliver_plan(node, scenario, pub, stopper, alive_timeout, log)
         if isinstance(got, str):
@@ -232,6 +239,7 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
     last = None
     last_new = time.monotonic()
     last_show = 0.0
+    resend_until = last_resend = 0.0  # the plan re-sent to a controller_proxy that came back
     rc = None
     h = node.health
     while not stopper.stop:
@@ -240,7 +248,17 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
             s = states.get(timeout=0.05)
             got = [s] if s is not None else []
         now = time.monotonic()
-        presence.poll()
+        for role, alive, _ in presence.poll():
+            if role == "controller_proxy" and alive and scenario.commands:
+                resend_until = now + 2.0      # a restarted proxy holds none of the plan
+                log.warning("the controller_proxy is back: the command in force and the ones to come "
+                            "are sent to it again")
+        if now < resend_until and now - last_resend >= 0.5:
+            last_resend = now
+            t_now = last["t"] if last else 0.0
+            held = [c for c in scenario.commands if c.t <= t_now][-1:]
+            for c in held + [c for c in scenario.commands if c.t > t_now]:
+                pub.put(c.setpoints.as_command(), c.t)
         h.begin()
         for s in got:
             if last is not None and s["k"] <= last["k"]:
@@ -284,6 +302,7 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
         "wall_time": time.monotonic() - t_wall0,
         "alive_at_end": sorted(node.alive()),
         "lost": dict(presence.lost),
+        "outages": list(presence.outages),     # roles lost during the run, and when they came back
         "exit": rc,
     }
     if args.result:

@@ -545,6 +545,7 @@ class Supervisor:
             "run_dir": str(self.run_dir),
             "roles": roles,
             "final_state": (result or {}).get("final_state"),
+            "outages": (result or {}).get("outages", []),    # roles lost during the run (the base saw)
             "scenario": sc,
             "interrupted": self.signal is not None,
             "record_dir": self.record,
@@ -569,6 +570,9 @@ class Supervisor:
                 print(f"  data: {sum(by.values())} samples {what} ({each}; {where}: see the role's log"
                       + (", and `hil recording info` of the recording" if "recorder" in by else "") + ")",
                       file=out)
+        for o in rep.get("outages") or []:
+            back = f"back after {o['back'] - o['lost']:.1f} s" if o.get("back") else "not back"
+            print(f"  outage: {o['role']} lost during the run, {back}", file=out)
         fs = rep.get("final_state")
         if fs:
             import math

@@ -253,7 +253,9 @@ def main(argv: list[str] | None = None) -> int:
     stopper = Stopper()
     cfg = {"clock": mode, "rate": rate, "dt": dt, "duration": duration, "k_end": k_end, "vehicle": sim.vehicle.name,
            "command_timeout": cmd_timeout, "failsafe": {"fins": d.failsafe_fins, "propeller": d.failsafe_propeller},
-           "scenario": getattr(scenario, "path", None)}
+           "scenario": getattr(scenario, "path", None),
+           # "waiting" for the operator's plan (--wait-operator), else "running": the base checks it
+           "run": "waiting" if args.wait_operator else "running"}
     try:
         node = Node(role=ROLE, vehicle=d.vehicle, zenoh=zenoh_options(args, d, ROLE), config=cfg, announce="later")
     except Exception as e:
@@ -334,6 +336,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         cmd_sub.drain()          # answers to the pre-start states are not commands for this run
         log.info("started")
+        node.set_config({**node.config, "run": "running"})
         t_started = time.monotonic()
         run_info: dict = {}
         try:

@@ -11,7 +11,7 @@ import time
 import pytest
 
 from protocols import topics
-from tests.integration.conftest import ROOT, bus_config, role_argv, wait_until
+from tests.integration.conftest import ROOT, SHORT_DIVE, bus_config, role_argv, wait_until, write_scenario
 
 pytestmark = pytest.mark.integration
 
@@ -85,3 +85,17 @@ def test_a_typed_command_the_controller_refuses_is_reported_with_its_reason(spaw
                 "prop_rps = 12 1/s: must be within [-10, 10] 1/s") in lines[0]
     finally:
         node.close()
+
+
+def test_a_scenario_against_a_simulator_already_running_is_refused(spawn, mesh, tmp_path):
+    """On a lab bench the simulator was started without --wait-operator: it runs from
+    the moment it is up, so a scenario's commands at t = 0 would land mid-run.  The
+    base says how to start it instead of running a scenario that cannot pass."""
+    sc = write_scenario(tmp_path / "dive.toml", SHORT_DIVE.format(duration=6.0))
+    m = mesh(["simulator", "base"])
+    sim = spawn(role_argv("simulator", "--clock", "realtime"), env=m.env("simulator"))
+    base = spawn(role_argv("base", "--scenario", sc, "--wait-roles", "simulator", "--no-status"), env=m.env("base"))
+    assert base.wait(timeout=60) == 2, base.log()[-3000:]
+    line = next((ln for ln in base.log().splitlines() if " error: " in ln), "")
+    assert "the simulator is already running" in line and f"--scenario {sc} --wait-operator" in line, line
+    assert sim.poll() is None

@@ -176,3 +176,63 @@ def test_a_restarted_base_gets_its_own_plan_taken_by_a_proxy_that_stayed_up(spaw
         assert got[-1]["source"] == "reference", got[-1]    # plan b's auto, not plan a's manual
     finally:
         node.close()
+
+
+def test_a_controller_proxy_restarted_mid_run_gets_the_plan_again(spawn, mesh, tmp_path):
+    """SIGKILL the proxy mid-run and start it again: the base sends it the command in
+    force and the ones to come, and its result lists the outage."""
+    import json
+    import signal
+    import time
+
+    from protocols import topics
+    from services.runtime.node import Node
+    from services.runtime.probe import blank
+
+    cfg = bus_config(tmp_path / "c.toml")
+    (tmp_path / "b.toml").write_text(PLAN_B.replace("duration = 5", "duration = 12"))
+    m = mesh(["controller_proxy", "base", "simulator"])
+    argv = role_argv("controller_proxy", "--config", cfg, "--clock", "realtime")
+    proxy = spawn(argv, env=m.env("controller_proxy"))
+    node = Node("simulator", zenoh=m.options("simulator"))
+    try:
+        assert node.wait_for(["controller_proxy"], 60), proxy.log()[-2000:]
+        states = node.publisher(topics.STATE)
+        res = tmp_path / "res.json"
+        base = spawn(role_argv("base", "--config", cfg, "--scenario", tmp_path / "b.toml", "--result", res,
+                               "--wait-roles", "controller_proxy", "--no-status"), env=m.env("base"))
+        assert wait_until(lambda: "plan delivered" in base.log(), 40), base.log()[-2000:]
+        s = blank(topics.STATE)
+        s.update(qw=1.0, z=2.0, u=1.0, speed=1.0)
+        k = 0
+
+        def run_for(seconds):
+            nonlocal k
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                s["k"] = k
+                states.put(s, k * 0.02)
+                k += 1
+                time.sleep(0.02)
+        run_for(1.0)
+        spawn.kill(proxy, signal.SIGKILL)
+        proxy.wait(timeout=10)
+        run_for(0.5)
+        proxy2 = spawn(argv, env=m.env("controller_proxy"))
+        assert node.wait_for(["controller_proxy"], 60), proxy2.log()[-2000:]
+        got = {}
+
+        def taken():
+            run_for(0.1)
+            got.update(node.query_config("controller_proxy", timeout=0.5) or {})
+            return got.get("operator_commands", 0) >= 1
+        assert wait_until(taken, 20), (got, base.log()[-2000:])
+        while base.poll() is None and k < 2000:
+            run_for(0.2)
+        assert base.wait(timeout=30) in (0, 1), base.log()[-2000:]
+        out = json.loads(res.read_text())
+        (o,) = [o for o in out["outages"] if o["role"] == "controller_proxy"]
+        assert o["back"] is not None and o["back"] > o["lost"], out["outages"]
+        assert "the controller_proxy is back" in base.log()
+    finally:
+        node.close()
