@@ -177,6 +177,27 @@ def cmd_run(args) -> int:
     argv = list(args.role_args)
     if argv and argv[0] == "--":
         argv = argv[1:]
+    # the deploy file's [ROLE] args, as hil up gives them (before the command line's, which win);
+    # {run_dir} is the current directory here
+    cfg_path = args.config
+    for i, a in enumerate(argv[:-1]):
+        if a == "--config":
+            cfg_path = argv[i + 1]
+    from services.base.deploy import ConfigError, load_deploy
+    from services.base.supervisor import check_role_args, fill_run_dir
+    try:
+        d = load_deploy(cfg_path)
+    except ConfigError as e:
+        print(f"hil run: {e}", file=sys.stderr)
+        return 2
+    bad = check_role_args(d)
+    if bad:
+        print(f"hil run: {bad}", file=sys.stderr)
+        return 2
+    extra = [fill_run_dir(x, os.getcwd()) for x in d.role(role).get("args", []) or []]
+    if extra:
+        print(f"hil run: {role} with {d.path}'s {role}.args: {' '.join(extra)}", file=sys.stderr)
+        argv = extra + argv
     if args.config:
         argv = ["--config", args.config] + argv
     return int(mod.main(argv) or 0)

@@ -355,6 +355,7 @@ class SeqTracker:
         self.mod = int(modulus)
         self.restart = restart
         self.last = None
+        self.last_seen = None       # the seq before the last resync
 
     def check(self, seq: int) -> str | None:
         if self.last is None:
@@ -367,6 +368,7 @@ class SeqTracker:
             back = self.mod - d
             if back <= self.restart:
                 return "reordered"
+            self.last_seen = self.last
             self.last = seq
             return "resync"
         self.last = seq
@@ -418,6 +420,8 @@ class Inbox:
                 return None
             if r == "resync":
                 self.counters.add("resync")
+                self.log.warn("resync", f"message {m.name!r} seq {values[f.name]} after {tr.last_seen}: a jump "
+                                        f"back, taken as the sender restarting (from {addr[0]}:{addr[1]})")
         self.counters.add("accepted")
         return Accepted(m, values, sample, addr, t_rx if t_rx is not None else time.perf_counter())
 

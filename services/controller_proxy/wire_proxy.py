@@ -427,9 +427,13 @@ def run_wire(args, d, log_, rc_cfg: dict) -> int:
 
     try:
         w = wire_config(rc_cfg, d.path)
-        prof = load_profile(w.get("profile", "pirajuba"), overrides=w.get("endpoints"))
-    except (ValueError, ProfileError) as e:
+    except ValueError as e:
         log_.error(str(e))
+        return 2
+    try:
+        prof = load_profile(w.get("profile", "pirajuba"), overrides=w.get("endpoints"))
+    except (ValueError, ProfileError) as e:      # as hil up's check says it: the file and the table
+        log_.error(f"{d.path}: controller_proxy.wire: {e}")
         return 2
     stand_in = w.get("controller", "stand_in") == "stand_in"
     if stand_in:
@@ -482,6 +486,34 @@ def run_wire(args, d, log_, rc_cfg: dict) -> int:
 
 
 PENDING_MAX = 10000
+QUIET_AFTER = 1.0          # s of wall time without an answer, ticks going out -> a warning
+
+
+class Silence:
+    """One warning when the controller stops answering while ticks go out, one line
+    when it answers again (the failsafe and the counters say it too, later)."""
+
+    def __init__(self, log_, who: str, what: str):
+        self.log, self.who, self.what = log_, who, what
+        self.t_first = 0.0          # the first tick since the last answer
+        self.n = 0
+        self.warned = False
+
+    def ticked(self) -> None:
+        now = time.monotonic()
+        if self.n == 0:
+            self.t_first = now
+        self.n += 1
+        if not self.warned and now - self.t_first > QUIET_AFTER:
+            self.warned = True
+            self.log.warning(f"{self.who} has not answered for {now - self.t_first:.1f} s ({self.n} {self.what}): "
+                             "is it running, and sending to this proxy's endpoints?")
+
+    def answered(self) -> None:
+        if self.warned:
+            self.log.info(f"{self.who} answers again, after {time.monotonic() - self.t_first:.1f} s")
+        self.warned = False
+        self.n = 0
 CHILD_CHECK = 0.1          # s between looks at the stand-in controller process
 STOP_GRACE = 0.3           # s to wait for the role's own stop signal once the stand-in is gone
 EXIT_STAND_IN = 3          # the role's exit status when its stand-in controller died under it
@@ -545,6 +577,7 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
     h = node.health
     h.period = 1.0 / d.rate
     ledger = OperatorLedger()              # operator commands taken / refused, in the config for the base
+    quiet = Silence(log_, "the controller", "clock samples meanwhile")   # says when it stops answering
     answered: dict | None = None       # the last command published, for a re-sent step
     rejected_seen = 0
     n = 0
@@ -601,6 +634,7 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
                 for c in proxy.wait(answer_wait):
                     pub.put(c, t)
                     answered = c
+                    quiet.answered()
             # TET of the step: the proxy's own work, not the wait for the controller's answer
             tet = time.perf_counter() - t_begin - proxy.last_wait
             h.record(tet)
@@ -608,6 +642,9 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
             for c in proxy.poll():              # late answers (realtime): stamped with the latest step
                 pub.put(c, proxy.t or 0.0)
                 answered = c
+                quiet.answered()
+        if tick is not None:
+            quiet.ticked()
         rj = proxy.counters.rejected
         if rj != rejected_seen:
             h.add_rejected(rj - rejected_seen)

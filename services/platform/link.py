@@ -53,7 +53,12 @@ class PlatformLink:
         self.endpoint = endpoint
         self.counters = Counters()
         self.log = RateLimitedLog(logger) if logger else RateLimitedLog()
-        self.udp = UdpEndpoint(e.local, e.remote, e.allow, e.max_size, e.max_rate, endpoint, self.counters, self.log)
+        try:
+            self.udp = UdpEndpoint(e.local, e.remote, e.allow, e.max_size, e.max_rate, endpoint, self.counters,
+                                   self.log)
+        except OSError as err:       # name the address it could not take
+            host, port = e.local if e.local else ("?", "?")
+            raise OSError(err.errno, f"local {host}:{port}: {err.strerror or err}") from None
         self.inbox = Inbox(self.prof, endpoint, self.udp, "receive", self.counters, self.log)
         self.seq = 0
         self.latest: dict[str, dict] = {}     # message name -> last accepted sample (+ "t" where it has one)

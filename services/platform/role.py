@@ -91,7 +91,9 @@ def main(argv: list[str] | None = None) -> int:
     stopper = Stopper()
     try:
         node = Node(role=ROLE, vehicle=d.vehicle, zenoh=zenoh_options(args, d, ROLE),
-                    config={"rate": rate, "limits": lim.__dict__, "washout": wo.__dict__, "stand_in": True},
+                    # stand_in: no real platform (without a [platform.link], or with its stand-in)
+                    config={"rate": rate, "limits": lim.__dict__, "washout": wo.__dict__, "stand_in": True,
+                            "link": None},
                     announce="later")
     except Exception as e:
         log.error(f"cannot open the Zenoh session: {e}")
@@ -101,15 +103,21 @@ def main(argv: list[str] | None = None) -> int:
         sub = node.subscribe(topics.STATE, maxlen=8192)
         imu = node.subscribe(topics.IMU, maxlen=64) if wo.tilt else None   # surge cue only for tilt
         pub = node.publisher(topics.PLATFORM_POSE)
-        node.announce()      # alive once subscribed
         link = None
         if "link" in cfg:   # [platform.link]: set-points to the platform computer, its sensors back (services/platform/link.py)
             from services.platform.link import PlatformBridge
             try:
                 link = PlatformBridge(node, cfg["link"], f"{where}.link", log)
-            except (ValueError, OSError) as e:
+            except OSError as e:     # before it announces: a second platform never looks alive
+                log.error(f"{where}.link: cannot open the platform link: {e.strerror or e}")
+                return 2
+            except ValueError as e:
                 log.error(str(e))
                 return 2
+            node.set_config({**node.config, "stand_in": link.stand_in is not None,
+                             "link": {"local": list(link.link.address),
+                                      "remote": list(link.link.udp.remote) if link.link.udp.remote else None}})
+        node.announce()      # alive once subscribed (and linked)
         h = node.health
         h.period = every
         last_t = None

@@ -34,9 +34,20 @@ def role_port(role: str) -> int | None:
 def _check_endpoint(ep: Any, where: str) -> str:
     if not isinstance(ep, str) or "/" not in ep:
         raise ZenohConfigError(f"{where}: endpoint {ep!r} is not of the form proto/host:port (e.g. tcp/127.0.0.1:7447)")
-    proto = ep.split("/", 1)[0]
+    proto, rest = ep.split("/", 1)
     if proto not in ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream"):
         raise ZenohConfigError(f"{where}: endpoint {ep!r}: unknown protocol {proto!r}")
+    if proto == "unixsock-stream":
+        return ep
+    addr = rest.split("#", 1)[0]          # (zenoh's #key=value endpoint options)
+    host, sep, port = addr.rpartition(":")
+    if not sep or not host:
+        raise ZenohConfigError(f"{where}: endpoint {ep!r}: no port (expected {proto}/host:port, "
+                               f"e.g. {proto}/127.0.0.1:7447)")
+    if not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ZenohConfigError(f"{where}: endpoint {ep!r}: port {port!r} is not a number in 0..65535")
+    if host.startswith("[") != host.endswith("]"):
+        raise ZenohConfigError(f"{where}: endpoint {ep!r}: unbalanced brackets around the IPv6 address")
     return ep
 
 

@@ -197,6 +197,22 @@ def _finite_command(c: dict) -> str | None:
     return None
 
 
+def _behind_proxy(node) -> str:
+    """Who the silence is likely to be, for the lockstep timeout's message: the
+    controller_proxy itself (not alive), or the controller it talks to."""
+    if "controller_proxy" not in node.alive():
+        return ", which is not alive"
+    cc = node.query_config("controller_proxy", timeout=0.5) or {}
+    ctl = cc.get("controller")
+    if ctl == "wire-external":
+        return (", alive: the external controller behind it sent no answer over the wire - is the "
+                "embedded computer running and sending to the proxy's endpoints (hil topic config "
+                "controller_proxy)?")
+    if ctl == "wire-stand-in":
+        return ", alive: its stand-in wire controller sent no answer (see the role's log)"
+    return ", alive, but it did not answer"
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     log = setup_logging(ROLE, args.log_level)
@@ -398,7 +414,7 @@ def _run_lockstep(node, sim, publish, cmd_sub, k_end, d, stopper, presence, log,
                 if waited >= d.lockstep_timeout:
                     log.error(f"lockstep: the controller_proxy is silent: no "
                               f"{topics.ACTUATOR_CMD.key(node.vehicle)} for step {k} within "
-                              f"{d.lockstep_timeout:g} s (role 'controller_proxy')")
+                              f"{d.lockstep_timeout:g} s (role 'controller_proxy'{_behind_proxy(node)})")
                     return EXIT_LOCKSTEP_TIMEOUT
                 publish(k, sim.cmd, False)        # the subscriber may have missed it
         health.begin()

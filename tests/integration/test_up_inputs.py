@@ -161,3 +161,16 @@ def test_a_vehicle_named_in_a_scenario_is_found_beside_it(tmp_path):
     r = hil_in(tmp_path, tmp_path, "up", "--headless", "--scenario", "scenarios/dive.toml")
     assert r.returncode == 2 and "bogus_key" in r.stderr, r.stderr
     assert f"{sc_dir / 'dive.toml'}: vehicle: {sc_dir / 'myveh.toml'}" in r.stderr, r.stderr
+
+
+def test_hil_run_applies_the_deploy_files_role_args(tmp_path):
+    """`hil run ROLE` gives the role its [ROLE] args as `hil up` does (before the
+    command line's): here a step rate the simulator then refuses, which shows
+    they arrived."""
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "c.toml").write_text((ROOT / "deploy/local.toml").read_text() + '\n[simulator]\nargs = ["--rate", "5"]\n')
+    r = hil_in(work, tmp_path, "run", "simulator", "--config", "c.toml")
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "hil run: simulator with c.toml's simulator.args: --rate 5" in r.stderr
+    assert "step rate 5 Hz is below pirajuba's lowest stable rate" in r.stderr

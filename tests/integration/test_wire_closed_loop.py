@@ -247,3 +247,29 @@ def test_an_external_controller_is_a_change_of_addresses(tmp_path):
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
         stop_process(ctl)
+
+
+def test_a_silent_external_controller_is_named_behind_the_live_proxy(tmp_path):
+    """controller = "external" and no embedded computer at the addresses: the lockstep
+    run stops (the simulator's lockstep timeout, 2 s) with a message that says the
+    proxy is alive and the controller behind it is the silent one."""
+    from protocols.wire import load_profile
+
+    names = list(load_profile("pirajuba").endpoints)
+    cfg = _config(tmp_path)
+    text = cfg.read_text().replace('controller = "stand_in"', 'controller = "external"')
+    for n in names:       # our sockets on free ports; the remote ones, free ports nobody answers on
+        text += (f'\n[controller_proxy.wire.endpoints.{n}]\nlocal = "127.0.0.1:{_free_udp_port()}"\n'
+                 f'remote = "127.0.0.1:{_free_udp_port()}"\n')
+    cfg.write_text(text)
+    sc = tmp_path / "scenario.toml"
+    sc.write_text(SCENARIO)
+    r = subprocess.run([sys.executable, "-m", "services.cli", "up", "--config", str(cfg), "--scenario", str(sc),
+                        "--clock", "lockstep", "--headless", "--run-dir", str(tmp_path / "run")],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 3, r.stderr[-3000:]
+    log = (tmp_path / "run" / "simulator.log").read_text()
+    assert "lockstep: the controller_proxy is silent" in log, log[-2000:]
+    assert "alive: the external controller behind it sent no answer over the wire" in log, log[-2000:]
+    plog = (tmp_path / "run" / "controller_proxy.log").read_text()
+    assert "the controller has not answered for 1." in plog, plog[-2000:]      # the proxy says so too

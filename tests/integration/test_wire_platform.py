@@ -147,3 +147,35 @@ def test_decode_reading_raises_only_wire_errors(data):
     except WireError:
         return
     assert name in _PROF.messages and isinstance(sample, dict)
+
+
+def test_a_platform_role_whose_link_cannot_bind_says_where_and_never_looks_alive(spawn, mesh, tmp_path):
+    """A second platform role on the same link address: exit 2 naming the table and the
+    address, before its liveliness token is declared (the first one is not reported
+    lost by anyone)."""
+    from services.runtime.node import Node
+    from tests.integration.conftest import ROOT, role_argv
+
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    port = taken.getsockname()[1]
+    try:
+        cfg = tmp_path / "c.toml"
+        cfg.write_text((ROOT / "deploy/local.toml").read_text()
+                       + f'\n[platform.link]\nstand_in = false\nlocal = "127.0.0.1:{port}"\nremote = "127.0.0.1:9"\n')
+        m = mesh(["platform", "base"])
+        node = Node("base", zenoh=m.options("base"))
+        seen = []
+        node.on_presence(lambda role, up: seen.append((role, up)))
+        try:
+            p = spawn(role_argv("platform", "--config", cfg), env=m.env("platform"))
+            assert p.wait(timeout=60) == 2, p.log()[-2000:]
+            line = next((ln for ln in p.log().splitlines() if " error: " in ln), "")
+            assert f"platform.link: cannot open the platform link: local 127.0.0.1:{port}: Address already in use" \
+                in line, line
+            time.sleep(0.5)
+            assert ("platform", True) not in seen, seen
+        finally:
+            node.close()
+    finally:
+        taken.close()

@@ -34,12 +34,22 @@ def test_well_known_ports():
     ({"lease_ms": -1}, ["lease_ms"]),
     ({"lisen": []}, ["unknown option", "lisen"]),
     ({"listen": "tcp/127.0.0.1:1"}, ["lists"]),
+    ({"connect": ["tcp/127.0.0.1"]}, ["'tcp/127.0.0.1'", "no port"]),
+    ({"connect": ["tcp/127.0.0.1:99999"]}, ["port '99999' is not a number in 0..65535"]),
+    ({"connect": ["tcp/localhost:27447x"]}, ["port '27447x'"]),
+    ({"listen": ["udp/:7447"]}, ["no port"]),
 ])
 def test_bad_options_name_what_is_wrong(d, words):
     with pytest.raises(ZenohConfigError) as ei:
         ZenohOptions.from_dict(d)
     for w in words:
         assert w in str(ei.value)
+
+
+def test_good_endpoints_pass():
+    o = ZenohOptions.from_dict({"listen": ["tcp/0.0.0.0:0", "tcp/[::1]:7447"],
+                                "connect": ["tcp/lab-sim.local:7447", "udp/10.0.0.2:7447#iface=eth0"]})
+    assert o.connect[1] == "udp/10.0.0.2:7447#iface=eth0"
 
 
 def test_options_json_round_trip_and_bad_json():
