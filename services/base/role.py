@@ -9,7 +9,7 @@ start signal), follows the state, judges the pass criteria and, at the end
 of the scenario, writes its result (``--result FILE.json``) and exits 0 when
 every criterion passed, 1 when one failed, 2 when the controller_proxy refused
 one of its commands (the error names the command and the reason), 3 when the
-simulator went silent, 4 when a role never came up.
+simulator went silent or restarted during the run, 4 when a role never came up.
 
 Without a scenario it is interactive: type commands on stdin, e.g.
 ``auto depth=5 heading=90 speed=1``, ``manual rudder=5 elevator=-2 rps=12``,
@@ -39,7 +39,7 @@ from services.base.common import (PresenceLog, Stopper, add_common_args, load_co
                                   setup_logging, zenoh_options)
 from services.base.deploy import HIL_ROLES
 from services.base.scenario import (CriteriaEvaluator, Envelope, ScenarioError, check_mode, load_scenario,
-                                    setpoint)
+                                    parse_scenario, setpoint)
 from services.controller_proxy.operator import refusal_of
 from services.controller_proxy.reference import MODES, Setpoints
 
@@ -137,6 +137,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.duration is not None:
             if not (args.duration > 0 and math.isfinite(args.duration)):
                 log.error(f"--duration {args.duration!r}: expected a positive number of seconds")
+                return 2
+            try:     # its commands and criteria must fit the shorter run (as hil up checks it)
+                parse_scenario({**scenario.raw, "duration": args.duration},
+                               f"{args.scenario} with --duration {args.duration:g}", d.vehicle_file)
+            except ScenarioError as e:
+                log.error(str(e))
                 return 2
             scenario.duration = args.duration
     wait_roles = [r for r in args.wait_roles.split(",") if r]
@@ -240,6 +246,7 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
     last_new = time.monotonic()
     last_show = 0.0
     resend_until = last_resend = 0.0  # the plan re-sent to a controller_proxy that came back
+    restarted = None                  # (last t, new t) when the simulator started over
     rc = None
     h = node.health
     while not stopper.stop:
@@ -262,11 +269,18 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
         h.begin()
         for s in got:
             if last is not None and s["k"] <= last["k"]:
+                if s["k"] == 0 and last["k"] > 1 and restarted is None:
+                    restarted = (last["t"], s["t"])   # a new simulator process: a run of its own
                 continue          # re-sent or stale
             ev.feed(s)
             last = s
             last_new = now
         h.end()
+        if restarted is not None:
+            log.error(f"the simulator restarted during the run (its time went back from {restarted[0]:.2f} to "
+                      f"{restarted[1]:.2f} s): this run cannot be judged; start the scenario again")
+            rc = EXIT_SILENT
+            break
         h.publish_if_due(last["t"] if last else 0.0, d.health_interval)
         if show and now - last_show > 0.2:
             last_show = now

@@ -147,6 +147,9 @@ def options_from_spec(spec: str) -> ZenohOptions:
     return ZenohOptions(config_file=s)
 
 
+TX_QUEUE_DATA = 16      # batches in each link's queue for the data priority (see build_config)
+
+
 def build_config(opts: ZenohOptions | Any):
     """A zenoh.Config from options (a zenoh.Config passes through)."""
     import zenoh as z
@@ -191,6 +194,12 @@ def build_config(opts: ZenohOptions | Any):
     put("listen/exit_on_failure", True)
     put("transport/link/tx/lease", opts.lease_ms)
     put("transport/link/tx/keep_alive", 4)
+    # Room for a step's burst of samples while the link's sender thread waits for a CPU.
+    # A publisher that drops (realtime) drops once this queue is full for 1 ms; Zenoh's
+    # default is 2 batches, and each express sample takes one.  Measured (hil up,
+    # realtime 30 s, --record, two CPU-bound processes beside it): with 2, samples were
+    # missed in 4 of 5 runs (1 to 355); with 16, in none of 5.  Memory is allocated lazily.
+    put("transport/link/tx/queue/size/data", TX_QUEUE_DATA)
     for k, v in opts.extra.items():
         put(k, v)
     return cfg

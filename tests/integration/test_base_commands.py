@@ -99,3 +99,42 @@ def test_a_scenario_against_a_simulator_already_running_is_refused(spawn, mesh, 
     line = next((ln for ln in base.log().splitlines() if " error: " in ln), "")
     assert "the simulator is already running" in line and f"--scenario {sc} --wait-operator" in line, line
     assert sim.poll() is None
+
+
+def test_the_base_refuses_a_duration_its_scenario_does_not_fit(spawn, tmp_path):
+    """`hil run base --duration` as `hil up --duration`: a command or criterion after
+    the new end is refused before anything starts (it used to run and report
+    'no samples')."""
+    from services.base.scenario import DEFAULT_SCENARIO
+
+    base = spawn(role_argv("base", "--scenario", DEFAULT_SCENARIO, "--duration", "20", "--no-status"))
+    assert base.wait(timeout=60) == 2, base.log()[-2000:]
+    assert "with --duration 20: commands[1].t = 30: after the end of the run (duration = 20 s)" in base.log()
+
+
+def test_a_simulator_that_restarts_mid_run_ends_the_run_with_that_reason(spawn, mesh, tmp_path):
+    """The base follows the state by step; a simulator started again counts from k = 0,
+    which the base took for stale samples and then called the simulator silent."""
+    from protocols import topics
+    from services.runtime.node import Node
+    from services.runtime.probe import blank
+
+    sc = write_scenario(tmp_path / "dive.toml", SHORT_DIVE.format(duration=30.0))
+    m = mesh(["simulator", "base"])
+    node = Node("simulator", zenoh=m.options("simulator"), config={"run": "waiting"})
+    try:
+        states = node.publisher(topics.STATE)
+        base = spawn(role_argv("base", "--scenario", sc, "--wait-roles", "simulator", "--no-status"),
+                     env=m.env("base"))
+        assert wait_until(lambda: "plan delivered" in base.log(), 60), base.log()[-2000:]
+        s = blank(topics.STATE)
+        s.update(qw=1.0)
+        for k in list(range(200)) + list(range(50)):      # the second run from k = 0
+            s["k"] = k
+            states.put(s, k * 0.01)
+            time.sleep(0.005)
+        assert base.wait(timeout=30) == 3, base.log()[-2000:]
+        line = next((ln for ln in base.log().splitlines() if " error: " in ln), "")
+        assert "the simulator restarted during the run (its time went back from 1.99 to 0.00 s)" in line, line
+    finally:
+        node.close()

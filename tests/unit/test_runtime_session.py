@@ -17,6 +17,8 @@ def test_defaults_are_peer_loopback_without_multicast():
     assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
     assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/127.0.0.1:17447"]
     assert json.loads(cfg.get_json("scouting/delay")) == 0
+    # a realtime publisher's burst fits in the link's data queue (Zenoh's default is 2)
+    assert json.loads(cfg.get_json("transport/link/tx/queue/size/data")) == S.TX_QUEUE_DATA >= 16
 
 
 def test_well_known_ports():
