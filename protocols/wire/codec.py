@@ -144,7 +144,7 @@ def _field_from_table(t: dict, where: str, binary: bool) -> WireField:
         # a value saturated at a limit is written on the format's grid: a limit off the
         # grid would be sent as a value beyond it, which the receiver then refuses
         for side, lim, inside in (("min", f.min, math.ceil), ("max", f.max, math.floor)):
-            if lim is None:
+            if lim is None or not math.isfinite(lim):
                 continue
             q = 10.0 ** f.fmt.prec
             on = round(lim * q) / q

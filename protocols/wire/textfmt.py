@@ -30,7 +30,7 @@ from .errors import ProfileError, WireError
 _PRINTF = re.compile(r"^%([-+ 0#]*)(\d*)(?:\.(\d+))?([diuxXfFeEgGs])$")
 _INT = re.compile(r"^[+-]?\d+$")
 _UINT = re.compile(r"^\+?\d+$")
-_HEX = re.compile(r"^\+?(?:0[xX])?[0-9A-Fa-f]+$")   # '+' and '0x' as the '+' and '#' flags write them
+_HEX = re.compile(r"^(?:0[xX])?[0-9A-Fa-f]+$")       # '0x' as the '#' flag writes it
 _FLOAT = re.compile(r"^[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?$")
 _EPOCH = _dt.date(1970, 1, 1)
 
@@ -62,14 +62,22 @@ class Printf(TextFormat):
         self.integer = self.conv in "diuxX"
         self.unsigned = self.conv in "uxX"
         self.prec = int(m.group(3)) if m.group(3) else (6 if self.conv in "fFeEgG" else 0)
-        self._ispec = spec.replace("u", "d").replace("i", "d")
+        flags, width, prec = m.group(1), m.group(2), m.group(3)
+        if self.unsigned:
+            # as C's printf, which the device runs: '+' and ' ' are for signed conversions only
+            flags = flags.replace("+", "").replace(" ", "")
+        body = f"{width}{'.' + prec if prec is not None else ''}"
+        conv = "d" if self.conv in "diu" else self.conv
+        self._ispec = f"%{flags}{body}{conv}"
+        # C writes zero without the '#' prefix ("%#x" of 0 is "0"; Python's would be "0x0")
+        self._zspec = f"%{flags.replace('#', '')}{body}{conv}" if "#" in flags else self._ispec
 
     def encode(self, value) -> list[str]:
         if self.integer:
             v = int(round(value))
             if self.unsigned and v < 0:
                 raise WireError("out_of_range", f"{v} is negative, format {self.spec} is unsigned")
-            return [self._ispec % v]
+            return [(self._zspec if v == 0 else self._ispec) % v]
         if self.conv == "s":
             return [self.spec % str(value)]
         text = self.spec % float(value)
@@ -101,7 +109,7 @@ class Printf(TextFormat):
             v = float(t)
             if not math.isfinite(v):
                 raise _nn("non_numeric", f"{raw!r} is not finite", message, field)
-        want = (self._ispec if self.integer else self.spec) % v
+        want = ((self._zspec if v == 0 else self._ispec) if self.integer else self.spec) % v
         if want != raw:
             raise _nn("malformed", f"{raw!r} is not written as format {self.spec!r} writes it ({want!r})",
                       message, field)

@@ -247,6 +247,7 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
     last_show = 0.0
     resend_until = last_resend = 0.0  # the plan re-sent to a controller_proxy that came back
     restarted = None                  # (last t, new t) when the simulator started over
+    proxy_lost = False                # the controller_proxy went away during the run
     rc = None
     h = node.health
     while not stopper.stop:
@@ -256,7 +257,12 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
             got = [s] if s is not None else []
         now = time.monotonic()
         for role, alive, _ in presence.poll():
-            if role == "controller_proxy" and alive and scenario.commands:
+            if role != "controller_proxy":
+                continue
+            if not alive:
+                proxy_lost = True
+            elif proxy_lost and scenario.commands:
+                proxy_lost = False
                 resend_until = now + 2.0      # a restarted proxy holds none of the plan
                 log.warning("the controller_proxy is back: the command in force and the ones to come "
                             "are sent to it again")

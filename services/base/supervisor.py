@@ -364,6 +364,11 @@ class Supervisor:
             hsub = node.subscribe(f"hil/{d.vehicle}/*/health", maxlen=4096)
             for r in roles:
                 self.procs[r] = self._start(r, mesh)
+                if r == "recorder":       # up (subscribed) before any other role publishes a sample
+                    t_rec = time.monotonic()
+                    while ("recorder" not in node.alive() and self.procs[r].alive()
+                           and not self.stop_event.is_set() and time.monotonic() - t_rec < d.alive_timeout):
+                        time.sleep(0.02)
             # wait until every role is alive
             deadline = time.monotonic() + d.alive_timeout
             while not self.stop_event.is_set():
@@ -448,16 +453,20 @@ class Supervisor:
         for p in self.procs.values():
             if p.role == "base" or p.died or p.exit_code in (0, None):
                 continue
-            if p.exit_code < 0 and -p.exit_code in (signal.SIGTERM, signal.SIGINT) and rc != 0:
-                continue                 # stopped by our signal before it could handle it (not up yet)
-            p.died = True
             how = (f"was ended by {signal.Signals(-p.exit_code).name} (SIGKILL: not stopped "
                    f"{d.stop_grace:g} s after SIGTERM)" if p.exit_code == -signal.SIGKILL else
                    f"was ended by {signal.Signals(-p.exit_code).name}" if p.exit_code < 0 else
                    f"exited with code {p.exit_code}")
+            if rc != 0 or self.signal is not None:
+                # the run is failing or interrupted already: a role stopped in the middle of its
+                # start (by our SIGTERM before its handler, or with its stand-in) is that, not news;
+                # anything else is still said, so that an unfinished file is not a surprise
+                if p.exit_code > 0:
+                    log.warning(f"role {p.role} {how} as the run was stopped:\n" + self.log_tail(p.role, 5))
+                continue
+            p.died = True
             log.error(f"role {p.role} failed as it stopped: it {how}:\n" + self.log_tail(p.role))
-            if rc == 0:
-                rc = EXIT_DIED
+            rc = EXIT_DIED
         # results
         base = self.procs.get("base")
         rp = self.run_dir / "base-result.json"
@@ -472,7 +481,7 @@ class Supervisor:
             elif base is not None and base.exit_code not in (0, None):
                 # a criterion failed (1), a command refused (2: the scenario does not fit the config)
                 rc = {1: EXIT_FAILED, 2: EXIT_CONFIG}.get(base.exit_code, EXIT_DIED)
-                if base.exit_code not in (1, 2):
+                if base.exit_code != 1:          # (2: the refusal's reason is in the base's log)
                     log.error(f"base ended with exit code {base.exit_code}:\n" + self.log_tail("base"))
         report = self.report(result, alive_end, rc, time.monotonic() - t0)
         if self.report_path:

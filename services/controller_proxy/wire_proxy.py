@@ -255,13 +255,22 @@ class WireProxy:
         self.active_cmd = None
         self.t_cmd_sent = None
 
+    def new_run_at(self, t: float) -> bool:
+        """True (and the last run's cached samples and pacing dropped) when simulation
+        time `t` of the clock is earlier than the latest step's: a new run.  The Zenoh
+        loop asks before it routes a step's samples, so that they are this run's."""
+        if self.t is None or t >= self.t - 1e-9:
+            return False
+        self.log.logger.info(f"simulation time went back ({self.t:.3f} -> {float(t):.3f} s): a new run, the "
+                             "cached samples of the last one dropped")
+        self.cache.clear()
+        self.last_t.clear()
+        self.t = float(t)
+        return True
+
     def step(self, k: int, t: float) -> bool:
         """The step's control cycle: operator command if due, then the tick message."""
-        if self.t is not None and t < self.t - 1e-9:      # a new run: the last one's samples are stale
-            self.log.logger.info(f"simulation time went back ({self.t:.3f} -> {float(t):.3f} s): a new run, the "
-                          "cached samples of the last one dropped")
-            self.cache.clear()
-            self.last_t.clear()
+        self.new_run_at(t)
         self.t = float(t)
         self._flush_commands(self.t)
         self.k = int(k)
@@ -496,13 +505,17 @@ class Silence:
     def __init__(self, log_, who: str, what: str):
         self.log, self.who, self.what = log_, who, what
         self.t_first = 0.0          # the first tick since the last answer
+        self.t_tick = 0.0           # the latest tick
         self.n = 0
         self.warned = False
 
     def ticked(self) -> None:
         now = time.monotonic()
-        if self.n == 0:
+        if self.n == 0 or now - self.t_tick > QUIET_AFTER:   # (after an idle spell: from this tick)
             self.t_first = now
+            self.n = 0
+            self.warned = False
+        self.t_tick = now
         self.n += 1
         if not self.warned and now - self.t_first > QUIET_AFTER:
             self.warned = True
@@ -589,6 +602,8 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
             it = clock_sub.get_item(timeout=0.01)
             clocks = [it] if it is not None else []
         tick = clocks[-1].sample if clocks else None
+        if clocks:
+            proxy.new_run_at(float(clocks[0].sample["t"]))   # before this run's samples are routed
         if psub is not None:                    # the platform's real sensors stand for the simulated ones
             named = ((it.key.rsplit("/", 1)[-1], it.sample) for it in psub.drain_items())
             real = [(f"simulator/sensors/{name}", s) for name, s in named if name in from_platform]

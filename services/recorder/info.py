@@ -85,12 +85,21 @@ def info(path: str | Path) -> dict:
         "channels": out_ch,
         "gaps": sum(c["gaps"] for c in out_ch),
         # registry channels whose first sample is not seq 0: that many were published before
-        # the recording began (a recorder started after its publisher), as (topic, first seq)
-        "late_start": [(c["topic"], c["first_seq"]) for c in out_ch
-                       if c["encoding"] == "msgpack" and c["schema"] and c["first_seq"]],
+        # the recording began (a recorder started after its publisher), as (topic, first seq);
+        # none for the second and later files of a rotated recording (they continue the one before)
+        "late_start": [] if _later_part(rec) else [(c["topic"], c["first_seq"]) for c in out_ch
+                                                  if c["encoding"] == "msgpack" and c["schema"] and c["first_seq"]],
         "metadata": rec.metadata(),
         "attachments": [(name, mt, len(data)) for name, mt, data in rec.attachments()],
     }
+
+
+def _later_part(rec) -> bool:
+    """A second or later file of a rotated recording (metadata ``file_index`` > 0)."""
+    try:
+        return int(rec.metadata().get("hil", {}).get("file_index", "0")) > 0
+    except (TypeError, ValueError):
+        return False
 
 
 def format_info(d: dict) -> str:
@@ -124,7 +133,7 @@ def format_info(d: dict) -> str:
         seq = f"{c['first_seq']}..{c['last_seq']}" if c["last_seq"] is not None else "-"
         lines.append(f"  {c['topic']:<{w}}  {c['count']:>8}  {c['rate_hz']:>8.1f}  {seq:>17}  "
                      f"{c['gaps']:>6}  {c['resets']:>6}")
-        if c["encoding"] == "msgpack" and c["schema"] and c["first_seq"]:
+        if (c["topic"], c["first_seq"]) in set(map(tuple, d.get("late_start") or [])):
             lines.append(f"  {'':<{w}}    starts at seq {c['first_seq']}: {c['first_seq']} earlier not recorded")
         for after, miss in c["gap_list"][:5]:
             lines.append(f"  {'':<{w}}    gap: {miss} missing after seq {after}")

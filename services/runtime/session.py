@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import socket
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -39,9 +40,9 @@ def _check_endpoint(ep: Any, where: str) -> str:
         raise ZenohConfigError(f"{where}: endpoint {ep!r}: unknown protocol {proto!r}")
     if proto == "unixsock-stream":
         return ep
-    addr = rest.split("#", 1)[0]          # (zenoh's #key=value endpoint options)
+    addr = re.split(r"[?#]", rest, maxsplit=1)[0]   # (zenoh's ?metadata and #config parts)
     host, sep, port = addr.rpartition(":")
-    if not sep or not host:
+    if not sep:
         raise ZenohConfigError(f"{where}: endpoint {ep!r}: no port (expected {proto}/host:port, "
                                f"e.g. {proto}/127.0.0.1:7447)")
     if not port.isdigit() or not 0 <= int(port) <= 65535:

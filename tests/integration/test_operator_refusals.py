@@ -205,6 +205,8 @@ def test_a_controller_proxy_restarted_mid_run_gets_the_plan_again(spawn, mesh, t
         s = blank(topics.STATE)
         s.update(qw=1.0, z=2.0, u=1.0, speed=1.0)
         k = 0
+        time.sleep(0.5)
+        assert "is back" not in base.log()              # the proxy that was up at the start is not "back"
 
         def run_for(seconds):
             nonlocal k

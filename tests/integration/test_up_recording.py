@@ -73,3 +73,26 @@ def test_a_dashboard_that_cannot_write_its_recording_fails_the_run(tmp_path):
     assert ("role interface failed as it stopped" in r.stderr or "role interface died" in r.stderr), r.stderr[-3000:]
     rep = json.loads((tmp_path / "r.json").read_text())
     assert not rep["ok"] and rep["roles"]["interface"]["died"] and rep["roles"]["interface"]["exit_code"] != 0
+
+
+@pytest.mark.parametrize("after", [0.8, 1.6])
+def test_ctrl_c_while_the_roles_start_is_an_interruption_not_a_failure(tmp_path, after):
+    """SIGINT while roles are still importing: they are ended by the supervisor's
+    SIGTERM before their handlers exist; that is the user's stop (exit 130), not a
+    role that failed as it stopped (exit 3)."""
+    import signal
+    import time
+
+    p = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--headless", "--clock", "lockstep",
+                          "--run-dir", "rd"], cwd=str(tmp_path), env=user_env(tmp_path),
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(after)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, err[-3000:]
+    assert "failed as it stopped" not in err, err[-3000:]

@@ -39,7 +39,7 @@ def test_well_known_ports():
     ({"connect": ["tcp/127.0.0.1"]}, ["'tcp/127.0.0.1'", "no port"]),
     ({"connect": ["tcp/127.0.0.1:99999"]}, ["port '99999' is not a number in 0..65535"]),
     ({"connect": ["tcp/localhost:27447x"]}, ["port '27447x'"]),
-    ({"listen": ["udp/:7447"]}, ["no port"]),
+    ({"listen": ["udp/127.0.0.1"]}, ["no port"]),
 ])
 def test_bad_options_name_what_is_wrong(d, words):
     with pytest.raises(ZenohConfigError) as ei:
@@ -50,7 +50,8 @@ def test_bad_options_name_what_is_wrong(d, words):
 
 def test_good_endpoints_pass():
     o = ZenohOptions.from_dict({"listen": ["tcp/0.0.0.0:0", "tcp/[::1]:7447"],
-                                "connect": ["tcp/lab-sim.local:7447", "udp/10.0.0.2:7447#iface=eth0"]})
+                                "connect": ["tcp/lab-sim.local:7447", "udp/10.0.0.2:7447#iface=eth0",
+                                            "tcp/localhost:7447?prio=6-7;rel=0", "udp/:7447"]})
     assert o.connect[1] == "udp/10.0.0.2:7447#iface=eth0"
 
 

@@ -368,7 +368,7 @@ def test_doubles_and_big_endian_binary_from_a_lab_profile(tmp_path):
     ('name = [', "TOML"),
     ('[messages.a]\nkind = "ascii"\ntag = "A"\nfields = [{name="x", format="%.1f", max=0.05}]',
      "field 'x': max = 0.05 is not a value format '%.1f' writes; write it on the format's grid, e.g. max = 0.0"),
-    ('[messages.a]\nkind = "ascii"\ntag = "A"\nfields = [{name="x", format="%+.2f", min=-359.999}]',
+    ('[messages.a]\nkind = "ascii"\ntag = "A"\nfields = [{name="x", format="%+.2f", min=-359.999, max=inf}]',
      "min = -359.999 is not a value format '%+.2f' writes; write it on the format's grid, e.g. min = -359.99"),
 ])
 def test_bad_profiles_are_refused_with_a_clear_message(tmp_path, snippet, needle):
@@ -408,6 +408,25 @@ def test_encoding_any_sample_only_raises_wire_error(where, data):
     except WireError:
         return
     m.decode(out)      # what it built is a valid message of its own kind
+
+
+@pytest.mark.parametrize("spec", ["%x", "%#x", "%#X", "%+x", "%#08x", "%u", "%+u", "% u", "%d", "%+d", "%+05d",
+                                  "%5d", "%-4d"])
+@pytest.mark.parametrize("value", [0, 5, 31, 255, 65535])
+def test_integer_formats_write_what_c_printf_writes(spec, value):
+    """The other end runs C: the system's printf(1) (C's printf) is the reference for
+    every integer format, '#' on zero and '+' on unsigned conversions included; and
+    what it writes decodes."""
+    import shutil
+    import subprocess
+
+    exe = shutil.which("printf")
+    if exe is None:
+        pytest.skip("no printf(1) on this machine")
+    c = subprocess.run([exe, spec, str(value)], capture_output=True, text=True, check=True).stdout
+    f = textfmt.make(spec)
+    assert f.encode(value) == [c], (spec, value, c)
+    assert f.decode([c], "m", "f") == value
 
 
 @pytest.mark.parametrize("spec", ["%x", "%#x", "%#X", "%+x", "%d", "%+05d", "%.2e", "%+.3E", "%.3g", "%#.4g",
@@ -590,3 +609,10 @@ def test_whatever_decodes_is_what_the_encoder_writes(name):
             return
         assert msg.encode(back) == sealed, (sealed, back)
     run()
+
+
+def test_an_open_limit_of_a_float_field_loads(tmp_path):
+    """max = inf (no upper limit) is not a value off the format's grid."""
+    p = load_profile(_write(tmp_path, '[messages.a]\nkind = "ascii"\ntag = "A"\n'
+                                      'fields = [{name="x", format="%.2f", min=-1.5, max=inf}]'))
+    assert p.messages["a"].fields[0].max == math.inf

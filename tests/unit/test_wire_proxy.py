@@ -213,6 +213,20 @@ def test_a_new_run_is_paced_from_its_own_start(rig):
     assert len(_got(mu, "compass")) == 10                                      # 10 Hz again, from t = 0
 
 
+def test_a_new_runs_first_step_is_ticked_with_its_own_samples(rig):
+    """In the role's order (the clock's time checked, the step's samples routed, then
+    the tick): the new run's step 0 goes out, built from its own actuator state."""
+    px, mu, prof = rig
+    px.on_samples([("simulator/actuators", dict(ACT, t=52.99, seq=5299, k=5299))])
+    assert px.step(5299, 52.99)
+    _got(mu, "actuator_node")
+    assert px.new_run_at(0.0) and not px.new_run_at(0.0)
+    px.on_samples([("simulator/actuators", dict(ACT, t=0.0, seq=0, k=0, prop_rps=3.0))])
+    assert px.step(0, 0.0)                                      # the tick went out
+    (a,) = [a for a in _got(mu, "actuator_node") if a.message.name == "act_status"]
+    assert a.sample["prop_rps"] == pytest.approx(3.0, abs=0.02)   # this run's, not the last one's
+
+
 def test_a_new_operator_session_drops_the_last_ones_commands(rig):
     px, mu, prof = rig
     base = dict(heading=0.0, depth=0.0, speed=0.0, delta_r=0.0, delta_e=0.0, prop_rps=0.0)
