@@ -33,6 +33,7 @@ from pathlib import Path
 
 from services.base.deploy import Deploy, HIL_ROLES
 from services.runtime import runs
+from services.runtime.node import WAIT_FOR_ENV
 
 REPO = Path(__file__).resolve().parents[2]
 log = logging.getLogger("hil.up")
@@ -272,6 +273,10 @@ class Supervisor:
         # roles run in the user's directory, so that relative paths (in files too) mean
         # what they meant to `hil up`; safe path: that directory is not on sys.path
         env["PYTHONSAFEPATH"] = "1"
+        if role != "recorder" and "recorder" in self.procs_planned:
+            env[WAIT_FOR_ENV] = "recorder"    # each role's samples reach the recording from its first
+        else:
+            env.pop(WAIT_FOR_ENV, None)
         lp = self.run_dir / f"{role}.log"
         out = open(lp, "wb")
         stdout = None if (role == "base" and not self.headless and sys.stdout.isatty()) else out

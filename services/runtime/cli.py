@@ -302,6 +302,12 @@ def cmd_list(args) -> int:
         print(f"  {k:50s} {n / args.seconds:8.1f} Hz")
     if not counts:
         print(f"  no samples in {args.seconds:g} s")
+    if not counts and not alive:      # nothing reached: say where it looked
+        o = node.zenoh_options
+        eps = "; ".join(x for x in (f"connecting to {', '.join(o.connect)}" if o.connect else "",
+                                    f"listening on {', '.join(o.listen)}" if o.listen else "") if x)
+        print(f"hil topic list: no role and no sample, {eps or 'with no endpoints'} (a hil up run on this machine is joined by itself; "
+              "--connect EP or HIL_ZENOH for another bus)", file=sys.stderr)
     return 0
 
 

@@ -10,6 +10,7 @@ import heapq
 import itertools
 import json
 import logging
+import os
 import queue
 import threading
 import time
@@ -27,6 +28,8 @@ from .health import HealthMeter
 from .session import open_session, resolve_options
 
 log = logging.getLogger("hil.runtime")
+WAIT_FOR_ENV = "HIL_WAIT_FOR"   # roles a Node waits to see alive before it announces itself
+WAIT_FOR_TIMEOUT = 10.0         # s
 _PUT = zenoh.SampleKind.PUT
 
 
@@ -696,6 +699,13 @@ class Node:
             return
         if self._closed:
             raise RuntimeError(f"role {self.role}: announce() after close()")
+        # HIL_WAIT_FOR=ROLE[,ROLE]: those first (hil up --record names the recorder).  Seeing a
+        # role alive means this session knows its subscriptions (declared before its token, on
+        # the same link), so every sample from here on reaches it.
+        first = [r for r in os.environ.get(WAIT_FOR_ENV, "").split(",") if r and r != self.role]
+        if first and not self.wait_for(first, WAIT_FOR_TIMEOUT):
+            log.warning(f"role {self.role}: {', '.join(sorted(set(first) - self.alive()))} not alive after "
+                        f"{WAIT_FOR_TIMEOUT:g} s ({WAIT_FOR_ENV}); announcing anyway")
         # the queryable first: whoever sees the token can query at once
         self._queryable = self.session.declare_queryable(
             topics.config_key(self.vehicle, self.role), self._on_config_query)

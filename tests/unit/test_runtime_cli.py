@@ -85,6 +85,14 @@ def test_echo_timeout_on_an_empty_bus_says_so(mesh, capsys):
     assert "no role is alive" in err
 
 
+def test_list_on_an_empty_bus_says_where_it_looked(mesh, capsys):
+    m = mesh(["list", "simulator"])
+    assert main(["topic", "list", "--seconds", "0.3", *m.args("list")]) == 0
+    out, err = capsys.readouterr()
+    assert "alive: (none)" in out
+    assert "hil topic list: no role and no sample, " in err and m.endpoint("list") in err, err
+
+
 @contextlib.contextmanager
 def ticking_simulator(m):
     """A simulator node on mesh `m` putting its clock every 20 ms while the block runs."""
