@@ -207,6 +207,7 @@ class RateMeter:
         self.t: dict[str, list[float]] = {}
         self.last_seq: dict[str, int] = {}
         self.gaps: dict[str, int] = {}
+        self.resets: dict[str, int] = {}
         self.prev: dict[str, float] = {}
         self.rejected = 0
 
@@ -216,6 +217,8 @@ class RateMeter:
             last = self.last_seq.get(key)
             if last is not None and seq > last + 1:
                 self.gaps[key] = self.gaps.get(key, 0) + seq - last - 1
+            elif last is not None and seq <= last:     # the publisher started again
+                self.resets[key] = self.resets.get(key, 0) + 1
             self.last_seq[key] = seq
 
     def report(self, window: float) -> dict:
@@ -230,6 +233,7 @@ class RateMeter:
                 "jitter_std": float(d.std()) if d.size else float("nan"),
                 "max_dt": float(d.max()) if d.size else float("nan"),
                 "gaps": self.gaps.get(key, 0),
+                "resets": self.resets.get(key, 0),
             }
         for k, ts in self.t.items():
             if ts:
@@ -267,9 +271,13 @@ def cmd_hz(args) -> int:
             if not rep:
                 print(f"{key}: no samples in {args.window:g} s", flush=True)
             for k, r in sorted(rep.items()):
+                if r["n"] == 0:
+                    print(f"{k}: no samples in {args.window:g} s (last seen before)", flush=True)
+                    continue
+                rs = f"  resets {r['resets']} (publisher restarted)" if r["resets"] else ""
                 print(f"{k}: {r['rate_hz']:8.2f} Hz  mean dt {r['mean_dt'] * 1e3:7.3f} ms  "
                       f"jitter(std) {r['jitter_std'] * 1e3:7.3f} ms  max dt {r['max_dt'] * 1e3:7.3f} ms  "
-                      f"gaps {r['gaps']}", flush=True)
+                      f"gaps {r['gaps']}{rs}", flush=True)
     except KeyboardInterrupt:
         pass
     finally:

@@ -36,7 +36,11 @@ def test_rate_meter_rate_jitter_gaps():
     assert r["gaps"] == 2
     m.add("k", 0.6, 7)   # next window: its first interval starts at the last arrival
     r2 = m.report(0.5)["k"]
-    assert r2["n"] == 1 and r2["max_dt"] == pytest.approx(0.2)
+    assert r2["n"] == 1 and r2["max_dt"] == pytest.approx(0.2) and r2["resets"] == 0
+    m.add("k", 1.2, 0)   # the publisher started again: a reset, not a gap
+    m.add("k", 1.3, 1)
+    r3 = m.report(0.5)["k"]
+    assert (r3["gaps"], r3["resets"]) == (2, 1)
 
 
 @pytest.mark.parametrize("argv, words", [
