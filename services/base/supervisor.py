@@ -418,6 +418,7 @@ class Supervisor:
                     break
                 self.stop_event.wait(0.05)
             self.t_end = time.monotonic()
+            self.t_end_wall = time.time()    # roles lost after this were being stopped, not outages
             # let every role's health catch up with the end of the run (one more sample)
             if rc == 0 and not self.stop_event.is_set():
                 t_end = time.monotonic()
@@ -559,7 +560,9 @@ class Supervisor:
             "run_dir": str(self.run_dir),
             "roles": roles,
             "final_state": (result or {}).get("final_state"),
-            "outages": (result or {}).get("outages", []),    # roles lost during the run (the base saw)
+            # roles lost during the run, as the base saw them (not the ones stopped at its end)
+            "outages": [o for o in (result or {}).get("outages", [])
+                        if isinstance(o, dict) and o.get("lost", 0) < getattr(self, "t_end_wall", float("inf"))],
             "scenario": sc,
             "interrupted": self.signal is not None,
             "record_dir": self.record,
@@ -574,8 +577,8 @@ class Supervisor:
         for r, e in rep["roles"].items():
             h = e["health"]
             tet = f"TET p99 {h['tet_p99'] * 1e3:.3f} ms, overruns {h['overruns']}" if h else "no health"
-            print(f"  {r:17s} {'alive' if e['alive'] else 'DEAD ':5s}  in {e['samples_in']}  out {e['samples_out']}  {tet}",
-                  file=out)
+            state = "alive" if e["alive"] else "DEAD" if e["died"] else "down"   # down: stopped before it was up
+            print(f"  {r:17s} {state:5s}  in {e['samples_in']}  out {e['samples_out']}  {tet}", file=out)
         for what, key, where in (("missed by seq", "samples_missed", "samples lost on the bus"),
                                  ("rejected", "samples_rejected", "malformed or out of range")):
             by = rep.get(key) or {}

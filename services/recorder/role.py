@@ -40,6 +40,7 @@ from protocols import topics
 
 ROLE = "recorder"
 EXIT_CONFIG = 2
+SIDE_LOOK = 0.3      # s to learn whether another recorder is alive (liveliness history)
 
 
 def default_out(directory: str | Path, vehicle: str = "pirajuba") -> Path:
@@ -204,6 +205,13 @@ def run(args, d, zopts, log) -> int:
     key = args.key or f"hil/{vehicle}/**"
     config = {"out": str(rec.path), "key": key, "flush_interval": args.flush_interval}
     node = Node(ROLE, vehicle=vehicle, zenoh=zopts, config=config, announce="later")
+    # a recorder already on this bus (hil record beside hil up --record): this one records as a
+    # tool, without a liveliness token or health of its own, whose keys would be the other's
+    # (two seq counters on one health key read as gaps; one token going would read as "lost")
+    side = node.wait_for([ROLE], SIDE_LOOK)
+    if side:
+        log.info("another recorder is alive on this bus: this one records beside it, without a "
+                 "liveliness token or health samples of its own")
     import gc
 
     gc.freeze()                      # the objects made so far are never collected: less GC work per sample
@@ -280,7 +288,8 @@ def run(args, d, zopts, log) -> int:
             try_recv = sub.try_recv
         else:
             sub = node.session.declare_subscriber(key, on_sample)
-        node.announce()      # alive once subscribed: a run that waits for the recorder loses nothing
+        if not side:
+            node.announce()  # alive once subscribed: a run that waits for the recorder loses nothing
         log.info(f"recording {key} -> {rec.path}")
         last_house = 0.0
         t_start = time.monotonic()
@@ -305,7 +314,7 @@ def run(args, d, zopts, log) -> int:
                     snap["subscriber_received"] = n_rx[0]
                     snap["wall"] = time.time()
                     _write_json_atomic(args.stats, snap)
-                if now - last_health >= health_iv:
+                if now - last_health >= health_iv and not side:
                     publish_health(now)
                     last_health = now
                 if args.duration and now - t_start >= args.duration:
@@ -322,7 +331,7 @@ def run(args, d, zopts, log) -> int:
             finished = True
         except OSError as e:
             failure = failure or e
-        if failure is None:
+        if failure is None and not side:
             publish_health(time.monotonic())   # the final counters, for the supervisor's report
         node.close()
     snap = rec.snapshot()

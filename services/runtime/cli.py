@@ -48,7 +48,7 @@ def nonneg_int(text: str) -> int:
 def add_commands(sub, bench) -> None:
     from .session import add_zenoh_args
 
-    tp = sub.add_parser("topic", help="look at the bus: echo, hz, list")
+    tp = sub.add_parser("topic", help="look at the bus: list, echo, hz, config")
     tsub = tp.add_subparsers(dest="topic_cmd", metavar="ACTION")
     tp.set_defaults(func=lambda a: (tp.print_help(), 2)[1])
 

@@ -13,8 +13,6 @@ from collections import deque
 
 import numpy as np
 
-FIRST_WAIT = 2.0    # s from the meter's start the first periodic health sample waits for a subscriber
-
 
 def cpu_use(tet: float, period: float) -> float:
     """Paper Eq. (10): CPU = 1 - (T_TS - T_TET)/T_TS, i.e. T_TET/T_TS."""
@@ -36,7 +34,6 @@ class HealthMeter:
         self._extra_rejected = 0
         self._node = node
         self._pub = None
-        self._t_made = time.perf_counter()
         self._last_pub_wall: float | None = None
         # rates: (wall, samples_in, samples_out) at each publish; a rate spans back to the
         # newest of these at least `rate_window` s old (the oldest one if none is), so a
@@ -132,18 +129,13 @@ class HealthMeter:
         now = time.perf_counter()
         if self._last_pub_wall is not None and now - self._last_pub_wall < interval:
             return False
-        if self._pub is None:
-            self._pub = self._node.publisher(self._node.health_topic, block=True)
-        if self._pub.sent == 0 and interval > 0 and not self._pub.matching and now - self._t_made < FIRST_WAIT:
-            # the first sample waits (at most FIRST_WAIT s from the start) for a subscriber to
-            # know of: one sent before the links are up reaches nobody, and a recording of the
-            # run would start at seq 1
-            return False
         if interval > 0:
             self.rate_window = float(interval)   # a forced publish (interval 0) keeps the window
         # the first call starts the rate history (rates 0.0) and publishes at once
         self._update_rates(now)
         self._last_pub_wall = now
+        if self._pub is None:
+            self._pub = self._node.publisher(self._node.health_topic, block=True)
         self._last_t = t
         self._pub.put(self.snapshot(), t)
         return True

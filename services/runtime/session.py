@@ -12,6 +12,7 @@ import json
 import os
 import re
 import socket
+import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
@@ -303,6 +304,10 @@ def options_from_args(args: argparse.Namespace, role: str, attach: bool = False)
             eps = attach_endpoints(role)
             if eps:
                 return ZenohOptions(connect=eps)
+            opts = resolve_options(None, role)
+            print(f"{role.rsplit('-', 1)[0] if role[-1:].isdigit() else role}: no hil up run on this machine: "
+                  f"using the well-known ports ({', '.join(opts.connect + opts.listen)})", file=sys.stderr)
+            return opts
         return resolve_options(None, role)
     else:
         opts = ZenohOptions()

@@ -294,3 +294,24 @@ def test_a_write_failure_names_the_file_and_how_to_recover_it(spawn, mesh, tmp_p
     assert "samples are in closed chunks on disk" in line
     fixed = recover(out, tmp_path / "fixed.mcap")
     assert fixed.messages > 100 and not fixed.was_complete, fixed
+
+
+def test_a_second_recorder_records_beside_the_first_without_a_health_of_its_own(spawn, mesh, tmp_path):
+    """hil record beside hil up --record: both were role 'recorder' and published
+    recorder/health with their own seq counters, which read as gaps in both files."""
+    from services.recorder.info import info
+
+    m = mesh(["recorder", "rec2"])
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    ra = _recorder(spawn, m, a, "--health-interval", "0.2")
+    assert wait_until(lambda: "recording hil/pirajuba/**" in ra.log(), 60), ra.log()
+    rb = spawn.python(["-m", "services.recorder", "--out", str(b), "--health-interval", "0.2",
+                       *m.args("rec2")])
+    assert wait_until(lambda: "recording hil/pirajuba/**" in rb.log(), 60), rb.log()
+    time.sleep(2.0)
+    _stop(spawn, rb)
+    _stop(spawn, ra)
+    assert "another recorder is alive on this bus" in rb.log()
+    ch = {c["topic"]: c for c in info(b)["channels"]}["hil/pirajuba/recorder/health"]
+    assert ch["count"] >= 5 and ch["gaps"] == 0 and ch["resets"] == 0, ch     # the first one's health only
+    assert info(a)["gaps"] == 0
