@@ -114,6 +114,7 @@ def test_a_tool_beside_hil_up_joins_its_bus(tmp_path):
     # the report of the interrupted run: whole-run rates, the controller's commands at ~100 Hz
     rep = json.loads((work / "rep.json").read_text())
     assert rep["interrupted"] and rep["exit"] == 143
+    assert rep["outages"] == [], rep["outages"]       # the roles stopped at the end are not outages
     cp = rep["roles"]["controller_proxy"]
     assert 50 <= cp["rate_out_run"] <= 150, cp
     assert rep["roles"]["simulator"]["rate_in_run"] >= 50, rep["roles"]["simulator"]
