@@ -104,21 +104,12 @@ class Envelope:
     @classmethod
     def of(cls, vehicle_file: str | Path | None = None) -> "Envelope":
         """The envelope of a vehicle TOML (None: the shipped Pirajuba); cached per file."""
-        from services.simulator.vehicle import DEFAULT_VEHICLE, VehicleError
+        from services.simulator.vehicle import VehicleError, per_vehicle_file
 
-        path = Path(vehicle_file) if vehicle_file and str(vehicle_file) != "pirajuba" else DEFAULT_VEHICLE
         try:
-            key = str(path.resolve())
-            stamp = path.stat().st_mtime_ns
-        except OSError as e:
-            raise ScenarioError(f"{path}: cannot read vehicle file ({e.strerror or e})") from None
-        hit = _ENVELOPES.get(key)
-        if hit is None or hit[0] != stamp:
-            try:
-                hit = _ENVELOPES[key] = (stamp, cls._compute(path))
-            except VehicleError as e:
-                raise ScenarioError(str(e)) from None
-        return hit[1]
+            return per_vehicle_file(_ENVELOPES, vehicle_file, cls._compute)
+        except VehicleError as e:
+            raise ScenarioError(str(e)) from None
 
     @classmethod
     def _compute(cls, path: Path) -> "Envelope":

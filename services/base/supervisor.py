@@ -371,9 +371,9 @@ class Supervisor:
                 self.procs[r] = self._start(r, mesh)
                 if r == "recorder":       # up (subscribed) before any other role publishes a sample
                     t_rec = time.monotonic()
-                    while ("recorder" not in node.alive() and self.procs[r].alive()
+                    while (not node.wait_for(["recorder"], 0.05) and self.procs[r].alive()
                            and not self.stop_event.is_set() and time.monotonic() - t_rec < d.alive_timeout):
-                        time.sleep(0.02)
+                        pass
             # wait until every role is alive
             deadline = time.monotonic() + d.alive_timeout
             while not self.stop_event.is_set():

@@ -245,9 +245,7 @@ def run(args, d, zopts, log) -> int:
                 if zs is None:
                     break
                 payload = zs.payload.to_bytes()
-                if payload:
-                    add((str(zs.key_expr), payload))
-                elif zs.kind == PUT:      # an empty sample: recorded, and counted as without t/seq
+                if payload or zs.kind == PUT:   # (an empty PUT is recorded, counted as without t/seq)
                     add((str(zs.key_expr), payload))
         finally:
             if batch:

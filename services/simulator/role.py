@@ -258,7 +258,6 @@ def main(argv: list[str] | None = None) -> int:
     cmd_timeout = args.command_timeout or d.command_timeout
     low_lat = d.low_latency if args.low_latency is None else args.low_latency
 
-    from services.simulator.vehicle import VehicleError
     try:
         sim = Simulation(d, scenario, dt, log)
     except (VehicleError, ValueError) as e:

@@ -101,18 +101,9 @@ def min_step_rate(vehicle_file: str | Path | None = None) -> StepRate:
     """The lowest step rate of a vehicle TOML (None or "pirajuba": the shipped
     Pirajuba); cached per file path and modification time.  VehicleError on a
     file that cannot be read or is not a valid vehicle."""
-    from services.simulator.vehicle import DEFAULT_VEHICLE, VehicleError
+    from services.simulator.vehicle import per_vehicle_file
 
-    path = Path(vehicle_file) if vehicle_file and str(vehicle_file) != "pirajuba" else DEFAULT_VEHICLE
-    try:
-        key = str(path.resolve())
-        stamp = path.stat().st_mtime_ns
-    except OSError as e:
-        raise VehicleError(f"{path}: cannot read vehicle file ({e.strerror or e})") from None
-    hit = _CACHE.get(key)
-    if hit is None or hit[0] != stamp:
-        hit = _CACHE[key] = (stamp, _compute(path))
-    return hit[1]
+    return per_vehicle_file(_CACHE, vehicle_file, _compute)
 
 
 def check_step_rate(rate_hz: float, vehicle_file: str | Path | None = None) -> str | None:

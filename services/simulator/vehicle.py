@@ -13,7 +13,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 DEFAULT_VEHICLE = Path(__file__).with_name("vehicles") / "pirajuba.toml"
 
@@ -357,6 +357,23 @@ def parse_vehicle(data: dict, source: str = "<vehicle>") -> Vehicle:
     root.get("sensors", {})
     root.done()
     return Vehicle(name, desc, hull, fins, mass, buoy, prop, motor, hydro, source, data)
+
+
+def per_vehicle_file(cache: dict, vehicle_file: str | Path | None, compute: Callable[[Path], Any]) -> Any:
+    """``compute(path)`` of a vehicle TOML (None or "pirajuba": the shipped Pirajuba),
+    kept in ``cache`` per resolved path and modification time: what is derived from a
+    vehicle file (its envelope, its lowest step rate) is computed once per version of
+    the file.  VehicleError when the file cannot be read."""
+    path = Path(vehicle_file) if vehicle_file and str(vehicle_file) != "pirajuba" else DEFAULT_VEHICLE
+    try:
+        key = str(path.resolve())
+        stamp = path.stat().st_mtime_ns
+    except OSError as e:
+        raise VehicleError(f"{path}: cannot read vehicle file ({e.strerror or e})") from None
+    hit = cache.get(key)
+    if hit is None or hit[0] != stamp:
+        hit = cache[key] = (stamp, compute(path))
+    return hit[1]
 
 
 def load_vehicle(path: str | Path | None = None) -> Vehicle:
