@@ -130,8 +130,9 @@ PLATFORM_POSE = Topic("platform", "pose", (
 
 # --- faults on demand (issue 6) ------------------------------------------------
 FAULT = Topic("base", "fault", (
-    S("target", "a sensor (imu, compass, gps, dvl, depth, analog) or an actuator (fin_1..4, rudder, elevator, propeller)"),
-    S("kind", "stick | dropout | bias | noisy | jam | power_loss | leak | clear"),
+    S("target", "a sensor (imu, compass, gps, dvl, depth, analog), an actuator (rudder, elevator, aileron, prop, "
+                "fin_1..fin_4), leak, or all (with kind clear)"),
+    S("kind", "sensors: stick | dropout | bias | noisy; actuators: jam | power_loss; leak: leak; any: clear"),
     S("field", "the sample field a bias or noise applies to", optional=True),
     F("value", "", "bias or noise magnitude, SI", optional=True),
     F("duration_s", "s", "how long (absent: until cleared)", optional=True),

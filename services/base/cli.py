@@ -200,7 +200,8 @@ def cmd_run(args) -> int:
         argv = extra + argv
     if args.config:
         argv = ["--config", args.config] + argv
-    return int(mod.main(argv) or 0)
+    from services.base.common import call_role
+    return call_role(mod.main, role, argv)
 
 
 def add_commands(sub, bench) -> None:
@@ -226,6 +227,9 @@ def add_commands(sub, bench) -> None:
     r.add_argument("--config", metavar="FILE", default=None, help="deploy TOML (default deploy/local.toml)")
     r.add_argument("role_args", nargs=argparse.REMAINDER, help="arguments for the role")
     r.set_defaults(func=cmd_run)
+
+    from services.base import faultcmd
+    faultcmd.add_command(sub)
 
     b = bench.add_parser("loop", help="closed-loop speed (lockstep) and realtime TET over the five processes")
     b.add_argument("--json", action="store_true", help="print the figures as JSON")

@@ -19,6 +19,29 @@ import time
 from services.base.deploy import ConfigError, Deploy, HIL_ROLES, host_of, load_deploy
 
 
+EXIT_INTERNAL = 70     # EX_SOFTWARE: a role ended by an error of its own (a bug), never a verdict
+
+
+def call_role(main, role: str, *args) -> int:
+    """``main(*args)`` of a role, an uncaught exception ending it with EXIT_INTERNAL and its
+    traceback on stderr: Python's own status for one is 1, which for the base means "a
+    criterion failed" — a crash must never read as a verdict."""
+    try:
+        return int(main(*args) or 0)
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except BaseException:
+        import traceback
+        print(f"{log_stamp(time.time())} {role} error: internal error (a bug in the {role} role; "
+              f"exit {EXIT_INTERNAL}):\n{traceback.format_exc()}", file=sys.stderr, flush=True)
+        return EXIT_INTERNAL
+
+
+def run_main(main, role: str) -> None:
+    """``python -m services.ROLE``: sys.exit(call_role(main, role))."""
+    sys.exit(call_role(main, role))
+
+
 def add_common_args(p: argparse.ArgumentParser) -> None:
     from services.runtime.session import add_zenoh_args
 

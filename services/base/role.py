@@ -13,7 +13,10 @@ simulator went silent or restarted during the run, 4 when a role never came up.
 
 Without a scenario it is interactive: type commands on stdin, e.g.
 ``auto depth=5 heading=90 speed=1``, ``manual rudder=5 elevator=-2 rps=12``,
-``idle``, ``quit`` (degrees where a person types them).  Each value is checked
+``idle``, ``quit`` (degrees where a person types them), and faults on demand:
+``fault gps dropout duration=10``, ``fault imu bias field=gz value=0.01``,
+``fault rudder jam angle=5``, ``clear all`` (services/base/faultcmd.py; the
+simulator's word on each, applied or refused with the reason, is printed).  Each value is checked
 with the rules and bounds of a scenario's timed commands (scenario.Envelope of
 the config's vehicle: for Pirajuba rudder within +-30 deg, depth 0..99 m); a command with a bad value is
 refused whole, naming every bad key, its value and the allowed range, and
@@ -40,11 +43,15 @@ from services.base.common import (PresenceLog, Stopper, add_common_args, load_co
 from services.base.deploy import HIL_ROLES
 from services.base.scenario import (CriteriaEvaluator, Envelope, ScenarioError, check_mode, load_scenario,
                                     parse_scenario, setpoint)
+from services.base import faultcmd
+from services.base.faultcmd import parse_fault_words
 from services.controller_proxy.operator import refusal_of
+from services.simulator.faults import FaultError
 from services.controller_proxy.reference import MODES, Setpoints
 
 ROLE = "base"
 ACK_WAIT = 2.0          # s: how long a typed command is watched for the controller's refusal
+FAULT_WAIT = 3.0        # s: how long a typed fault is watched for the simulator's word on it
 EXIT_FAILED, EXIT_REFUSED, EXIT_SILENT, EXIT_NOT_UP = 1, 2, 3, 4
 SHORT = {"simulator": "sim", "controller_proxy": "ctl", "platform": "plat", "interface": "intf",
          "base": "base", "recorder": "rec"}
@@ -353,9 +360,12 @@ def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
     last_show = 0.0
     sent = None           # (t, fields, line, when) of the last command, until the controller's word on it
     last_ask = 0.0
+    fault_pub = node.publisher(topics.FAULT, block=True)
+    faults_sent: list = []    # (simulator's count before, seq, fields, line, when) until its word on each
+    last_fault_ask = 0.0
     if not show:
-        print("operator: type e.g. 'auto depth=5 heading=90 speed=1', 'manual rudder=5 rps=12', 'idle', 'quit'",
-              flush=True)
+        print("operator: type e.g. 'auto depth=5 heading=90 speed=1', 'manual rudder=5 rps=12', 'idle', "
+              "'fault gps dropout duration=10', 'clear all', 'quit'", flush=True)
     while not stopper.stop:
         s = states.latest()
         if s is not None:
@@ -368,7 +378,17 @@ def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
             line = ""
         if line is None or line.strip() in ("quit", "exit"):
             break
-        if line.strip():
+        if line.split()[:1] in (["fault"], ["clear"]):
+            try:
+                fields = parse_fault_words(line.split())
+            except FaultError as e:
+                log.warning(f"fault refused: {e} (nothing sent)")
+            else:
+                before = faultcmd.handled(node.query_config("simulator", timeout=0.5))
+                seq = fault_pub.put(fields, last["t"] if last else 0.0)
+                log.info(f"fault sent: {line.strip()}")
+                faults_sent.append((before, seq, fields, line.strip(), time.monotonic()))
+        elif line.strip():
             try:
                 sp = parse_operator_line(line, sp, envelope=envelope)
             except ValueError as e:
@@ -388,6 +408,21 @@ def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
                 sent = None
             elif now - sent[3] > ACK_WAIT:
                 sent = None
+        if faults_sent and now - last_fault_ask >= 0.25:
+            # the simulator's word on each fault sent: applied (what) or refused (why)
+            last_fault_ask = now
+            cfg = node.query_config("simulator", timeout=0.3)
+            for f in list(faults_sent):
+                e = faultcmd.outcome(cfg, f[0], f[1], f[2])
+                if e is not None:
+                    faults_sent.remove(f)
+                    if e.get("result") == "applied":
+                        log.info(f"the simulator applied {f[3]!r}: {e.get('fault')}")
+                    else:
+                        log.warning(f"the simulator refused {f[3]!r}: {e.get('why')}")
+                elif now - f[4] > FAULT_WAIT:
+                    faults_sent.remove(f)
+                    log.warning(f"the simulator did not report handling {f[3]!r} within {FAULT_WAIT:g} s")
         if show and now - last_show > 0.2:
             last_show = now
             sys.stdout.write("\r" + status_line(last, node.alive()) + "\x1b[K")

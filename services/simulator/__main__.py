@@ -1,5 +1,4 @@
-import sys
-
+from services.base.common import run_main
 from services.simulator.role import main
 
-sys.exit(main())
+run_main(main, "simulator")

@@ -177,7 +177,8 @@ class FaultInjector:
                 raise FaultError(f"fault command: 'clear' takes no other field, got {sorted(command)}")
             what = command["clear"]
             if what != "all" and what not in (*SENSOR_TOPICS, "leak", *ACTUATORS):
-                raise FaultError(f"fault command.clear = {what!r}: expected 'all' or a target")
+                raise FaultError(f"fault command.clear = {what!r}: expected 'all' or a target, one of "
+                                 f"{[*SENSOR_TOPICS, 'leak', *ACTUATORS]}")
             self.clear(t_now, None if what == "all" else what)
             return None
         f = parse_fault(command, "fault command", t_now=t_now)

@@ -35,6 +35,7 @@ Nothing but decoding and queueing happens in Zenoh's callbacks.
 from __future__ import annotations
 
 import argparse
+import collections
 import math
 import sys
 import time
@@ -146,9 +147,10 @@ class Simulation:
         return self.model.command(**c, fin_overrides={i: float(a) for i, a in enumerate(held)
                                                       if not math.isnan(a)})
 
-    def apply_fault(self, f: dict, t: float) -> None:
-        """A fault command from the bus (topics.FAULT); FaultError if bad, nothing applied."""
-        self.suite.apply_fault(f, t)
+    def apply_fault(self, f: dict, t: float):
+        """A fault command from the bus (topics.FAULT): the Fault it started (None for a
+        clear); FaultError if bad, nothing applied."""
+        return self.suite.apply_fault(f, t)
 
     def state_sample(self, k: int, failsafe: bool) -> dict:
         # state, actuator states and specific force in one compiled call; the
@@ -169,6 +171,22 @@ class Simulation:
         for suffix, fields in self.suite.step(t, s, f, self.envm):
             out.append((suffix if suffix.startswith("simulator/") else f"simulator/{suffix}", fields))
         return out
+
+
+class FaultLog:
+    """The fault commands from the bus this simulator handled (its config's ``fault_commands``,
+    a count, and ``fault_log``, the last ones: n, seq, t, command, result, fault or why),
+    how ``hil fault`` and the operator learn what became of theirs."""
+
+    KEEP = 32
+
+    def __init__(self):
+        self.handled = 0
+        self.last: collections.deque = collections.deque(maxlen=self.KEEP)
+
+    def add(self, entry: dict) -> None:
+        self.handled += 1
+        self.last.append(entry)
 
 
 class Throttled:
@@ -291,6 +309,7 @@ def main(argv: list[str] | None = None) -> int:
         fault_sub = node.subscribe(topics.FAULT, maxlen=64)
         node.announce()      # alive once subscribed
         refused = Throttled(log)
+        fault_log = FaultLog()
 
         def faults_from_bus(t: float) -> None:
             """Fault commands from the bus take effect at the next step, whole or not at all."""
@@ -298,12 +317,20 @@ def main(argv: list[str] | None = None) -> int:
                 return
             from services.simulator.faults import FaultError
             for f in fault_sub.drain():
+                entry = {"n": fault_log.handled + 1, "seq": f.get("seq"), "t": t,
+                         "command": {k: v for k, v in f.items() if k not in ("t", "seq")}}
                 try:
-                    sim.apply_fault(f, t)
-                    log.info(f"t={t:.2f} s: fault command applied: {f.get('kind')} {f.get('target')}")
+                    applied = sim.apply_fault(f, t)
                 except FaultError as e:
                     node.health.add_rejected(1)
                     refused(f"t={t:.2f} s: fault command refused: {e}")
+                    entry.update(result="refused", why=str(e))
+                else:
+                    what = applied.describe() if applied is not None else f"cleared {f.get('target', 'all')}"
+                    log.info(f"t={t:.2f} s: fault command applied: {what}")
+                    entry.update(result="applied", fault=what)
+                fault_log.add(entry)
+            node.set_config({**node.config, "fault_commands": fault_log.handled, "fault_log": list(fault_log.last)})
         health = node.health
         health.period = dt
 

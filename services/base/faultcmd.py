@@ -1,0 +1,162 @@
+"""Faults on demand, typed by a person: the operator's ``fault`` and ``clear`` commands
+(interactive base) and ``hil fault`` (one shot, beside a running simulator).
+
+    fault TARGET KIND [field=NAME] [value=X] [angle=DEG] [duration=S] [at=T]
+    clear TARGET|all
+
+``TARGET``/``KIND`` as in a scenario's ``[[faults]]`` (services/simulator/faults.py):
+``fault imu bias field=gz value=0.01 duration=10``, ``fault gps dropout``,
+``fault rudder jam angle=5``, ``fault prop power_loss``, ``clear all``.  ``at`` is the
+simulation time to start (absent: now), ``duration`` how long (absent: until cleared),
+``angle`` a jam's held angle in degrees (``value`` in radians otherwise).
+
+A command is checked whole, by the simulator's own parser, before anything goes on
+the bus; the simulator checks it again when it arrives and lists every fault command
+it handled, applied or refused with the reason, in its config (``fault_log``), which
+is how :func:`send_fault` learns the outcome.
+"""
+from __future__ import annotations
+
+import re
+import time
+
+from protocols import topics
+from services.simulator.faults import FaultError, FaultInjector
+
+_WORDS = {"field": "field", "value": "value", "angle": "angle_deg", "duration": "duration_s", "at": "t_s"}
+USAGE = ("fault TARGET KIND [field=NAME] [value=X] [angle=DEG] [duration=S] [at=T]  |  clear TARGET|all")
+
+
+def parse_fault_words(words: list[str]) -> dict:
+    """``["fault", "imu", "bias", "value=0.01"]`` or ``["clear", "imu"]`` -> the
+    topics.FAULT fields; raises FaultError naming every bad word (nothing is sent)."""
+    if not words or words[0] not in ("fault", "clear"):
+        raise FaultError(f"expected: {USAGE}")
+    if words[0] == "clear":
+        if len(words) != 2:
+            raise FaultError(f"clear takes one target or 'all', got {' '.join(words[1:]) or 'nothing'!r}")
+        fields = {"target": words[1], "kind": "clear"}
+    else:
+        if len(words) < 3 or "=" in words[1] or "=" in words[2]:
+            raise FaultError(f"expected: {USAGE}")
+        table: dict = {"target": words[1], "kind": words[2]}
+        bad = []
+        for w in words[3:]:
+            k, eq, v = w.partition("=")
+            if not eq:
+                bad.append(f"{w!r}: expected key=value with key one of {sorted(_WORDS)}")
+            elif k not in _WORDS:
+                bad.append(f"{k!r}: unknown key; expected one of {sorted(_WORDS)}")
+            elif k == "field":
+                table["field"] = v
+            else:
+                try:
+                    table[_WORDS[k]] = float(v)
+                except ValueError:
+                    bad.append(f"{k}={v!r}: expected a number")
+        if bad:
+            raise FaultError("; ".join(bad))
+        fields = table
+    check_fault(fields)
+    if "angle_deg" in fields:               # the bus topic carries the angle as value, rad
+        import math
+        fields["value"] = math.radians(fields.pop("angle_deg"))
+    return fields
+
+
+def check_fault(fields: dict) -> None:
+    """The simulator's own check (FaultInjector.apply on a throw-away injector), with
+    the messages it would log; raises FaultError."""
+    try:
+        FaultInjector().apply(dict(fields), 0.0)
+    except FaultError as e:
+        msg = str(e).replace("fault command.", "").replace("fault command: ", "")
+        for word, key in _WORDS.items():      # the typed words, not the table's keys
+            msg = re.sub(rf"\b{key}\b", word, msg)
+        raise FaultError(msg) from None
+
+
+def handled(cfg: dict | None) -> int:
+    n = (cfg or {}).get("fault_commands")
+    return n if isinstance(n, int) else 0
+
+
+def outcome(cfg: dict | None, after: int, seq: int, fields: dict) -> dict | None:
+    """The simulator's word on the command with this seq and these fields, handled after
+    its count was `after` (None: not yet)."""
+    for e in (cfg or {}).get("fault_log", []):
+        if (isinstance(e, dict) and isinstance(e.get("n"), int) and e["n"] > after
+                and e.get("seq") == seq and e.get("command") == fields):
+            return e
+    return None
+
+
+def send_fault(node, pub, fields: dict, t: float = 0.0, timeout: float = 3.0) -> tuple[bool | None, str]:
+    """Put one fault command on the bus and wait for the simulator to handle it:
+    (True, what it applied), (False, why it refused), (None, why there is no word)."""
+    before = handled(node.query_config("simulator", timeout=1.0))
+    seq = pub.put(fields, t)
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        cfg = node.query_config("simulator", timeout=0.5)
+        e = outcome(cfg, before, seq, fields)
+        if e is not None:
+            if e.get("result") == "applied":
+                return True, str(e.get("fault", "applied"))
+            return False, str(e.get("why", "refused"))
+        time.sleep(0.05)
+    return None, f"the simulator did not report handling it within {timeout:g} s (is it stepping?)"
+
+
+# --- hil fault ---------------------------------------------------------------
+def add_command(sub) -> None:
+    from services.runtime.session import add_zenoh_args
+
+    p = sub.add_parser("fault", help="inject or clear a fault in the running simulator",
+                       description="Inject a fault into the running simulator, or clear one, and print "
+                                   "what it applied (exit 0) or why it refused (exit 2). Usage: hil "
+                                   + USAGE.replace("  |  clear", "  |  hil fault clear"),
+                       epilog="examples: hil fault imu bias field=gz value=0.01 duration=10;  "
+                              "hil fault gps dropout;  hil fault rudder jam angle=5;  hil fault clear all")
+    p.add_argument("words", nargs="+", metavar="WORD", help="TARGET KIND [key=value ...], or clear TARGET|all")
+    p.add_argument("--timeout", type=float, default=3.0, help="s to wait for the simulator (default 3)")
+    p.add_argument("--vehicle", default="pirajuba")
+    add_zenoh_args(p)
+    p.set_defaults(func=cmd_fault)
+
+
+def cmd_fault(args) -> int:
+    import sys
+
+    from services.runtime.node import Node
+    from services.runtime.session import ZenohConfigError, options_from_args
+
+    words = list(args.words)
+    words = words if words[0] == "clear" else ["fault", *words]
+    try:
+        fields = parse_fault_words(words)
+    except FaultError as e:
+        print(f"hil fault: {e}", file=sys.stderr)
+        return 2
+    role = f"fault-{__import__('os').getpid()}"
+    try:
+        node = Node(role, vehicle=args.vehicle, zenoh=options_from_args(args, role, attach=True), announce=False)
+    except (ZenohConfigError, ValueError) as e:
+        print(f"hil fault: {e}", file=sys.stderr)
+        return 2
+    try:
+        if not node.wait_for(["simulator"], args.timeout):
+            print(f"hil fault: no simulator on the bus within {args.timeout:g} s: nothing sent", file=sys.stderr)
+            return 1
+        pub = node.publisher(topics.FAULT, block=True)
+        end = time.monotonic() + args.timeout
+        while not pub.matching and time.monotonic() < end:
+            time.sleep(0.01)
+        ok, what = send_fault(node, pub, fields, timeout=args.timeout)
+    finally:
+        node.close()
+    if ok:
+        print(f"hil fault: applied: {what}")
+        return 0
+    print(f"hil fault: {'refused by the simulator: ' if ok is False else ''}{what}", file=sys.stderr)
+    return 2 if ok is False else 1
