@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,13 +35,30 @@ class RecoverReport:
     partial_chunk_messages: int
     dropped_bytes: int
     problems: list
+    span_s: float = 0.0          # log time from the first kept message to the last
+    end_ns: int | None = None    # log time of the last kept message (ns since the epoch)
 
     def text(self) -> str:
+        end = ""
+        if self.end_ns is not None:
+            end = (f", {self.span_s:.1f} s of log time up to "
+                   f"{time.strftime('%Y-%m-%dT%H:%M:%S', time.gmtime(self.end_ns / 1e9))}Z")
+        if self.partial_chunk_messages:
+            cut = (f"  the last chunk was cut short ({self.dropped_bytes} bytes in the file): "
+                   f"{self.partial_chunk_messages} messages salvaged from it")
+        elif self.dropped_bytes:
+            cut = f"  dropped {self.dropped_bytes} bytes of a record cut short at the end"
+        else:
+            cut = "  nothing cut short at the end"
         lines = [f"{self.source}: " + ("already complete (rewritten)" if self.was_complete else "unfinished"),
                  f"  kept {self.messages} messages from {self.chunks} complete chunks"
-                 + (f" + {self.partial_chunk_messages} from the truncated last chunk" if self.partial_chunk_messages else ""),
-                 f"  dropped {self.dropped_bytes} bytes at the end, {self.bad_chunks} damaged chunks",
+                 + (f" + {self.partial_chunk_messages} from the truncated last chunk" if self.partial_chunk_messages else "")
+                 + end,
+                 cut + (f"; {self.bad_chunks} damaged chunks" if self.bad_chunks else ""),
                  f"  -> {self.out}"]
+        if not self.was_complete:
+            lines.insert(-1, "  (what the recorder had not yet written when it stopped was never in the file: "
+                             "the recording ends at the time above)")
         lines += [f"  note: {p}" for p in self.problems]
         return "\n".join(lines)
 
@@ -88,8 +106,11 @@ def recover(path: str | Path, out: str | Path | None = None) -> RecoverReport:
         os.replace(src, keep)
         os.replace(dst, src)
         final = src
+    times = [m.log_time for m in res.messages]
     return RecoverReport(str(src), str(final), res.complete, n, res.chunks, res.bad_chunks,
-                         res.partial_chunk_messages, res.dropped_bytes, list(res.problems))
+                         res.partial_chunk_messages, res.dropped_bytes, list(res.problems),
+                         span_s=(max(times) - min(times)) / 1e9 if times else 0.0,
+                         end_ns=max(times) if times else None)
 
 
 def cmd_recover(args) -> int:

@@ -8,6 +8,7 @@ import math
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import msgpack
@@ -234,6 +235,13 @@ def test_recover_salvages_records_of_a_truncated_uncompressed_chunk(tmp_path):
     assert Recording(bad).complete and len(got) == rep.messages == res.partial_chunk_messages + len(first)
     seqs = [m.sequence for m in got if m.topic == K_STATE]
     assert seqs == list(range(len(seqs)))
+    # the report says where the recording now ends, and what was salvaged from the cut chunk
+    assert rep.end_ns == max(m.log_time for m in got)
+    assert rep.span_s == pytest.approx((rep.end_ns - min(m.log_time for m in got)) / 1e9)
+    text = rep.text()
+    assert f"s of log time up to {time.strftime('%Y-%m-%dT%H:%M:%S', time.gmtime(rep.end_ns / 1e9))}Z" in text
+    assert f"the last chunk was cut short ({res.dropped_bytes} bytes in the file): " \
+           f"{res.partial_chunk_messages} messages salvaged from it" in text
 
 
 def test_recover_cli_errors_name_the_file(tmp_path):
