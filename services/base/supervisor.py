@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from services.base.deploy import Deploy, HIL_ROLES
+from services.base.common import EXIT_INTERNAL
 from services.runtime import runs
 from services.runtime.node import WAIT_FOR_ENV
 
@@ -488,7 +489,10 @@ class Supervisor:
                 # a criterion failed (1), a command refused (2: the scenario does not fit the config)
                 rc = {1: EXIT_FAILED, 2: EXIT_CONFIG}.get(base.exit_code, EXIT_DIED)
                 if base.exit_code != 1:          # (2: the refusal's reason is in the base's log)
-                    log.error(f"base ended with exit code {base.exit_code}:\n" + self.log_tail("base"))
+                    how = (f"was ended by {signal.Signals(-base.exit_code).name}" if base.exit_code < 0 else
+                           f"ended with exit code {base.exit_code}"
+                           + (" (an internal error)" if base.exit_code == EXIT_INTERNAL else ""))
+                    log.error(f"base {how}:\n" + self.log_tail("base"))
         report = self.report(result, alive_end, rc, time.monotonic() - t0)
         if self.report_path:
             try:
