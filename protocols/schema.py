@@ -30,6 +30,21 @@ class SampleError(ValueError):
     """A sample does not match its topic's declaration."""
 
 
+# An int field holds a signed 64-bit integer (``seq``: from 0): a larger one (msgpack
+# carries up to 2**64 - 1) would overflow a counter built on it.  A float field holds a
+# finite double; NaN only where the field is optional ("no value").
+INT_MIN, INT_MAX = -2**63, 2**63 - 1
+
+
+def short_repr(v) -> str:
+    """repr(v), cut to its start for a long one: a bad value in a message, not a flood."""
+    r = repr(v)
+    if len(r) <= 40:
+        return r
+    what = "digits" if isinstance(v, int) else "characters"
+    return f"{r[:20]}...({len(r)} {what})"
+
+
 @dataclass(frozen=True)
 class Field:
     name: str
@@ -115,7 +130,7 @@ class Topic:
         out = {}
         for k in sample:
             if k not in self.by_name:
-                raise SampleError(f"{self.suffix}: unknown field {k!r}")
+                raise SampleError(f"{self.suffix}: unknown field {short_repr(k)}")
         for f in self.fields:
             if f.name not in sample:
                 if f.optional:
@@ -141,13 +156,25 @@ class Topic:
                         raise TypeError
                 except TypeError:
                     raise SampleError(
-                        f"{self.suffix}: field {f.name!r} = {v!r} is a {type(v).__name__}, expected {f.kind}"
+                        f"{self.suffix}: field {f.name!r} = {short_repr(v)} is a {type(v).__name__}, expected {f.kind}"
                     ) from None
             if f.kind == "float":
-                v = float(v)
-                if math.isnan(v) and not f.optional:
-                    # NaN is allowed (it means "no value") only where declared optional
-                    raise SampleError(f"{self.suffix}: field {f.name!r} is NaN")
+                try:
+                    v = float(v)
+                except OverflowError:        # an int beyond any double
+                    raise SampleError(f"{self.suffix}: field {f.name!r} = {short_repr(v)} is out of a double's range") from None
+                if math.isnan(v):
+                    if not f.optional:
+                        # NaN is allowed (it means "no value") only where declared optional
+                        raise SampleError(f"{self.suffix}: field {f.name!r} is NaN")
+                elif math.isinf(v):
+                    raise SampleError(f"{self.suffix}: field {f.name!r} = {v!r} is not finite")
+            elif f.kind == "int":
+                lo = 0 if f.name == "seq" else INT_MIN
+                if not lo <= v <= INT_MAX:
+                    raise SampleError(f"{self.suffix}: field {f.name!r} = {short_repr(v)} is out of range "
+                                      f"[{lo}, {INT_MAX}]" + (" (a sequence number counts from 0)"
+                                                               if f.name == "seq" and v < 0 else ""))
             out[f.name] = v
         return out
 

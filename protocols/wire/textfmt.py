@@ -25,6 +25,8 @@ import datetime as _dt
 import math
 import re
 
+from protocols.schema import short_repr
+
 from .errors import ProfileError, WireError
 
 _PRINTF = re.compile(r"^%([-+ 0#]*)(\d*)(?:\.(\d+))?([diuxXfFeEgGs])$")
@@ -259,7 +261,7 @@ class Enum(TextFormat):
         if isinstance(v, float) and v.is_integer() and not self.text:
             v = int(v)
         if v not in self.to_tok:
-            raise WireError("out_of_range", f"{value!r} is none of {sorted(self.to_tok)}")
+            raise WireError("out_of_range", f"{short_repr(value)} is none of {sorted(self.to_tok)}")
         return [self.to_tok[v]]
 
     def decode(self, tokens, message, field):

@@ -42,6 +42,25 @@ def run_main(main, role: str) -> None:
     sys.exit(call_role(main, role))
 
 
+class Throttled:
+    """A warning at most once a second, with the count of those held back: bad input
+    can arrive every step, the log must not grow with it."""
+
+    def __init__(self, log, interval: float = 1.0):
+        self.log, self.interval = log, interval
+        self.last = -1e9
+        self.held = 0
+
+    def __call__(self, msg: str) -> None:
+        now = time.monotonic()
+        if now - self.last < self.interval:
+            self.held += 1
+            return
+        extra = f" (+{self.held} more since the last message)" if self.held else ""
+        self.last, self.held = now, 0
+        self.log.warning(msg + extra)
+
+
 def add_common_args(p: argparse.ArgumentParser) -> None:
     from services.runtime.session import add_zenoh_args
 

@@ -10,7 +10,8 @@ fields and why, which the base matches against the commands it sent; and
 ``operator_seq``, the newest command's seq, so that the base counts an
 acknowledgement only once the proxy has read what it just sent.  A command
 whose seq went back starts a new operator session (a base restarted against a
-proxy that stayed up): the old session's commands are forgotten.
+proxy that stayed up): the old session's commands are forgotten; a command the
+proxy refuses never starts one (it is refused whole, changing nothing).
 """
 from __future__ import annotations
 
@@ -40,18 +41,24 @@ class OperatorLedger:
         self.refused = 0
         self.refusals: list[dict] = []
         self.last_seq: int | None = None    # the newest command's seq (the operator's publisher)
+        self._session_seq: int | None = None   # the newest seq of a command that could be taken
 
-    def new_session(self, c: Mapping) -> bool:
+    def new_session(self, c: Mapping, valid: bool = True) -> bool:
         """True when command `c` comes from a new operator session: its seq went back (or repeated)
         (a base restarted, whose publisher counts from 0 again).  The ledger then
         forgets the old session's commands, so that the new plan is taken and
         acknowledged, not mistaken for the old one re-sent; the caller drops the old
-        session's pending and active commands."""
+        session's pending and active commands.  Every command counts as read
+        (``operator_seq``), but only one that would be taken (``valid``) can start a
+        session: a refused command changes nothing, not even which session is on."""
         seq = c.get("seq")
         if not isinstance(seq, int):
             return False
-        back = self.last_seq is not None and seq <= self.last_seq   # (one publisher never repeats a seq)
         self.last_seq = seq
+        if not valid:
+            return False
+        back = self._session_seq is not None and seq <= self._session_seq   # (one publisher never repeats a seq)
+        self._session_seq = seq
         if back:
             self._taken.clear()
             self._refused.clear()

@@ -145,22 +145,24 @@ def main(argv: list[str] | None = None) -> int:
             item = state_sub.get(timeout=0.05)
             for it in op_sub.drain_items():
                 c = it.sample
-                if ledger.new_session(c):
+                try:                  # checked first: a refused command changes nothing at all
+                    sp, bad = Setpoints.from_command(c), None
+                    why = envelope.command_fault(c)
+                    if why is not None:
+                        raise ValueError(f"outside the vehicle's envelope: {why}")
+                except ValueError as e:
+                    bad = e
+                if ledger.new_session(c, valid=bad is None):
                     log.info(f"operator commands from a new session ({it.key} seq went back to {c['seq']}): "
                              "the last session's commands dropped")
                     sched = CommandSchedule()
                 if ledger.known(c):
                     node.set_config({**base_cfg, **ledger.config()})
                     continue          # the operator re-sends its plan until we acknowledge it
-                try:
-                    sp = Setpoints.from_command(c)
-                    why = envelope.command_fault(c)
-                    if why is not None:
-                        raise ValueError(f"outside the vehicle's envelope: {why}")
-                except ValueError as e:
-                    ledger.refuse(c, str(e))   # counted and logged once, never applied in part
+                if bad is not None:
+                    ledger.refuse(c, str(bad))   # counted and logged once, never applied in part
                     h.add_rejected(1)
-                    log.warning(f"operator command refused ({it.key}, t={c.get('t')!r}): {e}")
+                    log.warning(f"operator command refused ({it.key}, t={c.get('t')!r}): {bad}")
                     node.set_config({**base_cfg, **ledger.config()})
                     continue
                 ledger.take(c)

@@ -66,7 +66,11 @@ def command_fault(profile: Profile, m, sample: dict, temperature: float | None =
         if not math.isfinite(t):
             return f"t = {sample.get('t')!r} is not finite"
         temp = float(profile.context.get("temperature", 20.0)) if temperature is None else temperature
-        ctx = dict(profile.time_context(t), seq=0, temperature=temp, k=0)
+        try:
+            tc = profile.time_context(t)
+        except (ValueError, OverflowError) as e:
+            return f"t = {t!r} s: beyond what the profile's clock can carry ({e})"
+        ctx = dict(tc, seq=0, temperature=temp, k=0)
         m.encode(m.from_sample(sample, ctx, saturate=False))    # as given or not at all
     except (WireError, ValueError, TypeError, OverflowError) as e:
         return str(e)
@@ -624,7 +628,7 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
             pending = pending[-PENDING_MAX:]
         for it in op_sub.drain_items():
             c = it.sample
-            if ledger.new_session(c):
+            if ledger.new_session(c, valid=proxy.check_command(c) is None):   # a refused one changes nothing
                 log_.info(f"operator commands from a new session ({it.key} seq went back to {c['seq']}): "
                           "the last session's commands dropped")
                 proxy.new_operator_session()

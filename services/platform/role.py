@@ -14,7 +14,7 @@ import math
 import sys
 
 from protocols import topics
-from services.base.common import (PresenceLog, Stopper, add_common_args, load_config,
+from services.base.common import (PresenceLog, Stopper, Throttled, add_common_args, load_config,
                                   setup_logging, zenoh_options)
 from services.platform.cueing import Limits, MotionCueing, Washout
 
@@ -124,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         next_pub = 0.0
         fx = 0.0
         n = 0
+        odd = Throttled(log)
         while not stopper.stop:
             items = sub.drain()
             if not items:
@@ -149,6 +150,14 @@ def main(argv: list[str] | None = None) -> int:
                     continue                      # a re-sent state
                 dt = 0.0 if last_t is None else t - last_t
                 pose = cue.step(dt, s["phi"], s["theta"], s["psi"], s["z"], fx)
+                if not all(math.isfinite(v) for v in pose.values() if isinstance(v, float)):
+                    # a state no vehicle reaches (a forged or broken sample): never a set-point
+                    h.add_rejected(1)
+                    odd(f"state at t={t:.3f} s (phi={s['phi']:.6g}, theta={s['theta']:.6g}, psi={s['psi']:.6g}, "
+                        f"z={s['z']:.6g}) gives a non-finite platform pose: skipped, cueing reset")
+                    cue.reset()
+                    last_t, next_pub = None, 0.0
+                    continue
                 last_t = t
                 if t + 1e-9 >= next_pub:
                     pub.put(pose, t)

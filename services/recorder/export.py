@@ -102,10 +102,24 @@ def cmd_export(args) -> int:
     if not src.is_file():
         print(f"hil export: {src}: no such file", file=sys.stderr)
         return 2
+    if args.rrd is not None:
+        out = Path(args.rrd)
+        if out.is_dir():
+            print(f"hil export: --rrd {out}: is a folder; give a file, e.g. {out / (src.stem + '.rrd')}",
+                  file=sys.stderr)
+            return 2
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            print(f"hil export: --rrd {out}: cannot make its folder ({e.strerror or e})", file=sys.stderr)
+            return 2
     try:
         r = export_rrd(src, args.rrd, all_fields=args.all_fields)
     except NotMcap as e:
         print(f"hil export: {e}", file=sys.stderr)
         return 2
+    except (OSError, RuntimeError) as e:       # (rerun's file sink raises RuntimeError)
+        print(f"hil export: cannot write {args.rrd or 'the .rrd'}: {e}", file=sys.stderr)
+        return 1
     print(f"exported {r['drawn']} samples ({r['rejected']} rejected, {r['ignored']} not drawn) -> {r['out']}")
     return 0

@@ -106,12 +106,24 @@ def cmd_report(args) -> int:
     if not src.is_file():
         print(f"hil report: {src}: no such file", file=sys.stderr)
         return 2
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        print(f"hil report: --out {out}: is a file; --out takes a folder for the figures", file=sys.stderr)
+        return 2
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        print(f"hil report: --out {out}: cannot make the folder ({e.strerror or e})", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
     try:
         s = make_report(src, args.out, dpi=args.dpi)
     except NotMcap as e:
         print(f"hil report: {e}", file=sys.stderr)
         return 2
+    except OSError as e:
+        print(f"hil report: cannot write the figures into {out}: {e.strerror or e}", file=sys.stderr)
+        return 1
     for name, p in s["figures"].items():
         print(f"  {name:<15} {p}")
     print(f"report of {src} in {time.perf_counter() - t0:.1f} s -> {args.out}")

@@ -21,13 +21,13 @@ import msgpack
 import msgspec
 
 from protocols import schema
-from protocols.schema import SampleError, Topic
+from protocols.schema import INT_MAX, INT_MIN, SampleError, Topic
 
 _TYPE = {"float": float, "int": int, "bool": bool, "str": str}
 
 
 class _Plan:
-    __slots__ = ("n", "get", "types", "fmask")
+    __slots__ = ("n", "get", "types", "fmask", "imask")
 
     def __init__(self, topic: Topic):
         req = [f for f in topic.fields if not f.optional]
@@ -36,6 +36,7 @@ class _Plan:
         self.types = tuple(_TYPE[f.kind] for f in req)
         fmask = tuple(f.kind == "float" for f in req)
         self.fmask = fmask if any(fmask) else None
+        self.imask = tuple(f.kind == "int" for f in req)   # seq is one: never None
 
 
 _PLANS: dict[int, tuple[Topic, _Plan | None]] = {}
@@ -63,8 +64,11 @@ def _fast_ok(p: _Plan, sample: Mapping[str, Any]) -> bool:
         return False
     if p.fmask is not None:
         s = sum(compress(vals, p.fmask))
-        if s != s:  # a NaN somewhere (or inf - inf): let the declared path decide
+        if s - s != 0.0:  # a NaN or an infinity somewhere: let the declared path decide
             return False
+    ints = tuple(compress(vals, p.imask))
+    if min(ints) < 0 or max(ints) > INT_MAX:   # (a negative int field, or seq: the declared path decides)
+        return False
     return True
 
 
@@ -83,8 +87,12 @@ def encode(topic: Topic, sample: Mapping[str, Any]) -> bytes:
 
 _KIND_TYPES = {"float": float, "int": int, "bool": bool, "str": str}
 # A finite float, checked in C: a NaN or an infinity fails the bounds and goes to the
-# declared path, which rejects NaN and accepts the infinities.
+# declared path, which accepts NaN in an optional field and rejects it elsewhere, and
+# rejects the infinities.
 _FINITE = Annotated[float, msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info.max)]
+# An int of 64 bits, a seq from 0 (schema.INT_MIN/INT_MAX): outside, the declared path decides
+_INT = Annotated[int, msgspec.Meta(ge=INT_MIN, le=INT_MAX)]
+_SEQ = Annotated[int, msgspec.Meta(ge=0, le=INT_MAX)]
 _MS_ERRORS = MS_ERRORS = (msgspec.ValidationError, msgspec.DecodeError)
 
 
@@ -103,11 +111,14 @@ def _struct_type(topic: Topic, header_defaults: bool = False):
         return hit[1]
     st = None
     if not any(f.optional for f in topic.fields):
-        kinds = dict(_KIND_TYPES, float=_FINITE)
+        kinds = dict(_KIND_TYPES, float=_FINITE, int=_INT)
+
+        def kind(f):
+            return _SEQ if f.name == "seq" else kinds[f.kind]
         defaults = _HEADER_DEFAULTS if header_defaults else {}
         st = msgspec.defstruct(f"{'Body' if header_defaults else 'Sample'}_{topic.role}_{topic.name}".replace("/", "_"),
-                               [(f.name, kinds[f.kind], defaults[f.name]) if f.name in defaults
-                                else (f.name, kinds[f.kind]) for f in topic.fields],
+                               [(f.name, kind(f), defaults[f.name]) if f.name in defaults
+                                else (f.name, kind(f)) for f in topic.fields],
                                kw_only=header_defaults, forbid_unknown_fields=True, gc=False)
     _STRUCTS[(id(topic), header_defaults)] = (topic, st)
     return st
@@ -124,7 +135,7 @@ class Encoder:
     to the topic's Struct: exactly the declared fields, each of its kind, floats
     finite) and packs it in C, in the declared field order.  Anything the check
     refuses (or cannot pack) goes through ``topic.validate``, which normalises
-    (numpy scalars, an infinity) or raises the ``SampleError`` that names topic
+    (numpy scalars, an int for a float) or raises the ``SampleError`` that names topic
     and field, and msgpack then packs it as ``schema.encode`` does; a value
     msgpack cannot pack either is a ``SampleError`` too, never a bare
     OverflowError.  The bytes are those of ``schema.encode`` (msgpack, floats as
@@ -163,7 +174,7 @@ class Decoder:
     what the declaration asks (every field present, no unknown one, each of its
     kind, floats finite), and returns it as a dict in the declared order.  A
     payload it refuses goes to the declared path, which accepts it (an int for a
-    float, an infinity) or raises the SampleError that names topic and field."""
+    float) or raises the SampleError that names topic and field."""
 
     __slots__ = ("topic", "_plan", "fast")
 

@@ -13,6 +13,8 @@ from collections import deque
 
 import numpy as np
 
+from protocols.schema import INT_MAX
+
 
 def cpu_use(tet: float, period: float) -> float:
     """Paper Eq. (10): CPU = 1 - (T_TS - T_TET)/T_TS, i.e. T_TET/T_TS."""
@@ -96,7 +98,8 @@ class HealthMeter:
             tmax = float(tets.max())
             cpu = cpu_use(float(tets.mean()), period)
             cpu_max = cpu_use(tmax, period)
-        s_in, s_out, gaps, rej = self._counts()
+        # counters of 64 bits at most (the topic's int): a count past it must not stop the health
+        s_in, s_out, gaps, rej = (min(c, INT_MAX) for c in self._counts())
         return {
             "period": period, "tet_p50": p50, "tet_p99": p99, "tet_max": tmax,
             "cpu": cpu, "cpu_max": cpu_max, "overruns": overruns, "steps": steps,

@@ -153,6 +153,8 @@ class Publisher:
 
 _WAKE = b"\x00hil-runtime-wake:"   # attachment of a session-local wake-up sample (never data)
 _TOKENS = itertools.count(1)
+MAX_GAP = 10**6       # a seq jump beyond this is a new publisher, not lost samples (Subscriber._seq_jump)
+MAX_MESSAGE = 1000    # characters of a rejection message kept (last_error, the log)
 _RING_MIN = 1024
 
 
@@ -412,7 +414,13 @@ class Subscriber:
 
     def _seq_jump(self, seq: int, last: int) -> None:
         """Count a sequence number that does not follow the last one."""
-        if seq > last + 1:
+        if seq > last + 1 + MAX_GAP:
+            # more samples than a publisher sends in a quarter of an hour at 1 kHz, lost
+            # between two of them: not a loss but another publisher (or a forged sample)
+            self._resets += 1
+            log.warning("%s: seq jumped from %d to %d: counted as a new publisher, not as %d lost samples",
+                        self.key, last, seq, seq - last - 1)
+        elif seq > last + 1:
             if self._overflow:       # the ring channel was full: lost here, not upstream
                 self._dropped += seq - last - 1
             else:
@@ -435,6 +443,8 @@ class Subscriber:
             self._queue.push(it)
 
     def _reject(self, msg: str) -> None:
+        if len(msg) > MAX_MESSAGE:           # a bad sample's values quoted, not a flood of the log
+            msg = f"{msg[:MAX_MESSAGE]}... ({len(msg)} characters)"
         self._rejected += 1
         self._last_error = msg
         now = time.monotonic()

@@ -61,7 +61,39 @@ def cmd_check(args) -> int:
     v = model.vehicle
     print(f"{v.source}: ok - {v.name}, L = {v.hull.length:.3f} m, m = {v.mass.mass} kg, "
           f"{v.fins.count} fins ('{v.fins.layout}')")
+    trim = trim_note(model)
+    if trim:
+        print(f"{v.source}: note: {trim}")
     return 0
+
+
+TRIM_NOTE = 0.05   # |m - rho V| / rho V beyond which `hil vehicle check` says how far off neutral it is
+
+
+def trim_note(model) -> str | None:
+    """A word on a vehicle far from neutral buoyancy (None when within TRIM_NOTE): its
+    depth control has that much weight or lift to carry, and a maneuver may not hold depth."""
+    d = model.d
+    displaced = d.rho * d.volume
+    off = (model.vehicle.mass.mass - displaced) / displaced
+    if abs(off) <= TRIM_NOTE:
+        return None
+    return (f"{abs(off) * 100:.0f} % {'heavier' if off > 0 else 'lighter'} than the {displaced:.1f} kg of water "
+            f"it displaces ({model.vehicle.mass.mass - displaced:+.1f} kg): AUVs are trimmed within a few "
+            f"per cent; turning circles and zig-zags may not hold depth")
+
+
+def _plot(fn, runs, path, title) -> bool:
+    """Draw a maneuver plot into `path` (its folder made); False, with one line naming the
+    file, when it cannot be written."""
+    from pathlib import Path
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        fn(runs, path, title=title)
+    except OSError as e:
+        print(f"hil maneuver: --plot {path}: cannot write it ({e.strerror or e})", file=sys.stderr)
+        return False
+    return True
 
 
 def _progress(i, n, what):
@@ -94,7 +126,8 @@ def cmd_turning(args) -> int:
     if args.plot:
         from dashboards.maneuver_plots import plot_turning
 
-        plot_turning(runs, args.plot, title=f"{model.vehicle.name}: turning circles at {args.speed:g} m/s")
+        if not _plot(plot_turning, runs, args.plot, f"{model.vehicle.name}: turning circles at {args.speed:g} m/s"):
+            return 1
     if args.json:
         print(json.dumps(results, indent=2))
     else:
@@ -104,6 +137,14 @@ def cmd_turning(args) -> int:
             print(f"{m['rudder_deg']:7.1f} {_fmt(m['radius_m']):>7} {_fmt(m['diameter_m']):>9} "
                   f"{_fmt(m['tactical_diameter_m']):>9} {_fmt(m['advance_m']):>8} {_fmt(m['transfer_m']):>9} "
                   f"{_fmt(m['speed_mps']):>6}")
+        for m in results:
+            if m["radius_m"] is None:
+                dz = m.get("max_depth_change_m")
+                print(f"rudder {m['rudder_deg']:g} deg: no steady circle (-)"
+                      + (f"; the depth changed by up to {dz:.1f} m on the way" if dz is not None else ""))
+        trim = trim_note(model)
+        if trim and any(m["radius_m"] is None for m in results):
+            print(f"note: {trim}")
         if args.plot:
             print(f"plot: {args.plot}")
     return 0
@@ -137,7 +178,8 @@ def cmd_zigzag(args) -> int:
     if args.plot:
         from dashboards.maneuver_plots import plot_zigzag
 
-        plot_zigzag(runs, args.plot, title=f"{model.vehicle.name}: zig-zag at {args.speed:g} m/s")
+        if not _plot(plot_zigzag, runs, args.plot, f"{model.vehicle.name}: zig-zag at {args.speed:g} m/s"):
+            return 1
     if args.json:
         print(json.dumps(results, indent=2))
     else:
@@ -145,6 +187,9 @@ def cmd_zigzag(args) -> int:
             ov = ", ".join(f"{o:.1f}" for o in (m["overshoot_deg"] or []))
             print(f"zig-zag {m['angle_deg']:g}/{m['switch_deg']:g}: overshoots [{ov}] deg, "
                   f"period {_fmt(m['period_s'])} s")
+        trim = trim_note(model)
+        if trim and any(not m["overshoot_deg"] for m in results):
+            print(f"note: no overshoot measured; {trim}")
         if args.plot:
             print(f"plot: {args.plot}")
     return 0

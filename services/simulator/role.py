@@ -43,7 +43,7 @@ import time
 import numpy as np
 
 from protocols import topics
-from services.base.common import (PresenceLog, Stopper, add_common_args, load_config,
+from services.base.common import (PresenceLog, Stopper, Throttled, add_common_args, load_config,
                                   setup_logging, zenoh_options)
 
 ROLE = "simulator"
@@ -187,25 +187,6 @@ class FaultLog:
     def add(self, entry: dict) -> None:
         self.handled += 1
         self.last.append(entry)
-
-
-class Throttled:
-    """A warning at most once a second, with the count of those held back: bad input
-    can arrive every step, the log must not grow with it."""
-
-    def __init__(self, log, interval: float = 1.0):
-        self.log, self.interval = log, interval
-        self.last = -1e9
-        self.held = 0
-
-    def __call__(self, msg: str) -> None:
-        now = time.monotonic()
-        if now - self.last < self.interval:
-            self.held += 1
-            return
-        extra = f" (+{self.held} more since the last message)" if self.held else ""
-        self.last, self.held = now, 0
-        self.log.warning(msg + extra)
 
 
 def _finite_command(c: dict) -> str | None:

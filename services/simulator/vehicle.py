@@ -18,6 +18,9 @@ from typing import Any, Callable
 DEFAULT_VEHICLE = Path(__file__).with_name("vehicles") / "pirajuba.toml"
 
 
+MASS_RATIO = (0.5, 1.5)   # mass / displaced water a vehicle file may give (Pirajuba: 0.996)
+
+
 class VehicleError(ValueError):
     """A vehicle file is wrong; the message names file, field, value, expectation."""
 
@@ -286,7 +289,7 @@ def parse_vehicle(data: dict, source: str = "<vehicle>") -> Vehicle:
     h.done()
 
     f = root.sub("fins")
-    count = f.integer("count", lo=2, hi=8)
+    count = f.integer("count", lo=2, hi=4)     # the model's state holds four fin angles (model.NF)
     fins = Fins(
         count=count, layout=f.string("layout", choices=("+", "x")),
         span=f.pos("span"), root_chord=f.pos("root_chord"), tip_chord=f.num("tip_chord", lo=0.0, unit="m"),
@@ -311,11 +314,28 @@ def parse_vehicle(data: dict, source: str = "<vehicle>") -> Vehicle:
         m = mt.pos("mass", unit="kg")
         cg = mt.vec("cg", 3)
         mass = MassProperties(m, cg, _inertia_from_table(mt))
+    radius = hull.diameter / 2.0
+    if not (0.0 <= mass.cg[0] <= hull.length and math.hypot(mass.cg[1], mass.cg[2]) <= radius):
+        mt.fail("cg", list(mass.cg), f"a centre of gravity inside the hull (x from the nose within "
+                                     f"[0, {hull.length:.3f}] m, sqrt(y^2 + z^2) <= {radius:.3f} m)")
     mt.done()
 
     bt = root.sub("buoyancy", {})
     buoy = Buoyancy(volume=bt.num("volume", None, lo=0.0, lo_open=True, unit="m^3"), cb=bt.vec("cb", 3, None))
     bt.done()
+    # an AUV is trimmed near neutral buoyancy: a mass far from the water it displaces is a typo
+    # (kg for g, a lost exponent), and one of 1e308 kg made the mass matrix singular
+    from .geometry import hull_properties
+    rho = root.data.get("hydrodynamics", {}).get("water_density", 1025.0) if isinstance(
+        root.data.get("hydrodynamics", {}), dict) else 1025.0
+    rho = rho if isinstance(rho, (int, float)) and not isinstance(rho, bool) and 900 <= rho <= 1100 else 1025.0
+    vol = buoy.volume if buoy.volume is not None else hull_properties(hull).volume
+    displaced = rho * vol
+    if not (MASS_RATIO[0] <= mass.mass / displaced <= MASS_RATIO[1]):
+        where = "mass.mass" if "layout" not in mt.data else "mass.layout"
+        raise VehicleError(f"{source}: [{where}] = {mass.mass:g} kg: expected a mass near the {displaced:.1f} kg of "
+                           f"water the hull displaces ({MASS_RATIO[0]:g} to {MASS_RATIO[1]:g} times it: an AUV is "
+                           f"trimmed near neutral buoyancy)")
 
     pt = root.sub("propeller")
     kind = pt.string("kind", choices=("bseries", "polynomial"))
@@ -380,11 +400,27 @@ def load_vehicle(path: str | Path | None = None) -> Vehicle:
     """Load and validate a vehicle file; ``None`` gives Pirajuba."""
     p = Path(path) if path is not None else DEFAULT_VEHICLE
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
     except OSError as e:
         raise VehicleError(f"{p}: cannot read vehicle file ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise VehicleError(f"{p}: not a TOML text file (not UTF-8: byte {e.start})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise VehicleError(f"{p}: not valid TOML ({e})") from None
-    return parse_vehicle(data, str(p))
+    v = parse_vehicle(data, str(p))
+    check_sensors(v)
+    return v
+
+
+def check_sensors(v: Vehicle) -> None:
+    """The vehicle's [sensors.*] tables as the simulator builds them (defaults filled in);
+    VehicleError naming the file, the table and field, the value and what was expected."""
+    from .environment import ConfigError
+    from .sensors import SensorSuite
+
+    try:
+        SensorSuite(v, {}, 0)
+    except ConfigError as e:
+        raise VehicleError(f"{v.source}: {e}") from None

@@ -257,6 +257,28 @@ def test_recover_cli_errors_name_the_file(tmp_path):
         scan(f)
 
 
+def test_export_and_report_name_an_output_they_cannot_write(tmp_path):
+    """Before, a missing folder, a folder for a file or an unwritable place ended in a traceback."""
+    p = tmp_path / "run.mcap"
+    make_run(p, n=50, flush_interval=0.05, foxglove_rate=0)
+
+    def hil(*a):
+        return subprocess.run([sys.executable, "-m", "services.cli", *map(str, a)], cwd=str(tmp_path),
+                              capture_output=True, text=True, timeout=120)
+    r = hil("export", p, "--rrd", "new/dir/x.rrd")             # its folder is made, as hil report does
+    assert r.returncode == 0 and (tmp_path / "new/dir/x.rrd").stat().st_size > 0, r.stderr
+    r = hil("export", p, "--rrd", "new")
+    assert r.returncode == 2 and "hil export: --rrd new: is a folder; give a file, e.g. new/run.rrd" in r.stderr
+    r = hil("export", p, "--rrd", "/proc/nope/x.rrd")
+    assert r.returncode == 2 and "--rrd /proc/nope/x.rrd: cannot make its folder" in r.stderr, r.stderr
+    (tmp_path / "afile").write_text("x")
+    r = hil("report", p, "--out", "afile")
+    assert r.returncode == 2 and "--out afile: is a file; --out takes a folder" in r.stderr
+    r = hil("report", p, "--out", "/proc/nope")
+    assert r.returncode == 2 and "--out /proc/nope: cannot make the folder" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
 # -- rotation -------------------------------------------------------------------------------
 def test_rotation_by_size_splits_into_valid_files_that_add_up(tmp_path):
     p = tmp_path / "rot.mcap"

@@ -56,11 +56,31 @@ def test_garbage_payload_is_rejected(payload):
     assert "controller_proxy/actuators" in str(ei.value)
 
 
-def test_inf_is_accepted_like_the_declaration():
-    s = cmd(delta_r=math.inf, delta_e=-math.inf)  # inf - inf = NaN: the fast path must fall back, not reject
-    out = codec.decode(topics.ACTUATOR_CMD, codec.encode(topics.ACTUATOR_CMD, s))
-    assert out == topics.ACTUATOR_CMD.validate(s)
-    assert out["delta_r"] == math.inf and out["delta_e"] == -math.inf
+def test_infinity_huge_ints_and_a_negative_seq_are_refused_naming_the_field():
+    """A float field holds a finite double, an int field 64 bits, seq counts from 0: a
+    seq of 2**64 - 1 (msgpack carries it) once overflowed a subscriber's gap count
+    and killed the role when its health could not be packed."""
+    import msgpack
+    for bad, msg in ((dict(delta_r=math.inf), "field 'delta_r' = inf is not finite"),
+                     (dict(delta_e=-math.inf), "field 'delta_e' = -inf is not finite"),
+                     (dict(delta_r=10**400), "field 'delta_r' = 10000000000000000000...(401 digits) is out of a double's range"),
+                     (dict(k=2**63), "field 'k' = 9223372036854775808 is out of range [-9223372036854775808, "),
+                     (dict(seq=2**64 - 1), "field 'seq' = 18446744073709551615 is out of range [0, "),
+                     (dict(seq=-1), "(a sequence number counts from 0)")):
+        s = {**cmd(), **bad}
+        with pytest.raises(SampleError) as e:
+            codec.encode(topics.ACTUATOR_CMD, s)
+        assert msg in str(e.value) and "controller_proxy/actuators" in str(e.value)
+        with pytest.raises(SampleError):
+            codec.Encoder(topics.ACTUATOR_CMD)(s)
+        if bad.get("delta_r") != 10**400:                  # (msgpack cannot carry that one)
+            payload = msgpack.packb(s)
+            for dec in (codec.decode, lambda t, b: codec.Decoder(t)(b)):
+                with pytest.raises(SampleError) as e:
+                    dec(topics.ACTUATOR_CMD, payload)
+                assert msg in str(e.value)
+    ok = {**cmd(), "k": -5, "seq": 2**63 - 1}               # the bounds themselves are fine
+    assert codec.decode(topics.ACTUATOR_CMD, codec.encode(topics.ACTUATOR_CMD, ok)) == ok
 
 
 values = st.one_of(st.floats(allow_nan=True), st.integers(-2**40, 2**40), st.booleans(),

@@ -105,13 +105,13 @@ def test_encoder_agrees_with_the_declaration(data):
         assert got == want, (got, want)
 
 
-def test_encoder_takes_numpy_scalars_and_infinity_by_the_declared_path():
+def test_encoder_takes_numpy_scalars_by_the_declared_path():
     import numpy as np
 
     from services.runtime.codec import Encoder
 
     s = _good(ACTUATOR_CMD)
-    for v in (np.float64(0.25), np.float32(0.5), np.int64(2), float("inf")):
+    for v in (np.float64(0.25), np.float32(0.5), np.int64(2)):
         x = {**s, "delta_r": v}
         assert Encoder(ACTUATOR_CMD)(x) == schema.encode(ACTUATOR_CMD, x)
         assert Decoder(ACTUATOR_CMD)(Encoder(ACTUATOR_CMD)(x))["delta_r"] == float(v)

@@ -59,6 +59,35 @@ def test_seq_gaps_counted(pair):
     assert sub.resets == 1
 
 
+def test_a_forged_seq_neither_overflows_the_counts_nor_the_health(pair, caplog):
+    """A seq of 2**64 - 1 (msgpack carries it) is rejected; one jump of 10**7 within
+    the 64 bits is another publisher, not ten million lost samples; the health
+    sample is still packed and sent."""
+    from services.runtime.node import MAX_GAP
+
+    a, b = pair
+    sub = a.subscribe(topics.ACTUATOR_CMD)
+    hsub = b.subscribe(topics.HEALTH["simulator"])
+    pub = b.publisher(topics.ACTUATOR_CMD, block=True)
+    matched(pub)
+    with caplog.at_level(logging.WARNING, logger="hil.runtime"):
+        pub.put(cmd(0), 0.0)
+        b.session.put(pub.key, msgpack.packb({**cmd(1), "t": 0.01, "seq": 2**64 - 1}))
+        pub.seq = 1 + MAX_GAP * 10
+        pub.put(cmd(2), 0.02)
+        pub.put(cmd(3), 0.03)
+        assert wait_until(lambda: sub.received + sub.rejected == 4, 5)
+    assert sub.rejected == 1 and sub.received == 3
+    assert sub.gaps == 0 and sub.resets == 1
+    assert "seq' = 18446744073709551615 is out of range" in sub.last_error
+    assert "seq jumped from 0 to 10000001: counted as a new publisher" in caplog.text
+    a.health.add_rejected(2**64)               # a count past 64 bits: still a health sample
+    a.health.period = 0.01
+    assert a.health.publish_if_due(0.0, interval=0.0)
+    h = hsub.get(timeout=5)
+    assert h is not None and h["rejected"] == 2**63 - 1 and h["gaps"] == 0
+
+
 def test_bad_sample_is_rejected_counted_and_never_delivered(pair, caplog):
     a, b = pair
     sub = a.subscribe(topics.ACTUATOR_CMD)

@@ -349,3 +349,23 @@ def test_the_ledger_lists_each_refusal_once_with_its_reason():
         led.refuse({"mode": "auto", "t": 10.0 + i}, f"r{i}")
     assert len(led.config()["operator_refusals"]) == KEEP and led.refused == KEEP + 6
     assert led.config()["operator_refusals"][-1]["why"] == f"r{KEEP + 4}"
+
+
+def test_a_refused_command_with_a_lower_seq_starts_no_session():
+    """A command the proxy refuses (a forged or broken one, seq 0) used to start a new
+    operator session first, dropping the plan in force: refused, yet half-applied."""
+    from services.controller_proxy.operator import OperatorLedger
+
+    led = OperatorLedger()
+    plan = [{"mode": "auto", "depth": 5.0, "t": 0.0, "seq": 0}, {"mode": "auto", "heading": 1.0, "t": 30.0, "seq": 1}]
+    for c in plan:
+        assert not led.new_session(c)
+        led.take(c)
+    forged = {"mode": "warp", "t": 0.0, "seq": 0}
+    assert not led.new_session(forged, valid=False)          # refused: no session change ...
+    led.refuse(forged, "mode 'warp'")
+    cfg = led.config()
+    assert cfg["operator_commands"] == 2 and cfg["operator_refused"] == 1   # ... the plan stays
+    assert cfg["operator_seq"] == 0                         # (but it was read: the base's ack counts it)
+    assert led.new_session({**plan[0], "seq": 1})           # a valid one going back: a restarted base
+    assert led.config()["operator_commands"] == 0
