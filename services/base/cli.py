@@ -109,12 +109,29 @@ def _absolute(path: str | None) -> str | None:
 
 def _check_writable_dir(path: str, what: str) -> str | None:
     """Create `path` (a directory) if need be; a message when that is not possible."""
+    if os.path.exists(path) and not os.path.isdir(path):
+        return f"{what} {path}: is a file, not a folder"
     try:
         os.makedirs(path, exist_ok=True)
     except OSError as e:
         return f"{what} {path}: cannot create it ({e.strerror or e})"
     if not os.access(path, os.W_OK):
         return f"{what} {path}: not writable"
+    return None
+
+
+def _check_writable_file(path: str, what: str) -> str | None:
+    """That file `path` can be written at the end of the run (tried now, left as it was)."""
+    if os.path.isdir(path):
+        return f"{what} {path}: is a folder; give a file, e.g. {os.path.join(path, 'run.json')}"
+    existed = os.path.exists(path)
+    try:
+        with open(path, "a"):
+            pass
+    except OSError as e:
+        return f"{what} {path}: cannot write it ({e.strerror or e})"
+    if not existed:
+        os.unlink(path)
     return None
 
 
@@ -156,6 +173,10 @@ def cmd_up(args) -> int:
         if bad:
             print(f"hil up: {bad}", file=sys.stderr)
             return EXIT_CONFIG
+    bad = _check_writable_file(args.report, "--report") if args.report else None
+    if bad:
+        print(f"hil up: {bad}", file=sys.stderr)
+        return EXIT_CONFIG
     extra = {}
     if args.rate is not None:
         extra = {"simulator": ["--rate", repr(args.rate)], "controller_proxy": ["--rate", repr(args.rate)]}

@@ -75,11 +75,31 @@ def prune_run_dirs(keep: int = KEEP_RUN_DIRS, tmp: str | None = None) -> list[Pa
         return []
     gone = []
     for d in dirs[keep:]:
-        if str(d.resolve()) in live:
+        if str(d.resolve()) in live or _owner_alive(d):
             continue
         shutil.rmtree(d, ignore_errors=True)
         gone.append(d)
     return gone
+
+
+OWNER_FILE = "supervisor.pid"    # in a default run dir: the pid of the hil up that uses it
+
+
+def _owner_alive(d: Path) -> bool:
+    """True while the hil up that made run dir `d` runs (its pid in OWNER_FILE is a live
+    process): a run of another HIL_RUNS_DIR (another user of the machine, a test) is not
+    in our run files, and its dir must not go from under it."""
+    try:
+        pid = int((d / OWNER_FILE).read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 PLACEHOLDER = re.compile(r"\{([A-Za-z_][A-Za-z0-9_]*)\}")
@@ -209,6 +229,8 @@ class Supervisor:
         if not run_dir:
             prune_run_dirs()
         self.run_dir = Path(run_dir).resolve() if run_dir else Path(tempfile.mkdtemp(prefix=RUN_DIR_PREFIX))
+        if not run_dir:
+            (self.run_dir / OWNER_FILE).write_text(f"{os.getpid()}\n")
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.status = status
         self.extra_args = extra_args or {}
@@ -482,6 +504,12 @@ class Supervisor:
                 result = json.loads(rp.read_text())
             except ValueError:
                 result = None
+        if (result is None and rc == 0 and self.signal is None and base is not None
+                and base.exit_code in (0, 1)):
+            # the base judged the run but its result is gone: say so, never a bare FAILED
+            log.error(f"the base's result {rp} is missing or unreadable (was the run dir removed "
+                      f"during the run?): the run cannot be judged")
+            rc = EXIT_DIED
         if rc == 0:
             if self.signal is not None:
                 rc = 128 + self.signal

@@ -44,7 +44,8 @@ def test_relative_paths_are_the_users_directorys(tmp_path):
     assert list((tmp_path / "runs").glob("up-*.json")) == []      # the run file went with the run
 
 
-@pytest.mark.parametrize("case", ["duration", "placeholder", "platform", "report", "rate"])
+@pytest.mark.parametrize("case", ["duration", "placeholder", "platform", "report", "report_unwritable",
+                                  "report_folder", "record_file", "rate"])
 def test_inputs_that_cannot_work_are_refused_before_any_role_starts(tmp_path, case):
     work = tmp_path / "work"
     work.mkdir()
@@ -66,10 +67,21 @@ def test_inputs_that_cannot_work_are_refused_before_any_role_starts(tmp_path, ca
     elif case == "rate":          # the simulator's fixed-step RK4 would not resolve the fin servos
         args += ["--rate", "5"]
         want = "step rate 5 Hz is below pirajuba's lowest stable rate of 12.1 Hz"
+    elif case == "report_unwritable":   # (root may write in /proc itself, but not create a file there)
+        args += ["--report", "/proc/report.json"]
+        want = "--report /proc/report.json: cannot write it"
+    elif case == "report_folder":
+        (work / "out").mkdir()
+        args += ["--report", "out"]
+        want = f"--report {work / 'out'}: is a folder; give a file, e.g. {work / 'out' / 'run.json'}"
+    elif case == "record_file":
+        (work / "run.json").write_text("{}")
+        args += ["--record", "run.json"]
+        want = f"--record {work / 'run.json'}: is a file, not a folder"
     else:
         (work / "afile").write_text("")
         args += ["--report", "afile/report.json"]
-        want = f"--report: the directory {work / 'afile'}: cannot create it"
+        want = f"--report: the directory {work / 'afile'}: is a file, not a folder"
     t0 = time.monotonic()
     r = hil_in(work, tmp_path, *args)
     assert r.returncode == 2, r.stderr[-2000:]

@@ -47,13 +47,18 @@ def test_old_default_run_dirs_are_pruned_but_never_a_live_runs(tmp_path, monkeyp
         d = tmp / f"hil-up-{i}"
         d.mkdir()
         (d / "simulator.log").write_text("x")
+        if i == 1:      # a live run of another HIL_RUNS_DIR (not in ours): its supervisor's pid is ours
+            (d / "supervisor.pid").write_text(f"{os.getpid()}\n")
+        if i == 2:      # a run that ended (a pid no process has)
+            (d / "supervisor.pid").write_text("999999999\n")
         os.utime(d, (time.time() - 1000 + i, time.time() - 1000 + i))   # hil-up-5 newest
         dirs.append(d)
     (tmp / "other-dir").mkdir()
     runs.publish(["tcp/127.0.0.1:17003"], "pirajuba", str(dirs[0]))       # the oldest is in use
     gone = prune_run_dirs(keep=3, tmp=str(tmp))
-    assert sorted(d.name for d in gone) == ["hil-up-1", "hil-up-2"]
-    assert sorted(p.name for p in tmp.iterdir()) == ["hil-up-0", "hil-up-3", "hil-up-4", "hil-up-5", "other-dir"]
+    assert sorted(d.name for d in gone) == ["hil-up-2"]
+    assert sorted(p.name for p in tmp.iterdir()) == ["hil-up-0", "hil-up-1", "hil-up-3", "hil-up-4", "hil-up-5",
+                                                     "other-dir"]
 
 
 def test_a_runs_dir_others_can_write_is_not_used(tmp_path, monkeypatch):
