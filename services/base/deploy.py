@@ -81,6 +81,9 @@ def _roles_list(v: Any, where: str) -> list[str]:
     for r in v:
         if r not in ROLES:
             raise ConfigError(f"{where}: unknown role {r!r}; expected any of {', '.join(ROLES)}")
+    twice = sorted({r for r in v if v.count(r) > 1})
+    if twice:
+        raise ConfigError(f"{where}: {', '.join(map(repr, twice))} more than once (one process per role)")
     return list(v)
 
 
@@ -114,8 +117,8 @@ def parse_deploy(data: dict, source: str = "<config>") -> Deploy:
         d.vehicle_file = str(p)
     if "seed" in data:
         s = data["seed"]
-        if isinstance(s, bool) or not isinstance(s, int):
-            raise ConfigError(f"{w}seed = {s!r}: expected an integer")
+        if isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < 2**63:
+            raise ConfigError(f"{w}seed = {s!r}: expected an integer >= 0 (every random source draws from it)")
         d.seed = s
 
     c = _table(data, "clock", w)

@@ -41,8 +41,8 @@ from protocols import topics
 from services.base.common import (PresenceLog, Stopper, add_common_args, load_config,
                                   setup_logging, zenoh_options)
 from services.base.deploy import HIL_ROLES
-from services.base.scenario import (CriteriaEvaluator, Envelope, ScenarioError, check_mode, load_scenario,
-                                    parse_scenario, setpoint)
+from services.base.scenario import (MODE_KEYS, CriteriaEvaluator, Envelope, ScenarioError, check_mode,
+                                    load_scenario, parse_scenario, setpoint)
 from services.base import faultcmd
 from services.base.faultcmd import parse_fault_words
 from services.controller_proxy.operator import refusal_of
@@ -114,6 +114,9 @@ def parse_operator_line(line: str, current: Setpoints, seabed: float | None = No
             bad.append(str(e))
             continue
         kw[field] = kw_value
+        if _KEYS[k] not in MODE_KEYS[kw["mode"]]:
+            bad.append(f"{k}={v}: no effect in mode {kw['mode']!r}, which uses "
+                       + (", ".join(t for t, s in _KEYS.items() if s in MODE_KEYS[kw["mode"]]) or "no set-point"))
     if bad:
         raise ValueError("; ".join(bad))
     return Setpoints(**kw)

@@ -205,6 +205,10 @@ SETPOINT_FIELDS = {"heading_deg": ("heading", True), "depth": ("depth", False), 
                    "prop_rps": ("prop_rps", False)}
 
 
+# the set-points each mode of the reference controller follows (the rest it ignores)
+MODE_KEYS = {"idle": (), "auto": ("heading_deg", "depth", "speed"), "manual": ("delta_r_deg", "delta_e_deg", "prop_rps")}
+
+
 class ScenarioError(ValueError):
     """A scenario file is wrong; the message names the file, field and value."""
 
@@ -402,7 +406,17 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>",
                 cur[f] = x
             else:
                 raise ScenarioError(f"{cw}.{k}: unknown key; expected t, mode or one of {sorted(setpoint_bounds)}")
+        unused = [k for k in c if k in MODE_KEYS["auto"] + MODE_KEYS["manual"] and k not in MODE_KEYS[cur["mode"]]]
+        if unused:
+            uses = ", ".join(MODE_KEYS[cur["mode"]]) or "no set-point"
+            raise ScenarioError(f"{cw}: {', '.join(f'{k} = {c[k]!r}' for k in unused)}: no effect in mode "
+                                f"{cur['mode']!r}" + ("" if "mode" in c else " (the mode in force: give mode = ...)")
+                                + f", which uses {uses}")
         cmds.append(TimedCommand(t, Setpoints(**cur)))
+    for i, f in enumerate(data.get("faults", []) if isinstance(data.get("faults"), list) else []):
+        ts = f.get("t_s") if isinstance(f, dict) else None
+        if isinstance(ts, (int, float)) and not isinstance(ts, bool) and ts > duration:
+            raise ScenarioError(f"{w}faults[{i}].t_s = {ts:g}: after the end of the run (duration = {duration:g} s)")
 
     crit_raw = data.get("criteria", [])
     if not isinstance(crit_raw, list):

@@ -143,6 +143,8 @@ def test_shipped_deploy_configs_load():
     ("colour = 'red'", r"unknown key 'colour'"),
     ("[supervisor]\nnice_followers = 40", r"supervisor\.nice_followers = 40: expected an integer 0\.\.19"),
     ("[clock]\nlow_latency = 'yes'", r"clock\.low_latency = 'yes': expected true or false"),
+    ("[roles]\nstart = ['simulator', 'base', 'simulator']", r"roles\.start: 'simulator' more than once"),
+    ("seed = -1", r"seed = -1: expected an integer >= 0"),
 ])
 def test_bad_deploy_configs_name_the_key(text, match):
     with pytest.raises(ConfigError, match=match):
@@ -226,7 +228,7 @@ def test_commanded_depth_below_the_seabed_and_a_bad_seabed_are_refused():
     with pytest.raises(ScenarioError, match=r"commands\[1\]\.depth = 25: at or below the seabed "
                                             r"\(environment\.seabed_depth_m = 20\)"):
         parse_scenario(doc("duration = 10\n[environment]\nseabed_depth_m = 20\n"
-                           "[[commands]]\nt = 0\ndepth = 5\n[[commands]]\nt = 1\ndepth = 25\n"), "x.toml")
+                           "[[commands]]\nt = 0\nmode = 'auto'\ndepth = 5\n[[commands]]\nt = 1\ndepth = 25\n"), "x.toml")
     with pytest.raises(ScenarioError, match=r"environment\.seabed_depth_m = 'deep': expected a finite number"):
         parse_scenario(doc("duration = 10\n[environment]\nseabed_depth_m = 'deep'\n"), "x.toml")
 
@@ -261,13 +263,13 @@ def test_typed_commands_obey_the_scenario_rules_whole_or_not_at_all():
         assert "heading" not in str(e.value)       # 720 deg is fine: it is wrapped, as in a scenario
     # the same message as a scenario's timed command with the same value (shared code)
     with pytest.raises(ScenarioError) as sc_err:
-        parse_scenario(doc("duration = 10\n[[commands]]\nt = 0\ndelta_r_deg = 500\n"), "x.toml")
+        parse_scenario(doc("duration = 10\n[[commands]]\nt = 0\nmode = 'manual'\ndelta_r_deg = 500\n"), "x.toml")
     with pytest.raises(ValueError) as typed_err:
         parse_operator_line("manual rudder=500", sp)
     assert str(sc_err.value).split(" = ", 1)[1] == str(typed_err.value).split(" = ", 1)[1]
     # heading normalised exactly as a scenario normalises it; the rest carries over
     h = parse_operator_line("heading=720", sp)
-    sc = parse_scenario(doc("duration = 10\n[[commands]]\nt = 0\nheading_deg = 720\n"))
+    sc = parse_scenario(doc("duration = 10\n[[commands]]\nt = 0\nmode = 'auto'\nheading_deg = 720\n"))
     assert h.heading == sc.commands[0].setpoints.heading == 0.0 and h.depth == 5.0
     # the edges of the ranges are taken
     m = parse_operator_line("manual rudder=-30 elevator=30 rps=-25", sp)
@@ -369,3 +371,38 @@ def test_a_refused_command_with_a_lower_seq_starts_no_session():
     assert cfg["operator_seq"] == 0                         # (but it was read: the base's ack counts it)
     assert led.new_session({**plan[0], "seq": 1})           # a valid one going back: a restarted base
     assert led.config()["operator_commands"] == 0
+
+
+@pytest.mark.parametrize("cmd, message", [
+    ("t = 1\ndepth = 2.0", "commands[0]: depth = 2.0: no effect in mode 'idle' (the mode in force: give mode = ...), "
+                           "which uses no set-point"),
+    ("t = 1\nmode = 'auto'\ndelta_r_deg = 5", "commands[0]: delta_r_deg = 5: no effect in mode 'auto', which uses "
+                                               "heading_deg, depth, speed"),
+    ("t = 1\nmode = 'manual'\nheading_deg = 5", "no effect in mode 'manual', which uses delta_r_deg, delta_e_deg, "
+                                                 "prop_rps"),
+])
+def test_a_set_point_the_mode_ignores_is_refused(cmd, message):
+    """Before, the run went on and the value had no effect: a dive that never dived, exit 0."""
+    with pytest.raises(ScenarioError) as e:
+        parse_scenario(doc(f"duration = 10\n[[commands]]\n{cmd}\n"), "x.toml")
+    assert message in str(e.value)
+    # a later command in the mode in force, without mode =, is fine
+    sc = parse_scenario(doc("duration = 10\n[[commands]]\nt = 0\nmode = 'auto'\ndepth = 2\n"
+                            "[[commands]]\nt = 5\nheading_deg = 90\n"))
+    assert sc.commands[1].setpoints.mode == "auto"
+
+
+def test_a_typed_set_point_the_mode_ignores_is_refused():
+    from services.base.role import parse_operator_line
+    from services.controller_proxy.reference import Setpoints
+
+    with pytest.raises(ValueError, match=r"rudder=5: no effect in mode 'auto', which uses heading, depth, speed"):
+        parse_operator_line("auto depth=5 rudder=5", Setpoints())
+    with pytest.raises(ValueError, match=r"depth=5: no effect in mode 'idle', which uses no set-point"):
+        parse_operator_line("depth=5", Setpoints())
+
+
+def test_a_fault_after_the_end_of_the_run_is_refused():
+    with pytest.raises(ScenarioError, match=r"x\.toml: faults\[1\]\.t_s = 100: after the end of the run \(duration = 40 s\)"):
+        parse_scenario(doc("duration = 40\n[[faults]]\nt_s = 5\ntarget = 'gps'\nkind = 'dropout'\n"
+                           "[[faults]]\nt_s = 100\ntarget = 'gps'\nkind = 'dropout'\n"), "x.toml")
