@@ -610,7 +610,8 @@ class Supervisor:
             h = e["health"]
             tet = f"TET p99 {h['tet_p99'] * 1e3:.3f} ms, overruns {h['overruns']}" if h else "no health"
             state = "alive" if e["alive"] else "DEAD" if e["died"] else "down"   # down: stopped before it was up
-            print(f"  {r:17s} {state:5s}  in {e['samples_in']}  out {e['samples_out']}  {tet}", file=out)
+            n_in, n_out = ("-" if e[k] is None else e[k] for k in ("samples_in", "samples_out"))
+            print(f"  {r:17s} {state:5s}  in {n_in}  out {n_out}  {tet}", file=out)
         for what, key, where in (("missed by seq", "samples_missed", "samples lost on the bus"),
                                  ("rejected", "samples_rejected", "malformed or out of range")):
             by = rep.get(key) or {}
@@ -627,6 +628,14 @@ class Supervisor:
             import math
             print(f"  final: t {fs['t']:.2f} s, depth {fs['z']:.2f} m, heading {math.degrees(fs['psi']) % 360:.1f} deg, "
                   f"speed {fs['speed']:.2f} m/s", file=out)
+            sim_cfg = (rep["roles"].get("simulator") or {}).get("config") or {}
+            n_fs = sim_cfg.get("failsafe_count") or 0
+            if n_fs:
+                eps = sim_cfg.get("failsafe_episodes") or []
+                spans = ", ".join(f"t={e['engaged']:.2f}-" + (f"{e['released']:.2f} s" if e.get("released") is not None
+                                                            else "end") for e in eps[-5:])
+                print(f"  failsafe: engaged {n_fs} time{'s' if n_fs > 1 else ''} during the run ({spans}; "
+                      "no actuator command for longer than the simulator's command timeout)", file=out)
             if fs.get("failsafe"):
                 print("  failsafe: ENGAGED at the end of the run (no actuator commands for longer than the "
                       "simulator's command timeout: fins neutral, propeller stopped)", file=out)

@@ -47,6 +47,7 @@ from services.base.common import (PresenceLog, Stopper, Throttled, add_common_ar
                                   setup_logging, zenoh_options)
 
 ROLE = "simulator"
+FAILSAFE_KEEP = 20      # failsafe episodes listed in the config (the newest)
 EXIT_LOCKSTEP_TIMEOUT = 3
 EXIT_SIM_ERROR = 5
 EXIT_DIVERGED = 6
@@ -462,6 +463,8 @@ def _run_realtime(node, sim, publish, cmd_sub, k_end, d, dt, cmd_timeout, low_la
             pass
     last_cmd = time.monotonic()
     failsafe = False
+    episodes: collections.deque = collections.deque(maxlen=FAILSAFE_KEEP)   # {engaged, released} times, s
+    fs_count = 0
     k = 0
     try:
         for _ in clock.steps():
@@ -483,8 +486,14 @@ def _run_realtime(node, sim, publish, cmd_sub, k_end, d, dt, cmd_timeout, low_la
                 if failsafe:
                     log.warning(f"failsafe engaged at t={k * dt:.2f} s: no actuator command for "
                                 f"{now - last_cmd:.2f} s (fins {d.failsafe_fins}, propeller {d.failsafe_propeller})")
+                    episodes.append({"engaged": round(k * dt, 9), "released": None})
+                    fs_count += 1
                 else:
                     log.info(f"failsafe released at t={k * dt:.2f} s: commands are back")
+                    if episodes:
+                        episodes[-1]["released"] = round(k * dt, 9)
+                # the run's failsafe episodes in the config (the newest few), for hil up's report
+                node.set_config({**node.config, "failsafe_count": fs_count, "failsafe_episodes": list(episodes)})
             cmd = sim.failsafe_command(d.failsafe_fins, d.failsafe_propeller) if failsafe else sim.cmd
             faults_from_bus(k * dt)
             sim.fill_env(k * dt)

@@ -121,6 +121,11 @@ def test_failsafe_engages_and_releases(realtime_loop):
     assert wait_until(lambda: (L["act"]() or {}).get("cmd_prop_rps", 0.0) > 1.0, 3.0)
     log = L["sim"].log()
     assert "failsafe engaged" in log and "failsafe released" in log
+    # and the simulator's config lists the episode, for hil up's report and summary
+    cfg = L["node"].query_config("simulator")
+    assert cfg["failsafe_count"] == n_before + 1 == len(cfg["failsafe_episodes"]), cfg
+    e = cfg["failsafe_episodes"][-1]
+    assert e["released"] is not None and 0.0 < e["released"] - e["engaged"] < 5.0, cfg   # (SIGCONT soon after)
 
 
 def _noticed_at(log: str, role: str) -> float | None:
