@@ -196,8 +196,8 @@ def cmd_run(args) -> int:
             return 2
         raise
     argv = list(args.role_args)
-    if argv and argv[0] == "--":
-        argv = argv[1:]
+    if "--" in argv:                 # `hil run ROLE [--config F] -- ARGS`: the separator is ours, not the role's
+        argv.remove("--")
     # the deploy file's [ROLE] args, as hil up gives them (before the command line's, which win);
     # {run_dir} is the current directory here
     cfg_path = args.config

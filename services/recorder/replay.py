@@ -171,10 +171,11 @@ def cmd_replay(args) -> int:
     if not path.is_file():
         print(f"hil replay: {path}: no such file", file=sys.stderr)
         return 2
-    for r in args.replace:
-        if r not in ROLES:
-            print(f"hil replay: --replace {r!r}: unknown role; expected one of {', '.join(ROLES)}", file=sys.stderr)
-            return 2
+    for opt, names in (("--replace", args.replace), ("--wait-for", args.wait_for)):
+        for r in names:
+            if r not in ROLES:
+                print(f"hil replay: {opt} {r!r}: unknown role; expected one of {', '.join(ROLES)}", file=sys.stderr)
+                return 2
     for name in ("settle", "match_timeout"):
         v = getattr(args, name)
         if not (v >= 0):
@@ -232,6 +233,11 @@ def cmd_replay(args) -> int:
                   f"{args.wait_timeout} s", file=sys.stderr)
             return 1
         keys = replay_keys(files, only=args.only, replace=args.replace, vehicle=vehicle)
+        if not keys:
+            what = (f"--only {' '.join(args.only)} matches none of its keys" if args.only
+                    else "it holds no sample to replay")
+            print(f"hil replay: {path}: {what} (`hil recording info {path}` lists them)", file=sys.stderr)
+            return 2
         for k in keys:
             put_pub(k)
         stop.wait(args.settle)

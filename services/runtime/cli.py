@@ -320,6 +320,7 @@ def cmd_list(args) -> int:
 
 
 def cmd_config(args) -> int:
+    from protocols.topics import ROLES
     node = _tool_node(args, "config")
     if node is None:
         return 2
@@ -329,7 +330,8 @@ def cmd_config(args) -> int:
     finally:
         node.close()
     if cfg is None:
-        print(f"hil topic config: no reply from role {args.role!r} within {args.timeout:g} s", file=sys.stderr)
+        hint = "" if args.role in ROLES else f" ({args.role!r} is none of the roles {', '.join(ROLES)})"
+        print(f"hil topic config: no reply from role {args.role!r} within {args.timeout:g} s{hint}", file=sys.stderr)
         return 1
     print(json.dumps(cfg, indent=2))
     return 0

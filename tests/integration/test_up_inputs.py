@@ -187,3 +187,10 @@ def test_hil_run_applies_the_deploy_files_role_args(tmp_path):
     assert r.returncode == 2, r.stderr[-2000:]
     assert "hil run: simulator with c.toml's simulator.args: --rate 5" in r.stderr
     assert "step rate 5 Hz is below pirajuba's lowest stable rate" in r.stderr
+    # and the command line's args after `--` follow them (and win), with --config before or after the role
+    for args in (("run", "simulator", "--config", "c.toml", "--", "--rate", "7"),
+                 ("run", "--config", "c.toml", "simulator", "--", "--rate", "7")):
+        r = hil_in(work, tmp_path, *args)
+        assert r.returncode == 2, r.stderr[-2000:]
+        assert "unrecognized arguments" not in r.stderr
+        assert "step rate 7 Hz is below pirajuba's lowest stable rate" in r.stderr, r.stderr[-2000:]

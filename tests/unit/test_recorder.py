@@ -279,6 +279,17 @@ def test_export_and_report_name_an_output_they_cannot_write(tmp_path):
     assert "Traceback" not in r.stderr
 
 
+def test_replay_refuses_a_selection_of_nothing_and_an_unknown_role(tmp_path):
+    """Before, a typo in --only replayed 0 samples with exit 0, and one in --wait-for waited its timeout."""
+    p = tmp_path / "run.mcap"
+    make_run(p, n=20, flush_interval=0.05, foxglove_rate=0)
+    base = [sys.executable, "-m", "services.cli", "replay", str(p), "--connect", "tcp/127.0.0.1:9"]
+    r = subprocess.run(base + ["--only", "simulator/stat"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and f"{p}: --only simulator/stat matches none of its keys" in r.stderr, r.stderr
+    r = subprocess.run(base + ["--wait-for", "simulatr"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--wait-for 'simulatr': unknown role" in r.stderr, r.stderr
+
+
 # -- rotation -------------------------------------------------------------------------------
 def test_rotation_by_size_splits_into_valid_files_that_add_up(tmp_path):
     p = tmp_path / "rot.mcap"
