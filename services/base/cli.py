@@ -151,12 +151,19 @@ def cmd_up(args) -> int:
     if args.rate is not None and not (0 < args.rate <= MAX_RATE):
         print(f"hil up: --rate {args.rate!r}: expected a number of Hz in (0, {MAX_RATE:g}]", file=sys.stderr)
         return EXIT_CONFIG
+    if args.interactive and (args.scenario or args.duration is not None):
+        print(f"hil up: --interactive runs until you type quit, without a scenario: drop "
+              f"{'--scenario' if args.scenario else '--duration'}", file=sys.stderr)
+        return EXIT_CONFIG
     try:
         d = load_deploy(args.config)
         if args.rate is not None:
             d.rate = args.rate
-        sc = load_scenario(args.scenario, vehicle_file=d.vehicle_file)   # the field, not a child
-        where = args.scenario or "the default scenario"
+        if args.interactive:       # what the roles build, checked with an empty scenario
+            sc = parse_scenario({"duration": 1.0}, "the interactive run", d.vehicle_file)
+        else:
+            sc = load_scenario(args.scenario, vehicle_file=d.vehicle_file)   # the field, not a child
+        where = args.scenario or ("the interactive run" if args.interactive else "the default scenario")
         if args.duration is not None:   # its commands and criteria must fit the shorter (or longer) run
             parse_scenario({**sc.raw, "duration": args.duration}, f"{where} with --duration {args.duration:g}",
                            d.vehicle_file)
@@ -182,7 +189,7 @@ def cmd_up(args) -> int:
         extra = {"simulator": ["--rate", repr(args.rate)], "controller_proxy": ["--rate", repr(args.rate)]}
     sup = Supervisor(d, scenario=args.scenario, duration=args.duration, clock=args.clock or d.clock,
                      headless=args.headless, report=args.report, run_dir=args.run_dir, extra_args=extra,
-                     record=args.record)
+                     record=args.record, interactive=args.interactive)
     return sup.run()
 
 
@@ -239,6 +246,9 @@ def add_commands(sub, bench) -> None:
     p.add_argument("--report", metavar="FILE.json", default=None, help="write the run report here")
     p.add_argument("--run-dir", metavar="DIR", default=None, help="role logs and results (default: a temp dir)")
     p.add_argument("--record", metavar="DIR", default=None, help="also start the recorder, writing MCAP into DIR")
+    p.add_argument("--interactive", action="store_true",
+                   help="no scenario: type the operator's commands (auto depth=5 heading=90 speed=1, manual "
+                        "rudder=5 rps=12, idle, fault gps dropout, clear all, quit); the run ends at quit or Ctrl-D")
     p.set_defaults(func=cmd_up)
 
     r = sub.add_parser("run", help="start one role, as on a lab machine",

@@ -180,6 +180,10 @@ def main(argv: list[str] | None = None) -> int:
         if scenario is not None:
             return _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout,
                                  args, show, stopper, presence, log)
+        if wait_roles and not node.wait_for(wait_roles, alive_timeout):
+            # typed commands wait for the controller: sent before it is up, they would be lost
+            log.warning(f"{', '.join(sorted(set(wait_roles) - node.alive()))} not up after {alive_timeout:g} s: "
+                        "commands typed now may reach no one")
         return _interactive(node, d, states, pub, show, stopper, presence, log)
 
 

@@ -138,6 +138,46 @@ class Proc:
         return self.popen.poll() is None
 
 
+def _pump_lines(src, dst, close: bool) -> threading.Thread:
+    """Copy text lines from `src` (our stdin) to the binary pipe `dst` in a daemon thread;
+    close `dst` at the end of `src` (the operator's Ctrl-D: the base quits)."""
+    def run():
+        try:
+            for line in src:
+                dst.write(line.encode())
+                dst.flush()
+        except (OSError, ValueError):
+            pass
+        finally:
+            if close:
+                try:
+                    dst.close()
+                except OSError:
+                    pass
+    t = threading.Thread(target=run, name="hil-up-operator-in", daemon=True)
+    t.start()
+    return t
+
+
+def _tee(src, log_file, terminal) -> threading.Thread:
+    """Copy the binary pipe `src` into `log_file` (then closed) and to `terminal`, a daemon thread."""
+    def run():
+        try:
+            for chunk in iter(lambda: src.readline(), b""):
+                log_file.write(chunk)
+                log_file.flush()
+                try:
+                    terminal.write(chunk.decode(errors="replace"))
+                    terminal.flush()
+                except (OSError, ValueError):
+                    pass
+        finally:
+            log_file.close()
+    t = threading.Thread(target=run, name="hil-up-operator-log", daemon=True)
+    t.start()
+    return t
+
+
 def _die_with_parent() -> None:
     """In the child, before exec: SIGTERM when the supervisor dies, even by
     SIGKILL (Linux prctl PR_SET_PDEATHSIG), so that no role is orphaned."""
@@ -218,10 +258,14 @@ class Supervisor:
     def __init__(self, d: Deploy, *, scenario: str | None, duration: float | None, clock: str,
                  headless: bool, report: str | None, run_dir: str | None = None,
                  status: bool | None = None, extra_args: dict | None = None, quiet: bool = False,
-                 record: str | None = None):
+                 record: str | None = None, interactive: bool = False):
         self.d = d
         self.cwd = os.getcwd()
-        self.scenario = os.path.abspath(scenario) if scenario else str(REPO / "services/base/scenarios/default.toml")
+        #: hil up --interactive: no scenario; the base takes the operator's typed commands
+        #: (this process's stdin, passed on line by line) and the run ends when they quit
+        self.interactive = interactive
+        self.scenario = (None if interactive else os.path.abspath(scenario) if scenario
+                         else str(REPO / "services/base/scenarios/default.toml"))
         self.duration = duration
         self.clock = clock
         self.headless = headless
@@ -252,7 +296,7 @@ class Supervisor:
         d = self.d
         a: list[str] = []
         if role == "simulator":
-            a += ["--clock", self.clock, "--wait-operator"]
+            a += ["--clock", self.clock] + ([] if self.interactive else ["--wait-operator"])
             if self.scenario:
                 a += ["--scenario", self.scenario]
             if self.duration is not None:
@@ -260,11 +304,11 @@ class Supervisor:
         elif role == "controller_proxy":
             a += ["--clock", self.clock]
         elif role == "base":
-            a += ["--scenario", self.scenario,
-                  "--result", str(self.run_dir / "base-result.json"),
-                  "--wait-roles", ",".join(r for r in self.procs_planned if r != "base"),
+            if not self.interactive:
+                a += ["--scenario", self.scenario, "--result", str(self.run_dir / "base-result.json")]
+            a += ["--wait-roles", ",".join(r for r in self.procs_planned if r != "base"),
                   "--alive-timeout", repr(d.alive_timeout)]
-            if self.duration is not None:
+            if self.duration is not None and not self.interactive:
                 a += ["--duration", repr(self.duration)]
             if self.status is False or self.headless:
                 a += ["--no-status"]
@@ -303,6 +347,9 @@ class Supervisor:
         lp = self.run_dir / f"{role}.log"
         out = open(lp, "wb")
         stdout = None if (role == "base" and not self.headless and sys.stdout.isatty()) else out
+        operator = role == "base" and self.interactive
+        if operator:
+            stdout = None            # its prompts and status line: the operator's terminal
         nice = 0 if role in LOOP_ROLES else self.d.nice_followers
 
         def pre():
@@ -313,9 +360,16 @@ class Supervisor:
                 except OSError:
                     pass
 
-        p = subprocess.Popen(argv, stdout=stdout, stderr=out, stdin=subprocess.DEVNULL, env=env,
+        p = subprocess.Popen(argv, stdout=stdout, stderr=subprocess.PIPE if operator else out,
+                             stdin=subprocess.PIPE if operator else subprocess.DEVNULL, env=env,
                              cwd=self.cwd, start_new_session=True, preexec_fn=pre)
-        out.close()
+        if operator:
+            # its own process group cannot read the terminal (SIGTTIN): we read it and pass each line
+            # on; its log lines (refusals, faults applied) go to the terminal and to base.log alike
+            _pump_lines(sys.stdin, p.stdin, close=True)
+            _tee(p.stderr, out, sys.stderr)
+        else:
+            out.close()
         log.info(f"started {role} (pid {p.pid}): {' '.join(argv[1:])}")
         return Proc(role, p, lp, time.monotonic())
 
@@ -505,7 +559,7 @@ class Supervisor:
             except ValueError:
                 result = None
         if (result is None and rc == 0 and self.signal is None and base is not None
-                and base.exit_code in (0, 1)):
+                and base.exit_code in (0, 1) and not self.interactive):
             # the base judged the run but its result is gone: say so, never a bare FAILED
             log.error(f"the base's result {rp} is missing or unreadable (was the run dir removed "
                       f"during the run?): the run cannot be judged")

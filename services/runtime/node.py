@@ -716,6 +716,13 @@ class Node:
         if first and not self.wait_for(first, WAIT_FOR_TIMEOUT):
             log.warning(f"role {self.role}: {', '.join(sorted(set(first) - self.alive()))} not alive after "
                         f"{WAIT_FOR_TIMEOUT:g} s ({WAIT_FOR_ENV}); announcing anyway")
+        with self._alive_cv:
+            twice = self.role in self._alive
+        if twice:   # (seen once the links are up: a check at best, not a lock)
+            log.warning(f"role {self.role}: another process on this bus holds it already "
+                        f"({topics.alive_key(self.vehicle, self.role)}); two processes in one role confuse "
+                        "every role's presence monitor (one going reads as the role lost): stop one, or give "
+                        "this one another bus or vehicle name")
         # the queryable first: whoever sees the token can query at once
         self._queryable = self.session.declare_queryable(
             topics.config_key(self.vehicle, self.role), self._on_config_query)

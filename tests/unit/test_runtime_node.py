@@ -239,3 +239,24 @@ def test_health_of_a_role_outside_roles_decodes_on_a_wildcard(mesh):
         it = sub.get_item(timeout=1)
         assert it.key == "hil/pirajuba/replay/health" and it.sample["steps"] == 1
         assert sub.rejected == 0
+
+
+def test_a_second_process_in_a_role_is_warned_of(mesh, caplog):
+    m = mesh(["base", "base2", "simulator", "tool"])
+    a = Node("base", zenoh=m.options("base"))
+    s = Node("simulator", zenoh=m.options("simulator"))
+    b = Node("base", zenoh=m.options("base2"), announce="later")
+    try:
+        assert wait_until(lambda: "base" in b.alive(), 10)
+        with caplog.at_level(logging.WARNING, logger="hil.runtime"):
+            b.announce()
+        assert "role base: another process on this bus holds it already (hil/pirajuba/alive/base)" in caplog.text
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="hil.runtime"):
+            s2 = Node("controller_proxy", zenoh=m.options("tool"))   # a role nobody holds
+            s2.close()
+        assert "another process" not in caplog.text
+    finally:
+        b.close()
+        s.close()
+        a.close()

@@ -1,0 +1,61 @@
+"""`hil up --interactive`: every role, no scenario; the operator's typed lines reach the
+base (its own process group cannot read the terminal: the supervisor passes them on),
+the base's words come back, and `quit` ends the run with exit 0 and no orphans."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import pytest
+
+from tests.integration.conftest import descendants, left_in, user_env, wait_until
+
+pytestmark = pytest.mark.integration
+
+
+def test_typed_commands_and_faults_reach_the_roles_and_quit_ends_the_run(tmp_path):
+    p = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--interactive", "--headless",
+                          "--clock", "lockstep", "--run-dir", "rd", "--report", "r.json"],
+                         cwd=str(tmp_path), env=user_env(tmp_path), stdin=subprocess.PIPE,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        def say(line):
+            p.stdin.write(line + "\n")
+            p.stdin.flush()
+        say("auto depth=3 heading=45 speed=1")         # typed before the roles are up: it waits for them
+        say("manual rudder=900")                       # refused whole, nothing sent
+        # the roles' process groups while they run (each role leads its own)
+        assert wait_until(lambda: any("wire_controller" in e[5] for e in descendants(p.pid)), 60)
+        tree = descendants(p.pid)
+        ids = {p.pid} | {e[3] for e in tree} | {e[2] for e in tree}
+        time.sleep(4)
+        say("fault gps dropout duration=5")
+        time.sleep(2)
+        say("quit")
+        out, err = p.communicate(timeout=90)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 0, err[-3000:]
+    assert "operator: type e.g." in out                 # the base's prompt, on the operator's terminal
+    assert "base info: command sent: auto depth=3 heading=45 speed=1" in err, err[-3000:]
+    assert "command refused: rudder = 900: must be within [-30, 30] deg" in err
+    assert "the simulator applied 'fault gps dropout duration=5': dropout on gps from t=" in err
+    log = (tmp_path / "rd" / "base.log").read_text()      # ... and in the run's log too
+    assert "command sent: auto depth=3" in log and "the simulator applied" in log
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["ok"] and rep["scenario"] is None
+    cfg = rep["roles"]["controller_proxy"]["config"]
+    assert cfg["operator_commands"] == 1 and cfg["operator_refused"] == 0, cfg   # the good one, taken
+    assert rep["roles"]["simulator"]["config"]["fault_commands"] == 1
+    assert wait_until(lambda: not left_in(ids), 10), left_in(ids)
+
+
+def test_interactive_takes_no_scenario(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "services.cli", "up", "--interactive", "--duration", "10"],
+                       cwd=str(tmp_path), env=user_env(tmp_path), capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert "hil up: --interactive runs until you type quit, without a scenario: drop --duration" in r.stderr
