@@ -51,6 +51,7 @@ from services.controller_proxy.reference import MODES, Setpoints
 
 ROLE = "base"
 ACK_WAIT = 2.0          # s: how long a typed command is watched for the controller's refusal
+RESTART_STEPS = 3       # consecutive steps from k = 0 that make a simulator restart
 FAULT_WAIT = 3.0        # s: how long a typed fault is watched for the simulator's word on it
 EXIT_FAILED, EXIT_REFUSED, EXIT_SILENT, EXIT_NOT_UP = 1, 2, 3, 4
 SHORT = {"simulator": "sim", "controller_proxy": "ctl", "platform": "plat", "interface": "intf",
@@ -261,6 +262,8 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
     last_show = 0.0
     resend_until = last_resend = 0.0  # the plan re-sent to a controller_proxy that came back
     restarted = None                  # (last t, new t) when the simulator started over
+    new_run: list[int] = []           # the steps k = 0, 1, ... of what may be a new run
+    new_run_t = (0.0, 0.0)
     proxy_lost = False                # the controller_proxy went away during the run
     rc = None
     h = node.health
@@ -289,9 +292,19 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
         h.begin()
         for s in got:
             if last is not None and s["k"] <= last["k"]:
-                if s["k"] == 0 and last["k"] > 1 and restarted is None:
-                    restarted = (last["t"], s["t"])   # a new simulator process: a run of its own
+                # a new simulator process counts from k = 0 again: a run of its own, once its
+                # steps follow (RESTART_STEPS of them), not a lone stray or forged sample
+                if new_run and s["k"] == new_run[-1] + 1:
+                    new_run.append(s["k"])
+                elif s["k"] == 0 and last["k"] > 1:
+                    new_run, new_run_t = [0], (last["t"], s["t"])
+                if len(new_run) >= RESTART_STEPS and restarted is None:
+                    restarted = new_run_t
                 continue          # re-sent or stale
+            if new_run:
+                log.warning(f"a state at k = 0 (t = {new_run_t[1]:g} s) in the middle of the run, and then the "
+                            f"run went on: ignored (a stray or forged sample, not a restarted simulator)")
+                new_run = []
             ev.feed(s)
             last = s
             last_new = now

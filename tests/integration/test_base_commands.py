@@ -138,3 +138,34 @@ def test_a_simulator_that_restarts_mid_run_ends_the_run_with_that_reason(spawn, 
         assert "the simulator restarted during the run (its time went back from 1.99 to 0.00 s)" in line, line
     finally:
         node.close()
+
+
+def test_a_lone_state_at_k_0_mid_run_is_not_a_restart(spawn, mesh, tmp_path):
+    """One stray (or forged) state sample at k = 0 in the middle of the run used to end it
+    as 'the simulator restarted'; a restart is a new run's steps, k = 0, 1, 2, ..."""
+    from protocols import topics
+    from services.runtime.node import Node
+    from services.runtime.probe import blank
+
+    sc = write_scenario(tmp_path / "dive.toml", SHORT_DIVE.format(duration=3.0))
+    m = mesh(["simulator", "base"])
+    node = Node("simulator", zenoh=m.options("simulator"), config={"run": "waiting"})
+    try:
+        states = node.publisher(topics.STATE)
+        base = spawn(role_argv("base", "--scenario", sc, "--wait-roles", "simulator", "--no-status",
+                               "--result", tmp_path / "r.json"), env=m.env("base"))
+        assert wait_until(lambda: "plan delivered" in base.log(), 60), base.log()[-2000:]
+        s = blank(topics.STATE)
+        s.update(qw=1.0, z=2.0)
+        for k in range(301):
+            if k == 150:
+                stray = dict(s, k=0)
+                states.put(stray, 0.0)
+            s["k"] = k
+            states.put(s, k * 0.01)
+            time.sleep(0.003)
+        assert base.wait(timeout=30) == 0, base.log()[-2000:]
+        assert "the simulator restarted" not in base.log()
+        assert "a state at k = 0 (t = 0 s) in the middle of the run, and then the run went on: ignored" in base.log()
+    finally:
+        node.close()
