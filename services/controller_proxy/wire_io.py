@@ -96,6 +96,9 @@ class AllowList:
         return ok
 
 
+MAX_SOURCES = 64    # senders an endpoint keeps a rate limit for (the least recent are forgotten)
+
+
 class TokenBucket:
     def __init__(self, rate: float, burst: float | None = None):
         self.rate = float(rate)
@@ -129,7 +132,11 @@ class UdpEndpoint:
         self.remote = tuple(remote) if remote else None
         self.allow = AllowList(list(allow) if allow is not None else [])
         self.max_size = int(max_size)
-        self.bucket = TokenBucket(max_rate) if max_rate else None
+        # one token bucket per sender (address and port): a flood from one source is
+        # limited without taking the real controller's datagrams with it (same host or not)
+        self.max_rate = float(max_rate or 0.0)
+        self.buckets: collections.OrderedDict = collections.OrderedDict()
+        self._buf = bytearray(max(self.max_size + 1, 2048))
         self.counters = counters if counters is not None else Counters()
         self.log = logger or RateLimitedLog()
 
@@ -157,12 +164,24 @@ class UdpEndpoint:
         self.counters.add(kind)
         self.log.warn(kind, f"{self.name}: rejected ({kind}): {text}")
 
+    def _bucket(self, addr) -> TokenBucket:
+        b = self.buckets.get(addr)
+        if b is None:
+            b = self.buckets[addr] = TokenBucket(self.max_rate)
+            if len(self.buckets) > MAX_SOURCES:      # the least recently heard from goes
+                self.buckets.popitem(last=False)
+        else:
+            self.buckets.move_to_end(addr)
+        return b
+
     def recv(self) -> list[tuple[bytes, tuple[str, int], float]]:
         out = []
-        bufsize = max(self.max_size + 1, 2048)
+        buf = self._buf
         while True:
             try:
-                data, addr = self.sock.recvfrom(bufsize)
+                # MSG_TRUNC: the datagram's real length, also when it is longer than the buffer
+                n, addr = self.sock.recvfrom_into(buf, len(buf), socket.MSG_TRUNC)
+                data = bytes(buf[:min(n, len(buf))])
             except (BlockingIOError, InterruptedError):
                 break
             except ConnectionRefusedError:
@@ -175,11 +194,11 @@ class UdpEndpoint:
             if addr[0] not in self.allow:
                 self._reject("sender", f"{addr[0]}:{addr[1]} is not on the allow-list")
                 continue
-            if len(data) > self.max_size:
-                self._reject("oversized", f"{len(data)} bytes from {addr[0]}:{addr[1]}, at most {self.max_size}")
+            if n > self.max_size:
+                self._reject("oversized", f"{n} bytes from {addr[0]}:{addr[1]}, at most {self.max_size}")
                 continue
-            if self.bucket is not None and not self.bucket.take():
-                self._reject("rate_limited", f"more than {self.bucket.rate:g} datagrams/s from {addr[0]}")
+            if self.max_rate > 0 and not self._bucket(addr).take():
+                self._reject("rate_limited", f"more than {self.max_rate:g} datagrams/s from {addr[0]}:{addr[1]}")
                 continue
             out.append((data, addr, t_rx))
         return out

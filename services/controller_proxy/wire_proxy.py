@@ -291,6 +291,11 @@ class WireProxy:
     def poll(self) -> list[dict]:
         """ACTUATOR_CMD samples (without t/seq) of every accepted actuator message."""
         out = []
+        for name, tr in self.transports.items():
+            # an endpoint that only sends reads nothing: what arrives there is counted, not left to pile up
+            if name not in self.inboxes and isinstance(tr, UdpEndpoint):
+                for _, addr, _ in tr.recv():
+                    tr._reject("send_only", f"a datagram from {addr[0]}:{addr[1]}: endpoint {name!r} only sends")
         for ib in self.inboxes.values():
             for a in ib.poll():
                 if self.trace:

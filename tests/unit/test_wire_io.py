@@ -126,9 +126,59 @@ def test_flood_is_rate_limited():
         got += inbox.poll()
         elapsed = time.monotonic() - t0
         assert c["rate_limited"] > 0
-        assert len(got) <= ep.bucket.burst + 200.0 * elapsed + 1
+        burst = next(iter(ep.buckets.values())).burst
+        assert len(got) <= burst + 200.0 * elapsed + 1
         assert len(got) + c["rate_limited"] <= n
         assert all(a.message.name == "act_cmd" for a in got)
+    finally:
+        ep.close()
+        tx.close()
+
+
+def test_a_flood_from_one_sender_leaves_another_senders_datagrams_alone():
+    """The rate limit is per sender (address and port): a flood from another port of the same
+    host used to starve the real controller's commands (one bucket for the whole endpoint)."""
+    c = Counters()
+    ep = UdpEndpoint(("127.0.0.1", 0), max_rate=200.0, name="flood", counters=c)
+    inbox = Inbox(PROF, "actuator_node", ep)
+    flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    real = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        got = []
+        for s in range(50):                       # the controller at 100 Hz, a flood of 40 per its one
+            for _ in range(40):                   # (a bad checksum: refused, once through the limit)
+                flood.sendto(b"#ACT,1,1500,1500,1500,1500,+600*00\r\n", ep.address)
+            real.sendto(act(s), ep.address)
+            time.sleep(0.01)
+            got += inbox.poll()
+        got += inbox.poll()
+        seqs = [a.values["seq"] for a in got]
+        assert seqs == list(range(50)), seqs               # every one of the real sender's
+        assert c["rate_limited"] > 1000                    # the flood was limited
+    finally:
+        ep.close()
+        flood.close()
+        real.close()
+
+
+def test_an_oversized_datagram_is_logged_with_its_real_length(caplog):
+    """Before, a 60 kB datagram was logged as 2048 bytes (the receive buffer's size)."""
+    import logging
+
+    c = Counters()
+    ep = UdpEndpoint(("127.0.0.1", 0), max_size=128, name="big", counters=c)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        with caplog.at_level(logging.WARNING):
+            tx.sendto(b"x" * 60000, ep.address)
+            tx.sendto(act(1), ep.address)
+            got = []
+            t0 = time.monotonic()
+            while not got and time.monotonic() - t0 < 2.0:
+                got += ep.recv()
+                time.sleep(0.005)
+        assert c["oversized"] == 1 and len(got) == 1 and got[0][0] == act(1)
+        assert "rejected (oversized): 60000 bytes from 127.0.0.1:" in caplog.text, caplog.text
     finally:
         ep.close()
         tx.close()

@@ -236,3 +236,15 @@ def test_a_new_operator_session_drops_the_last_ones_commands(rig):
     assert px.active_cmd["mode"] == "manual" and len(px.pending_cmds) == 1
     px.new_operator_session()
     assert px.active_cmd is None and px.pending_cmds == []
+
+
+def test_datagrams_to_an_endpoint_that_only_sends_are_counted_not_ignored(rig):
+    px, mu, prof = rig
+    send_only = [n for n in px.transports if n not in px.inboxes]
+    assert send_only, "the profile has endpoints that only send"
+    for name in send_only:
+        for _ in range(3):
+            mu[name][0].sock.sendto(b"garbage", px.transports[name].address)
+    time.sleep(0.05)
+    px.poll()
+    assert px.counters["send_only"] == 3 * len(send_only)
