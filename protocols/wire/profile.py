@@ -14,6 +14,8 @@ See docs/wire-protocol.md for every key.
 from __future__ import annotations
 
 import datetime as _dt
+import ipaddress
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -71,14 +73,28 @@ class Endpoint:
             e.local = parse_addr(t["local"], w + ", local")
         if t.get("remote"):
             e.remote = parse_addr(t["remote"], w + ", remote")
-        e.allow = [str(a) for a in t.get("allow", e.allow)]
+        allow = t.get("allow", e.allow)
+        if not isinstance(allow, list) or not all(isinstance(a, str) for a in allow):
+            raise ProfileError(f"{w}: allow = {allow!r} is not a list of addresses")
+        for a in allow:
+            if a in ("*", "any"):
+                continue
+            try:
+                ipaddress.ip_network(a, strict=False)
+            except ValueError:
+                # not an address or a network: a host name, then (resolved when the endpoint opens)
+                if re.fullmatch(r"[0-9./:]+", a) or not re.fullmatch(r"[A-Za-z0-9]([A-Za-z0-9.-]*[A-Za-z0-9])?", a):
+                    raise ProfileError(f"{w}: allow entry {a!r} is not an IP address, a network "
+                                       "(192.168.0.0/24), a host name or '*'") from None
+        e.allow = list(allow)
         e.send = [str(a) for a in t.get("send", [])]
         e.receive = [str(a) for a in t.get("receive", [])]
         for k in ("baud", "max_size"):
             if k in t:
                 v = t[k]
-                if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                    raise ProfileError(f"{w}: {k} = {v!r} is not a non-negative integer")
+                lo = 1 if k == "max_size" else 0        # (baud 0: not a serial endpoint)
+                if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                    raise ProfileError(f"{w}: {k} = {v!r} is not {'a positive' if lo else 'a non-negative'} integer")
                 setattr(e, k, v)
         for k in ("rate_hz", "max_rate"):
             if k in t:

@@ -82,6 +82,12 @@ def check_controller_proxy(d, sc=None, where: str | None = None) -> str | None:
         prof = load_profile(w.get("profile", "pirajuba"), overrides=w.get("endpoints"))
     except (ValueError, ProfileError) as e:
         return f"{d.path}: controller_proxy.wire: {e}"
+    from services.controller_proxy.wire_io import AllowList
+    for name, e in prof.endpoints.items():
+        try:
+            AllowList(e.allow)             # its host names resolve, as when the endpoint opens
+        except ValueError as err:
+            return f"{d.path}: controller_proxy.wire: endpoint {name!r}: {err}"
     m = command_message(prof, w.get("command_message", "cmd"))
     for i, c in enumerate(sc.commands if sc is not None and m is not None else ()):
         why = command_fault(prof, m, {**c.setpoints.as_command(), "t": c.t})

@@ -77,7 +77,10 @@ class AllowList:
                 self.nets.append(ipaddress.ip_network(e, strict=False))
             except ValueError:
                 # a host name: resolve once
-                self.nets.append(ipaddress.ip_network(socket.gethostbyname(e)))
+                try:
+                    self.nets.append(ipaddress.ip_network(socket.gethostbyname(e)))
+                except OSError as err:
+                    raise ValueError(f"allow entry {e!r}: the host name does not resolve ({err})") from None
         if not entries:
             self.any = True
 
@@ -125,12 +128,12 @@ class UdpEndpoint:
     def __init__(self, local=("127.0.0.1", 0), remote=None, allow=("127.0.0.1",), max_size=1024,
                  max_rate=0.0, name="udp", counters: Counters | None = None, logger: RateLimitedLog | None = None):
         self.name = name
+        self.allow = AllowList(list(allow) if allow is not None else [])   # (ValueError: before any socket)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind(tuple(local))
         self.sock.setblocking(False)
         self.remote = tuple(remote) if remote else None
-        self.allow = AllowList(list(allow) if allow is not None else [])
         self.max_size = int(max_size)
         # one token bucket per sender (address and port): a flood from one source is
         # limited without taking the real controller's datagrams with it (same host or not)

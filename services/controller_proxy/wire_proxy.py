@@ -429,6 +429,12 @@ def wire_config(rc_cfg: dict, where: str) -> dict:
     c = w.get("controller", "stand_in")
     if c not in ("stand_in", "external"):
         raise ValueError(f"{where}: controller_proxy.wire.controller = {c!r}: expected 'stand_in' or 'external'")
+    for key, hi in (("answer_wait", 10.0), ("command_repeat", 3600.0)):
+        if key in w:
+            v = w[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v <= hi:
+                raise ValueError(f"{where}: controller_proxy.wire.{key} = {v!r}: expected a number of seconds "
+                                 f"in (0, {hi:g}]")
     src = w.get("sources", {})
     if not isinstance(src, dict) or any(v not in ("simulator", "platform") for v in src.values()):
         raise ValueError(f"{where}: controller_proxy.wire.sources = {src!r}: expected a table "
@@ -471,6 +477,10 @@ def run_wire(args, d, log_, rc_cfg: dict) -> int:
     except OSError as e:
         log_.error(f"cannot open the wire endpoints of profile {prof.name!r}: {e.strerror or e} (the profile's "
                    f"[endpoints.NAME] local, or controller_proxy.wire.endpoints.NAME.local in {d.path})")
+        return 2
+    except ValueError as e:          # an allow entry that does not resolve
+        log_.error(f"cannot open the wire endpoints of profile {prof.name!r}: {e} (the profile's "
+                   f"[endpoints.NAME] allow, or controller_proxy.wire.endpoints.NAME.allow in {d.path})")
         return 2
     child = None
     stopper = Stopper()

@@ -141,6 +141,17 @@ def test_a_tool_beside_hil_up_joins_its_bus(tmp_path):
     (('controller = "stand_in"\n', 'controller = "external"\n[controller_proxy.wire.endpoints.actuator_node]\n'
                                    'remote = "notanaddress.invalid:5000"\n'),
      "endpoint 'actuator_node', remote notanaddress.invalid:5000: not an address"),
+    (('controller = "stand_in"\n', 'controller = "stand_in"\nanswer_wait = -1.0\n'),
+     "controller_proxy.wire.answer_wait = -1.0: expected a number of seconds in (0, 10]"),
+    (('controller = "stand_in"\n', 'controller = "stand_in"\n[controller_proxy.wire.endpoints.actuator_node]\n'
+                                   'allow = ["999.1.1.1"]\n'),
+     "endpoint 'actuator_node': allow entry '999.1.1.1' is not an IP address, a network"),
+    (('controller = "stand_in"\n', 'controller = "stand_in"\n[controller_proxy.wire.endpoints.actuator_node]\n'
+                                   'allow = ["nosuchhost.invalid"]\n'),
+     "endpoint 'actuator_node': allow entry 'nosuchhost.invalid': the host name does not resolve"),
+    (('controller = "stand_in"\n', 'controller = "stand_in"\n[controller_proxy.wire.endpoints.actuator_node]\n'
+                                   'max_size = 0\n'),
+     "endpoint 'actuator_node': max_size = 0 is not a positive integer"),
 ])
 def test_a_controller_proxy_table_that_cannot_work_is_refused_naming_the_file(tmp_path, edit, want):
     cfg = (ROOT / "deploy/local.toml").read_text()
