@@ -156,15 +156,18 @@ class PlatformBridge:
 
     KEYS = {"profile", "stand_in", "local", "remote", "allow"}
 
-    def __init__(self, node, cfg: dict, where: str, logger=None):
-        from protocols import topics
+    @classmethod
+    def check(cls, cfg: dict, where: str):
+        """The ``[platform.link]`` table as (profile, stand_in); ValueError naming the key
+        (``hil up`` calls it before any role starts, the role when it opens the link)."""
         from protocols.wire import ProfileError
+        from services.controller_proxy.wire_io import AllowList
 
         if not isinstance(cfg, dict):
             raise ValueError(f"{where} = {cfg!r}: expected a table")
-        extra = set(cfg) - self.KEYS
+        extra = set(cfg) - cls.KEYS
         if extra:
-            raise ValueError(f"{where}: unknown keys {sorted(extra)}; expected {sorted(self.KEYS)}")
+            raise ValueError(f"{where}: unknown keys {sorted(extra)}; expected {sorted(cls.KEYS)}")
         stand_in = cfg.get("stand_in", True)
         if not isinstance(stand_in, bool):
             raise ValueError(f"{where}.stand_in = {stand_in!r}: expected true or false")
@@ -175,6 +178,17 @@ class PlatformBridge:
             prof = platform_profile(str(cfg.get("profile", "pirajuba")), {"platform": ov} if ov else None)
         except ProfileError as e:
             raise ValueError(f"{where}: {e}") from None
+        for e in prof.endpoints.values():
+            try:
+                AllowList(e.allow)
+            except ValueError as err:
+                raise ValueError(f"{where}: {err}") from None
+        return prof, stand_in
+
+    def __init__(self, node, cfg: dict, where: str, logger=None):
+        from protocols import topics
+
+        prof, stand_in = self.check(cfg, where)
         self.node = node
         self.link = PlatformLink(prof, logger=logger)
         self.stand_in = None

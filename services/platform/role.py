@@ -66,6 +66,9 @@ def settings(d, rate_arg: float | None = None) -> tuple[Limits, Washout, float]:
     rate = rate_arg if rate_arg else cfg.get("rate", 50.0)
     if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not (rate > 0 and math.isfinite(rate)):
         raise ValueError(f"{where}.rate = {rate!r}: expected a positive number of Hz")
+    if "link" in cfg:
+        from services.platform.link import PlatformBridge
+        PlatformBridge.check(cfg["link"], f"{where}.link")
     return lim, wo, float(rate)
 
 

@@ -45,7 +45,7 @@ def test_relative_paths_are_the_users_directorys(tmp_path):
 
 
 @pytest.mark.parametrize("case", ["duration", "placeholder", "platform", "report", "report_unwritable",
-                                  "report_folder", "record_file", "rate"])
+                                  "report_folder", "record_file", "rate", "platform_link"])
 def test_inputs_that_cannot_work_are_refused_before_any_role_starts(tmp_path, case):
     work = tmp_path / "work"
     work.mkdir()
@@ -67,6 +67,10 @@ def test_inputs_that_cannot_work_are_refused_before_any_role_starts(tmp_path, ca
     elif case == "rate":          # the simulator's fixed-step RK4 would not resolve the fin servos
         args += ["--rate", "5"]
         want = "step rate 5 Hz is below pirajuba's lowest stable rate of 12.1 Hz"
+    elif case == "platform_link":       # (was found only when the platform role started: exit 3)
+        (work / "c.toml").write_text(cfg + '\n[platform.link]\nremote = "bad"\n')
+        args += ["--config", "c.toml"]
+        want = "platform.link: override: endpoint 'platform', remote: address 'bad' is not 'host:port'"
     elif case == "report_unwritable":   # (root may write in /proc itself, but not create a file there)
         args += ["--report", "/proc/report.json"]
         want = "--report /proc/report.json: cannot write it"
