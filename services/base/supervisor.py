@@ -122,6 +122,31 @@ def check_role_args(d: Deploy) -> str | None:
                     if name != "run_dir":
                         return (f"{d.path}: {role}.{key}[{i}] = {x!r}: unknown placeholder {{{name}}} "
                                 f"(the one filled in is {{run_dir}})")
+            args = [fill_run_dir(x, "/tmp") for x in cfg.get(key, []) or []]
+            bad = _role_parse_error(role, args) if args else None
+            if bad:
+                return f"{d.path}: {role}.{key} = {args!r}: {bad}"
+    return None
+
+
+def _role_parse_error(role: str, args: list[str]) -> str | None:
+    """What the role's own command line says of `args` (None: it takes them)."""
+    import contextlib
+    import importlib
+    import io
+
+    try:
+        parser = importlib.import_module(f"services.{role}.role").build_parser()
+    except (ImportError, AttributeError):
+        return None
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):
+            parser.parse_args(args)
+    except SystemExit as e:
+        if e.code:
+            lines = [ln for ln in err.getvalue().splitlines() if ln.strip()]
+            return lines[-1].split(": error: ", 1)[-1] if lines else "refused by the role"
     return None
 
 

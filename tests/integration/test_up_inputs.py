@@ -45,7 +45,7 @@ def test_relative_paths_are_the_users_directorys(tmp_path):
 
 
 @pytest.mark.parametrize("case", ["duration", "placeholder", "platform", "report", "report_unwritable",
-                                  "report_folder", "record_file", "rate", "platform_link"])
+                                  "report_folder", "record_file", "rate", "platform_link", "role_args"])
 def test_inputs_that_cannot_work_are_refused_before_any_role_starts(tmp_path, case):
     work = tmp_path / "work"
     work.mkdir()
@@ -71,6 +71,13 @@ def test_inputs_that_cannot_work_are_refused_before_any_role_starts(tmp_path, ca
         (work / "c.toml").write_text(cfg + '\n[platform.link]\nremote = "bad"\n')
         args += ["--config", "c.toml"]
         want = "platform.link: override: endpoint 'platform', remote: address 'bad' is not 'host:port'"
+    elif case == "role_args":           # (was the role's usage text, naming no file or key)
+        text = cfg.replace('args = []                   # extra arguments for the interface role',
+                           'args = ["--nonsense"]')
+        assert text != cfg
+        (work / "c.toml").write_text(text)
+        args += ["--config", "c.toml"]
+        want = "c.toml: interface.args = ['--nonsense']: unrecognized arguments: --nonsense"
     elif case == "report_unwritable":   # (root may write in /proc itself, but not create a file there)
         args += ["--report", "/proc/report.json"]
         want = "--report /proc/report.json: cannot write it"
