@@ -34,6 +34,8 @@ class SampleError(ValueError):
 # carries up to 2**64 - 1) would overflow a counter built on it.  A float field holds a
 # finite double; NaN only where the field is optional ("no value").
 INT_MIN, INT_MAX = -2**63, 2**63 - 1
+# ``t``, simulation time, s: within T_MAX of 0 (three centuries; also an epoch time in s)
+T_MAX = 1e10
 
 
 def short_repr(v) -> str:
@@ -169,6 +171,9 @@ class Topic:
                         raise SampleError(f"{self.suffix}: field {f.name!r} is NaN")
                 elif math.isinf(v):
                     raise SampleError(f"{self.suffix}: field {f.name!r} = {v!r} is not finite")
+                elif f.name == "t" and not -T_MAX <= v <= T_MAX:
+                    raise SampleError(f"{self.suffix}: field 't' = {v!r} is beyond any run's time "
+                                      f"(|t| <= {T_MAX:g} s)")
             elif f.kind == "int":
                 lo = 0 if f.name == "seq" else INT_MIN
                 if not lo <= v <= INT_MAX:

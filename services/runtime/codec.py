@@ -21,7 +21,7 @@ import msgpack
 import msgspec
 
 from protocols import schema
-from protocols.schema import INT_MAX, INT_MIN, SampleError, Topic
+from protocols.schema import INT_MAX, INT_MIN, T_MAX, SampleError, Topic
 
 _TYPE = {"float": float, "int": int, "bool": bool, "str": str}
 
@@ -66,6 +66,8 @@ def _fast_ok(p: _Plan, sample: Mapping[str, Any]) -> bool:
         s = sum(compress(vals, p.fmask))
         if s - s != 0.0:  # a NaN or an infinity somewhere: let the declared path decide
             return False
+    if not -T_MAX <= vals[0] <= T_MAX:          # t (the header's first field)
+        return False
     ints = tuple(compress(vals, p.imask))
     if min(ints) < 0 or max(ints) > INT_MAX:   # (a negative int field, or seq: the declared path decides)
         return False
@@ -93,6 +95,7 @@ _FINITE = Annotated[float, msgspec.Meta(ge=-sys.float_info.max, le=sys.float_inf
 # An int of 64 bits, a seq from 0 (schema.INT_MIN/INT_MAX): outside, the declared path decides
 _INT = Annotated[int, msgspec.Meta(ge=INT_MIN, le=INT_MAX)]
 _SEQ = Annotated[int, msgspec.Meta(ge=0, le=INT_MAX)]
+_TIME = Annotated[float, msgspec.Meta(ge=-T_MAX, le=T_MAX)]
 _MS_ERRORS = MS_ERRORS = (msgspec.ValidationError, msgspec.DecodeError)
 
 
@@ -114,7 +117,7 @@ def _struct_type(topic: Topic, header_defaults: bool = False):
         kinds = dict(_KIND_TYPES, float=_FINITE, int=_INT)
 
         def kind(f):
-            return _SEQ if f.name == "seq" else kinds[f.kind]
+            return _SEQ if f.name == "seq" else _TIME if f.name == "t" else kinds[f.kind]
         defaults = _HEADER_DEFAULTS if header_defaults else {}
         st = msgspec.defstruct(f"{'Body' if header_defaults else 'Sample'}_{topic.role}_{topic.name}".replace("/", "_"),
                                [(f.name, kind(f), defaults[f.name]) if f.name in defaults

@@ -21,7 +21,7 @@ import msgspec
 import zenoh
 
 from protocols import topics
-from protocols.schema import SampleError, Topic
+from protocols.schema import T_MAX, SampleError, Topic
 
 from . import codec
 from .health import HealthMeter
@@ -123,7 +123,7 @@ class Publisher:
         # packed in the declared order (header first); the encoder raises SampleError: nothing sent
         fast = self._fast
         payload = None
-        if fast is not None and type(t) is float and t - t == 0.0:   # the C path (every put)
+        if fast is not None and type(t) is float and -T_MAX <= t <= T_MAX:   # the C path (every put)
             try:
                 obj = _convert(fields, fast[0])
                 obj.t = t

@@ -66,7 +66,8 @@ def test_infinity_huge_ints_and_a_negative_seq_are_refused_naming_the_field():
                      (dict(delta_r=10**400), "field 'delta_r' = 10000000000000000000...(401 digits) is out of a double's range"),
                      (dict(k=2**63), "field 'k' = 9223372036854775808 is out of range [-9223372036854775808, "),
                      (dict(seq=2**64 - 1), "field 'seq' = 18446744073709551615 is out of range [0, "),
-                     (dict(seq=-1), "(a sequence number counts from 0)")):
+                     (dict(seq=-1), "(a sequence number counts from 0)"),
+                     (dict(t=1e300), "field 't' = 1e+300 is beyond any run's time (|t| <= 1e+10 s)")):
         s = {**cmd(), **bad}
         with pytest.raises(SampleError) as e:
             codec.encode(topics.ACTUATOR_CMD, s)

@@ -260,3 +260,15 @@ def test_a_second_process_in_a_role_is_warned_of(mesh, caplog):
         b.close()
         s.close()
         a.close()
+
+
+def test_a_publisher_refuses_a_time_no_run_has(pair):
+    from protocols.schema import SampleError
+
+    a, b = pair
+    pub = b.publisher(topics.ACTUATOR_CMD, block=True)
+    for t in (1e300, float("inf"), float("nan")):
+        with pytest.raises(SampleError, match="field 't'"):
+            pub.put(cmd(1), t)
+    assert pub.seq == 0 and pub.sent == 0            # nothing sent, the seq not spent
+    assert pub.put(cmd(1), 1.0e9) == 0               # an epoch time in s is fine
