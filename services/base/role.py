@@ -64,8 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", metavar="FILE", default=None, help="run this scenario unattended")
     p.add_argument("--duration", type=float, default=None, help="override the scenario's duration, s")
     p.add_argument("--result", metavar="FILE.json", default=None, help="write the scenario result here")
-    p.add_argument("--wait-roles", default="simulator,controller_proxy",
-                   help="comma-separated roles to wait for before starting (default: %(default)s)")
+    p.add_argument("--wait-roles", default=None,
+                   help="comma-separated roles to wait for before starting (default: simulator,controller_proxy "
+                        "with a scenario; none when interactive, where typed commands wait for these)")
     p.add_argument("--alive-timeout", type=float, default=None, help="s to wait for them (default: config)")
     p.add_argument("--stall-timeout", type=float, default=5.0,
                    help="s without a new state before the simulator counts as silent")
@@ -156,7 +157,9 @@ def main(argv: list[str] | None = None) -> int:
                 log.error(str(e))
                 return 2
             scenario.duration = args.duration
-    wait_roles = [r for r in args.wait_roles.split(",") if r]
+    wait_arg = args.wait_roles if args.wait_roles is not None else (
+        "simulator,controller_proxy" if args.scenario else "")
+    wait_roles = [r for r in wait_arg.split(",") if r]
     for r in wait_roles:
         if r not in topics.ROLES:
             log.error(f"--wait-roles: unknown role {r!r}; expected any of {', '.join(topics.ROLES)}")

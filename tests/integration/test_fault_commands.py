@@ -30,8 +30,9 @@ def _count(sub, seconds: float) -> int:
     return len(sub.drain())
 
 
-def test_a_fault_typed_with_hil_fault_acts_on_the_bus_and_clears(spawn, mesh):
-    from protocols import topics
+@pytest.fixture
+def stepping(spawn, mesh):
+    """A simulator process stepping in realtime at 100 Hz and a tool node beside it."""
     from services.runtime.node import Node
 
     m = mesh(["simulator", "tool"])
@@ -39,65 +40,64 @@ def test_a_fault_typed_with_hil_fault_acts_on_the_bus_and_clears(spawn, mesh):
     node = Node("tool", zenoh=m.options("tool"), announce=False)
     try:
         assert node.wait_for(["simulator"], 60), sim.log()[-2000:]
-        imu = node.subscribe(topics.IMU, maxlen=100000)
-        state = node.subscribe(topics.STATE, maxlen=100000)
-        assert wait_until(lambda: imu.pending() > 10, 30), sim.log()[-2000:]
-        assert _count(imu, 0.5) > 10                       # 100 Hz IMU before the fault
-
-        r = _hil_fault(m, "imu", "dropout")
-        assert r.returncode == 0, r.stdout + r.stderr
-        assert "hil fault: applied: dropout on imu from t=" in r.stdout, r.stdout
-        time.sleep(0.2)                                    # samples already on their way
-        assert _count(imu, 1.0) == 0                       # the IMU is silent ...
-        assert _count(state, 0.3) > 10                     # ... the simulation is not
-
-        r = _hil_fault(m, "clear", "imu")
-        assert r.returncode == 0, r.stdout + r.stderr
-        assert "applied: cleared imu" in r.stdout, r.stdout
-        assert wait_until(lambda: imu.pending() > 10, 10)  # back
-        cfg = node.query_config("simulator")
-        assert cfg["fault_commands"] == 2
-        assert [e["result"] for e in cfg["fault_log"]] == ["applied", "applied"]
-        assert cfg["fault_log"][0]["command"] == {"target": "imu", "kind": "dropout"}
+        yield m, sim, node
     finally:
         node.close()
         spawn.kill(sim)
 
 
-def test_bad_fault_commands_are_refused_whole_and_the_simulator_steps_on(spawn, mesh):
+def test_a_fault_typed_with_hil_fault_acts_on_the_bus_and_clears(stepping):
     from protocols import topics
-    from services.runtime.node import Node
 
-    m = mesh(["simulator", "tool"])
-    sim = spawn(role_argv("simulator", "--clock", "realtime", "--rate", "100"), env=m.env("simulator"))
-    node = Node("tool", zenoh=m.options("tool"), announce=False)
-    try:
-        assert node.wait_for(["simulator"], 60), sim.log()[-2000:]
-        # refused by hil fault itself: nothing reaches the simulator
-        r = _hil_fault(m, "rudder", "jam", "angle=5", "duration=0")
-        assert r.returncode == 2, r.stdout + r.stderr
-        assert "hil fault: duration = 0: expected a duration > 0" in r.stderr, r.stderr
-        r = _hil_fault(m, "imu", "bias", "field=gq", "value=0.1")
-        assert r.returncode == 2
-        assert "field = 'gq': expected one of imu's float fields" in r.stderr, r.stderr
-        # put on the bus by hand (a well-formed sample, a fault the simulator cannot apply)
-        pub = node.publisher(topics.FAULT, block=True)
-        assert wait_until(lambda: pub.matching, 10)
-        pub.put({"target": "sonar", "kind": "dropout"}, 0.0)
-        assert wait_until(lambda: (node.query_config("simulator", 0.5) or {}).get("fault_commands") == 1, 10)
-        cfg = node.query_config("simulator")
-        e = cfg["fault_log"][0]
-        assert e["result"] == "refused" and "target = 'sonar'" in e["why"], e
-        assert "fault" not in e
-        # the simulator steps on and still takes a good one
-        r = _hil_fault(m, "rudder", "jam", "angle=5", "duration=2")
-        assert r.returncode == 0, r.stdout + r.stderr
-        assert "applied: jam on rudder value=0.0872665 from t=" in r.stdout and "for 2 s" in r.stdout, r.stdout
-        assert sim.poll() is None
-        assert "fault command refused: fault command.target = 'sonar'" in sim.log()
-    finally:
-        node.close()
-        spawn.kill(sim)
+    m, sim, node = stepping
+    imu = node.subscribe(topics.IMU, maxlen=100000)
+    state = node.subscribe(topics.STATE, maxlen=100000)
+    assert wait_until(lambda: imu.pending() > 10, 30), sim.log()[-2000:]
+    assert _count(imu, 0.5) > 10                       # 100 Hz IMU before the fault
+
+    r = _hil_fault(m, "imu", "dropout")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "hil fault: applied: dropout on imu from t=" in r.stdout, r.stdout
+    time.sleep(0.2)                                    # samples already on their way
+    assert _count(imu, 1.0) == 0                       # the IMU is silent ...
+    assert _count(state, 0.3) > 10                     # ... the simulation is not
+
+    r = _hil_fault(m, "clear", "imu")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "applied: cleared imu" in r.stdout, r.stdout
+    assert wait_until(lambda: imu.pending() > 10, 10)  # back
+    cfg = node.query_config("simulator")
+    assert cfg["fault_commands"] == 2
+    assert [e["result"] for e in cfg["fault_log"]] == ["applied", "applied"]
+    assert cfg["fault_log"][0]["command"] == {"target": "imu", "kind": "dropout"}
+
+
+def test_bad_fault_commands_are_refused_whole_and_the_simulator_steps_on(stepping):
+    from protocols import topics
+
+    m, sim, node = stepping
+    # refused by hil fault itself: nothing reaches the simulator
+    r = _hil_fault(m, "rudder", "jam", "angle=5", "duration=0")
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "hil fault: duration = 0: expected a duration > 0" in r.stderr, r.stderr
+    r = _hil_fault(m, "imu", "bias", "field=gq", "value=0.1")
+    assert r.returncode == 2
+    assert "field = 'gq': expected one of imu's float fields" in r.stderr, r.stderr
+    # put on the bus by hand (a well-formed sample, a fault the simulator cannot apply)
+    pub = node.publisher(topics.FAULT, block=True)
+    assert wait_until(lambda: pub.matching, 10)
+    pub.put({"target": "sonar", "kind": "dropout"}, 0.0)
+    assert wait_until(lambda: (node.query_config("simulator", 0.5) or {}).get("fault_commands") == 1, 10)
+    cfg = node.query_config("simulator")
+    e = cfg["fault_log"][0]
+    assert e["result"] == "refused" and "target = 'sonar'" in e["why"], e
+    assert "fault" not in e
+    # the simulator steps on and still takes a good one
+    r = _hil_fault(m, "rudder", "jam", "angle=5", "duration=2")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "applied: jam on rudder value=0.0872665 from t=" in r.stdout and "for 2 s" in r.stdout, r.stdout
+    assert sim.poll() is None
+    assert "fault command refused: fault command.target = 'sonar'" in sim.log()
 
 
 def test_hil_fault_without_a_simulator_says_so_and_sends_nothing(port_factory):
