@@ -66,7 +66,8 @@ def add_commands(sub, bench) -> None:
     h = tsub.add_parser("hz", help="rate, interval jitter and seq gaps of a key")
     h.add_argument("key")
     h.add_argument("--window", type=positive_float, default=1.0, help="report every S seconds (> 0)")
-    h.add_argument("--count", "-n", type=nonneg_int, default=0, help="stop after N reports (0: never)")
+    h.add_argument("--count", "-n", type=nonneg_int, default=0,
+                   help="stop after N reports (0: never); exit status 1 if nothing arrived")
     h.add_argument("--vehicle", default="pirajuba")
     add_zenoh_args(h)
     h.set_defaults(func=cmd_hz)
@@ -263,11 +264,13 @@ def cmd_hz(args) -> int:
 
     node.subscribe_raw(key, callback=on_raw)
     reports = 0
+    seen = False
     try:
         while args.count <= 0 or reports < args.count:
             time.sleep(args.window)
             rep = meter.report(args.window)
             reports += 1
+            seen = seen or any(r["n"] for r in rep.values())
             if not rep:
                 print(f"{key}: no samples in {args.window:g} s", flush=True)
             for k, r in sorted(rep.items()):
@@ -282,7 +285,7 @@ def cmd_hz(args) -> int:
         pass
     finally:
         node.close()
-    return 0
+    return 0 if seen else 1        # as hil topic echo: nothing arrived is exit status 1
 
 
 def cmd_list(args) -> int:

@@ -136,6 +136,11 @@ def test_topic_echo_and_hz_against_a_publisher(spawn, mesh):
     rates = [float(ln.split(":")[1].split("Hz")[0]) for ln in hz.log().splitlines() if "Hz" in ln]
     assert rates and 50 < rates[-1] < 150, hz.log()   # 100 Hz, wide margin
     assert "gaps 0" in hz.log().splitlines()[-1]
+    # nothing on a key: hz says so each window and exits 1, as echo does
+    quiet = spawn([sys.executable, "-m", "services.cli", "topic", "hz", "controller_proxy/nothing",
+                   "--count", "2", "--window", "0.3", *m.args("hz")])
+    assert quiet.wait(timeout=60) == 1, quiet.log()
+    assert quiet.log().count("hil/pirajuba/controller_proxy/nothing: no samples in 0.3 s") == 2
 
 
 def test_topic_config_reads_another_process(spawn, mesh):
