@@ -870,12 +870,15 @@ def identify(messages: list[Message], data: bytes) -> Message:
                 if m.size == len(data):
                     return m
         return best
-    if len(dbl) == 1:
-        return dbl[0]
     for m in dbl:
         if len(data) == m.size:
             return m
+    framed = [m for m in messages if m.ident]
+    if len(dbl) == 1 and not framed:
+        return dbl[0]                # its decoder names the length it expected
     if short is not None:
         raise WireError("truncated", f"{len(data)} bytes: only the start of message {short.name!r}", short.name)
     head = bytes(data[:12])
-    raise WireError("unknown_message", f"no message of {[m.name for m in messages]} starts with {head!r}")
+    sizes = "".join(f"; not the {m.size} bytes of {m.name!r}" for m in dbl)
+    raise WireError("unknown_message", f"{len(data)} bytes: no message of {[m.name for m in framed]} starts with "
+                                       f"{head!r}{sizes}")

@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocols.wire import WireError, checksums
+from protocols.wire import WireError, checksums, identify
 from services.platform.link import G, PlatformLink, PlatformStandIn, decode_reading, encode_setpoint, platform_profile
 
 pytestmark = pytest.mark.integration
@@ -97,6 +97,11 @@ def test_bad_frames_from_the_platform_are_rejected_and_the_link_keeps_serving():
         assert link.poll() == []
         c = link.counters
         assert c["non_numeric"] == 1 and c["checksum"] == 1 and c.rejected == 5, dict(c)
+        # no frame head and not the doubles' length: named as such, not as a 'sensors' cut short
+        assert c["unknown_message"] == 3, dict(c)
+        with pytest.raises(WireError, match=r"24 bytes: no message of \['pose_fb'\] starts with .*; not the 80 "
+                                            r"bytes of 'sensors'"):
+            identify([prof.messages[n] for n in prof.endpoints["platform"].receive], b"\x55\xab" + b"\0" * 22)
         assert link.send_setpoint({"roll": 0.0, "pitch": 0.1, "yaw": 0.0, "heave": 0.0}, 1.0)
         t0 = time.monotonic()
         while st.service() == 0 and time.monotonic() - t0 < 2:
