@@ -36,6 +36,9 @@ class SampleError(ValueError):
 INT_MIN, INT_MAX = -2**63, 2**63 - 1
 # ``t``, simulation time, s: within T_MAX of 0 (three centuries; also an epoch time in s)
 T_MAX = 1e10
+# a seq jump beyond this between two samples of a key is another publisher (or a forged
+# sample), not that many lost samples (the runtime's subscribers and the recorder alike)
+MAX_GAP = 10**6
 
 
 def short_repr(v) -> str:

@@ -17,7 +17,7 @@ KINDS = (
     "reordered",        # the sequence number is older than the last accepted one
     "rate_limited",     # more datagrams than the endpoint's rate limit allows
     "encoding",         # bytes that are not the text encoding (ASCII)
-    "send_only",        # a datagram to an endpoint that only sends (nothing there reads it)
+    "send_only",        # a datagram to an endpoint that only sends (counted, not read; not a rejection)
 )
 
 

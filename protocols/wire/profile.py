@@ -83,7 +83,7 @@ class Endpoint:
                 ipaddress.ip_network(a, strict=False)
             except ValueError:
                 # not an address or a network: a host name, then (resolved when the endpoint opens)
-                if re.fullmatch(r"[0-9./:]+", a) or not re.fullmatch(r"[A-Za-z0-9]([A-Za-z0-9.-]*[A-Za-z0-9])?", a):
+                if re.fullmatch(r"[0-9./:]+", a) or not re.fullmatch(r"[A-Za-z0-9_]([A-Za-z0-9_.-]*[A-Za-z0-9_])?", a):
                     raise ProfileError(f"{w}: allow entry {a!r} is not an IP address, a network "
                                        "(192.168.0.0/24), a host name or '*'") from None
         e.allow = list(allow)

@@ -51,7 +51,7 @@ from services.controller_proxy.reference import MODES, Setpoints
 
 ROLE = "base"
 ACK_WAIT = 2.0          # s: how long a typed command is watched for the controller's refusal
-RESTART_STEPS = 3       # consecutive steps from k = 0 that make a simulator restart
+RESTART_STEPS = 3       # samples of rising k from k = 0 that make a simulator restart
 FAULT_WAIT = 3.0        # s: how long a typed fault is watched for the simulator's word on it
 EXIT_FAILED, EXIT_REFUSED, EXIT_SILENT, EXIT_NOT_UP = 1, 2, 3, 4
 SHORT = {"simulator": "sim", "controller_proxy": "ctl", "platform": "plat", "interface": "intf",
@@ -117,8 +117,10 @@ def parse_operator_line(line: str, current: Setpoints, seabed: float | None = No
             continue
         kw[field] = kw_value
         if _KEYS[k] not in MODE_KEYS[kw["mode"]]:
-            bad.append(f"{k}={v}: no effect in mode {kw['mode']!r}, which uses "
-                       + (", ".join(t for t, s in _KEYS.items() if s in MODE_KEYS[kw["mode"]]) or "no set-point"))
+            uses = ", ".join(t for t, s in _KEYS.items() if s in MODE_KEYS[kw["mode"]])
+            other = "auto" if _KEYS[k] in MODE_KEYS["auto"] else "manual"
+            bad.append(f"{k}={v}: no effect in mode {kw['mode']!r}, which uses {uses or 'no set-point'} "
+                       f"(type '{other} {k}={v}')")
     if bad:
         raise ValueError("; ".join(bad))
     return Setpoints(**kw)
@@ -296,8 +298,9 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
         for s in got:
             if last is not None and s["k"] <= last["k"]:
                 # a new simulator process counts from k = 0 again: a run of its own, once its
-                # steps follow (RESTART_STEPS of them), not a lone stray or forged sample
-                if new_run and s["k"] == new_run[-1] + 1:
+                # steps follow (RESTART_STEPS samples of rising k; one missed is fine), not a lone
+                # stray or forged sample
+                if new_run and s["k"] > new_run[-1]:
                     new_run.append(s["k"])
                 elif s["k"] == 0 and last["k"] > 1:
                     new_run, new_run_t = [0], (last["t"], s["t"])

@@ -122,10 +122,10 @@ def check_role_args(d: Deploy) -> str | None:
                     if name != "run_dir":
                         return (f"{d.path}: {role}.{key}[{i}] = {x!r}: unknown placeholder {{{name}}} "
                                 f"(the one filled in is {{run_dir}})")
-            args = [fill_run_dir(x, "/tmp") for x in cfg.get(key, []) or []]
-            bad = _role_parse_error(role, args) if args else None
+            given = [str(x) for x in cfg.get(key, []) or []]
+            bad = _role_parse_error(role, [fill_run_dir(x, "/tmp") for x in given]) if given else None
             if bad:
-                return f"{d.path}: {role}.{key} = {args!r}: {bad}"
+                return f"{d.path}: {role}.{key} = {given!r}: {bad}"
     return None
 
 
@@ -306,6 +306,7 @@ class Supervisor:
         self.quiet = quiet
         self.record = os.path.abspath(record) if record else None   # hil up --record DIR: MCAP there
         self.procs: dict[str, Proc] = {}
+        self._tees: dict[str, threading.Thread] = {}   # role -> the thread copying its stderr (interactive base)
         self.stop_event = _Flag()      # set by the signal handler: no lock taken there
         self.signal: int | None = None
         self.health: dict[str, dict] = {}
@@ -392,7 +393,7 @@ class Supervisor:
             # its own process group cannot read the terminal (SIGTTIN): we read it and pass each line
             # on; its log lines (refusals, faults applied) go to the terminal and to base.log alike
             _pump_lines(sys.stdin, p.stdin, close=True)
-            _tee(p.stderr, out, sys.stderr)
+            self._tees[role] = _tee(p.stderr, out, sys.stderr)
         else:
             out.close()
         log.info(f"started {role} (pid {p.pid}): {' '.join(argv[1:])}")
@@ -426,6 +427,9 @@ class Supervisor:
             time.sleep(0.02)
 
     def log_tail(self, role: str, n: int = 15) -> str:
+        tee = self._tees.get(role)
+        if tee is not None and not self.procs[role].alive():
+            tee.join(timeout=1.0)          # the interactive base's last lines (a traceback) into its log first
         try:
             lines = Path(self.procs[role].log_path).read_text(errors="replace").splitlines()
         except OSError:

@@ -39,7 +39,8 @@ class Counters(dict):
 
     @property
     def rejected(self) -> int:
-        return sum(v for k, v in self.items() if k not in ("accepted", "sent", "resync", "send_error", "overflow"))
+        return sum(v for k, v in self.items()
+                   if k not in ("accepted", "sent", "resync", "send_error", "overflow", "send_only"))
 
 
 class RateLimitedLog:
@@ -99,7 +100,8 @@ class AllowList:
         return ok
 
 
-MAX_SOURCES = 64    # senders an endpoint keeps a rate limit for (the least recent are forgotten)
+MAX_SOURCES = 64    # senders an endpoint keeps a rate limit for, or trusts (the least recent are forgotten)
+MAX_SEEN = 4096     # senders it remembers having heard from (each one's first datagram skips the shared limit)
 
 
 class TokenBucket:
@@ -135,10 +137,16 @@ class UdpEndpoint:
         self.sock.setblocking(False)
         self.remote = tuple(remote) if remote else None
         self.max_size = int(max_size)
-        # one token bucket per sender (address and port): a flood from one source is
-        # limited without taking the real controller's datagrams with it (same host or not)
+        # the flood limit: a token bucket per sender (address and port), and one shared by every
+        # sender that has not yet sent a good message (but for its very first datagram); a sender
+        # that has (the real controller: Inbox.accept says so) is past the shared one.  A flood,
+        # from one port or from many, is held to about max_rate in all without taking the
+        # controller's datagrams with it.
         self.max_rate = float(max_rate or 0.0)
         self.buckets: collections.OrderedDict = collections.OrderedDict()
+        self.trusted: collections.OrderedDict = collections.OrderedDict()
+        self.seen: collections.OrderedDict = collections.OrderedDict()
+        self.shared = TokenBucket(self.max_rate) if self.max_rate else None
         self._buf = bytearray(max(self.max_size + 1, 2048))
         self.counters = counters if counters is not None else Counters()
         self.log = logger or RateLimitedLog()
@@ -166,6 +174,25 @@ class UdpEndpoint:
     def _reject(self, kind: str, text: str) -> None:
         self.counters.add(kind)
         self.log.warn(kind, f"{self.name}: rejected ({kind}): {text}")
+
+    def trust(self, addr) -> None:
+        """`addr` sent a message that decoded: its datagrams skip the shared flood limit."""
+        self.trusted[addr] = True
+        self.trusted.move_to_end(addr)
+        if len(self.trusted) > MAX_SOURCES:
+            self.trusted.popitem(last=False)
+
+    def _admit(self, addr) -> bool:
+        if not self._bucket(addr).take():
+            return False
+        if addr in self.trusted:
+            return True
+        if addr not in self.seen:        # a sender's first datagram: its chance to prove itself
+            self.seen[addr] = True
+            if len(self.seen) > MAX_SEEN:
+                self.seen.popitem(last=False)
+            return True
+        return self.shared.take()
 
     def _bucket(self, addr) -> TokenBucket:
         b = self.buckets.get(addr)
@@ -200,7 +227,7 @@ class UdpEndpoint:
             if n > self.max_size:
                 self._reject("oversized", f"{n} bytes from {addr[0]}:{addr[1]}, at most {self.max_size}")
                 continue
-            if self.max_rate > 0 and not self._bucket(addr).take():
+            if self.max_rate > 0 and not self._admit(addr):
                 self._reject("rate_limited", f"more than {self.max_rate:g} datagrams/s from {addr[0]}:{addr[1]}")
                 continue
             out.append((data, addr, t_rx))
@@ -445,6 +472,9 @@ class Inbox:
                 self.log.warn("resync", f"message {m.name!r} seq {values[f.name]} after {tr.last_seen}: a jump "
                                         f"back, taken as the sender restarting (from {addr[0]}:{addr[1]})")
         self.counters.add("accepted")
+        trust = getattr(self.transport, "trust", None)
+        if trust is not None:
+            trust(addr)                  # a sender of good messages: past the shared flood limit from now on
         return Accepted(m, values, sample, addr, t_rx if t_rx is not None else time.perf_counter())
 
     def poll(self) -> list[Accepted]:

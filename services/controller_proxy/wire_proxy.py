@@ -293,9 +293,13 @@ class WireProxy:
         out = []
         for name, tr in self.transports.items():
             # an endpoint that only sends reads nothing: what arrives there is counted, not left to pile up
+            # (a device's own writes, say a main unit configuring its compass at boot: counted, not an error)
             if name not in self.inboxes and isinstance(tr, UdpEndpoint):
                 for _, addr, _ in tr.recv():
-                    tr._reject("send_only", f"a datagram from {addr[0]}:{addr[1]}: endpoint {name!r} only sends")
+                    if not self.counters.get("send_only"):
+                        self.log.logger.info(f"endpoint {name!r} only sends: what arrives there (first from "
+                                             f"{addr[0]}:{addr[1]}) is counted as send_only and not read")
+                    self.counters.add("send_only")
         for ib in self.inboxes.values():
             for a in ib.poll():
                 if self.trace:
@@ -432,9 +436,9 @@ def wire_config(rc_cfg: dict, where: str) -> dict:
     for key, hi in (("answer_wait", 10.0), ("command_repeat", 3600.0)):
         if key in w:
             v = w[key]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v <= hi:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= hi:
                 raise ValueError(f"{where}: controller_proxy.wire.{key} = {v!r}: expected a number of seconds "
-                                 f"in (0, {hi:g}]")
+                                 f"in [0, {hi:g}]")
     src = w.get("sources", {})
     if not isinstance(src, dict) or any(v not in ("simulator", "platform") for v in src.values()):
         raise ValueError(f"{where}: controller_proxy.wire.sources = {src!r}: expected a table "

@@ -17,15 +17,24 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import select
 import signal
 import sys
 
+from protocols.schema import SampleError
 from protocols.wire import Profile, WireError, load_profile
 from services.controller_proxy.wire_io import Counters, Inbox, RateLimitedLog, UdpEndpoint
 
 G = 9.80665   # m/s^2, standard gravity
+
+
+def codec_check(topic, fields: dict, t: float) -> dict:
+    """`fields` as the topic takes them at time `t` (SampleError naming the field otherwise)."""
+    from services.runtime import codec
+    codec.validate(topic, {**fields, "t": t, "seq": 0})
+    return fields
 
 
 def platform_profile(profile: str = "pirajuba", overrides: dict | None = None) -> Profile:
@@ -198,6 +207,8 @@ class PlatformBridge:
         self.pubs = {"imu": node.publisher(topics.PLATFORM_IMU), "compass": node.publisher(topics.PLATFORM_COMPASS)}
         self._rejected = 0
         self.readings = 0
+        from services.base.common import Throttled
+        self._odd = Throttled(logger or logging.getLogger("hil.platform"))
 
     def exchange(self, pose: dict, t: float) -> int:
         """Send the set-point, publish whatever readings have come back; returns how many."""
@@ -209,9 +220,18 @@ class PlatformBridge:
             if name != "sensors":
                 continue
             ts = float(s.get("t", t))
-            self.pubs["imu"].put({k: s[k] for k in ("ax", "ay", "az", "gx", "gy", "gz")} | {"valid": True}, ts)
-            self.pubs["compass"].put({"heading": s["heading"] % (2 * math.pi), "pitch": s["pitch"],
-                                      "roll": s["roll"], "valid": True}, ts)
+            try:       # both samples or neither (a reading the topics refuse, e.g. a t no run has)
+                imu = codec_check(self.pubs["imu"].topic, {k: s[k] for k in ("ax", "ay", "az", "gx", "gy", "gz")}
+                                  | {"valid": True}, ts)
+                compass = codec_check(self.pubs["compass"].topic, {"heading": s["heading"] % (2 * math.pi),
+                                                                   "pitch": s["pitch"], "roll": s["roll"],
+                                                                   "valid": True}, ts)
+            except SampleError as e:
+                self.link.counters.add("out_of_range")
+                self._odd(f"platform reading refused: {e}")
+                continue
+            self.pubs["imu"].put(imu, ts)
+            self.pubs["compass"].put(compass, ts)
             n += 1
         self.readings += n
         rj = self.link.counters.rejected

@@ -201,6 +201,14 @@ def cmd_replay(args) -> int:
     except ValueError as e:
         print(f"hil replay: {e}", file=sys.stderr)
         return 2
+    keys = replay_keys(files, only=args.only, replace=args.replace, vehicle=vehicle)
+    if not keys:             # before any session or wait: nothing to do is said at once
+        what = " and ".join(w for w in ((f"--only {' '.join(args.only)}" if args.only else ""),
+                                        (f"--replace {' '.join(args.replace)}" if args.replace else "")) if w)
+        what = (f"{what} {'leave' if ' and ' in what else 'leaves'} none of its keys" if what
+                else "it holds no sample to replay")
+        print(f"hil replay: {path}: {what} (`hil recording info {path}` lists them)", file=sys.stderr)
+        return 2
     try:
         zopts = options_from_args(args, "replay", attach=True)
     except ValueError as e:
@@ -233,11 +241,6 @@ def cmd_replay(args) -> int:
                   f"{args.wait_timeout} s", file=sys.stderr)
             return 1
         keys = replay_keys(files, only=args.only, replace=args.replace, vehicle=vehicle)
-        if not keys:
-            what = (f"--only {' '.join(args.only)} matches none of its keys" if args.only
-                    else "it holds no sample to replay")
-            print(f"hil replay: {path}: {what} (`hil recording info {path}` lists them)", file=sys.stderr)
-            return 2
         for k in keys:
             put_pub(k)
         stop.wait(args.settle)

@@ -37,6 +37,7 @@ from collections import deque
 from pathlib import Path
 
 from protocols import topics
+from protocols.schema import INT_MAX, T_MAX
 
 ROLE = "recorder"
 EXIT_CONFIG = 2
@@ -274,7 +275,8 @@ def run(args, d, zopts, log) -> int:
                       "cpu": cpu, "cpu_max": cpu, "overruns": 0, "steps": snap["chunks"],  # cpu: process CPU / wall
                       "rate_in": (snap["received"] - rx0) / dt, "rate_out": 0.0,
                       "samples_in": snap["received"], "samples_out": hpub.sent,
-                      "gaps": snap["gaps"], "rejected": snap["invalid"]}, t=rec.last_t_ns / 1e9)
+                      "gaps": min(snap["gaps"], INT_MAX), "rejected": min(snap["invalid"], INT_MAX)},
+                     t=max(-T_MAX, min(T_MAX, rec.last_t_ns / 1e9)))   # (a forged seq or t must not silence it)
         except Exception as e:   # never let the health sample stop the recording
             log.warning(f"health: {e}")
         cpu0, wall0, rx0 = cpu1, wall1, snap["received"]

@@ -48,6 +48,7 @@ from typing import Any
 
 import msgpack
 
+from protocols.schema import MAX_GAP
 from protocols.topics import REGISTRY
 
 from .mcapw import FastWriter
@@ -442,8 +443,8 @@ class McapRecorder:
             if last is None:
                 if cs.first_seq is None:
                     cs.first_seq = seq
-            elif seq != last + 1 and seq > last:
-                cs.gaps += seq - last - 1
+            elif seq != last + 1 and seq > last and seq - last - 1 <= MAX_GAP:
+                cs.gaps += seq - last - 1       # (a jump beyond MAX_GAP: another publisher, as the runtime counts it)
             cs.last_seq = seq
         self._add(cid, recv_ns, payload, pub_ns, seq & _U32)
         self._pending += 1

@@ -21,7 +21,7 @@ import msgspec
 import zenoh
 
 from protocols import topics
-from protocols.schema import T_MAX, SampleError, Topic
+from protocols.schema import MAX_GAP, T_MAX, SampleError, Topic
 
 from . import codec
 from .health import HealthMeter
@@ -153,7 +153,6 @@ class Publisher:
 
 _WAKE = b"\x00hil-runtime-wake:"   # attachment of a session-local wake-up sample (never data)
 _TOKENS = itertools.count(1)
-MAX_GAP = 10**6       # a seq jump beyond this is a new publisher, not lost samples (Subscriber._seq_jump)
 MAX_MESSAGE = 1000    # characters of a rejection message kept (last_error, the log)
 _RING_MIN = 1024
 
@@ -302,6 +301,7 @@ class Subscriber:
         self._last_error: str | None = None
         self._last_seq: dict[str, int] = {}
         self._last_log = 0.0
+        self._last_jump_log = -1e9
         self._suppressed = 0
         self._lock = threading.Lock()       # counters / log throttle
         self._maxlen = int(maxlen)
@@ -418,8 +418,11 @@ class Subscriber:
             # more samples than a publisher sends in a quarter of an hour at 1 kHz, lost
             # between two of them: not a loss but another publisher (or a forged sample)
             self._resets += 1
-            log.warning("%s: seq jumped from %d to %d: counted as a new publisher, not as %d lost samples",
-                        self.key, last, seq, seq - last - 1)
+            now = time.monotonic()
+            if now - self._last_jump_log >= 1.0:      # at most once a second (forged samples can be many)
+                self._last_jump_log = now
+                log.warning("%s: seq jumped from %d to %d: counted as a new publisher, not as %d lost samples",
+                            self.key, last, seq, seq - last - 1)
         elif seq > last + 1:
             if self._overflow:       # the ring channel was full: lost here, not upstream
                 self._dropped += seq - last - 1

@@ -34,6 +34,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from protocols import topics
+from protocols.schema import short_repr
 
 from .environment import rng_for
 
@@ -93,15 +94,15 @@ def parse_fault(d: Mapping[str, Any], where: str = "faults", t_now: float | None
         raise FaultError(f"{where}: is a {type(d).__name__}, expected a table")
     extra = sorted(set(d) - _KEYS)
     if extra:
-        raise FaultError(f"{where}: unknown field(s) {extra}; known: {sorted(_KEYS)}")
+        raise FaultError(f"{where}: unknown field(s) [{', '.join(short_repr(k) for k in extra)}]; known: {sorted(_KEYS)}")
     target = d.get("target")
     all_targets = (*SENSOR_TOPICS, "leak", *ACTUATORS)
     if target not in all_targets:
-        raise FaultError(f"{where}.target = {target!r}: expected one of {list(all_targets)}")
+        raise FaultError(f"{where}.target = {short_repr(target)}: expected one of {list(all_targets)}")
     kind = d.get("kind")
     kinds = SENSOR_KINDS if target in SENSOR_TOPICS else ACTUATOR_KINDS if target in ACTUATORS else ("leak",)
     if kind not in kinds:
-        raise FaultError(f"{where}.kind = {kind!r}: expected one of {list(kinds)} for target {target!r}")
+        raise FaultError(f"{where}.kind = {short_repr(kind)}: expected one of {list(kinds)} for target {target!r}")
     if "t_s" in d or t_now is None:
         t0 = _num(where, d, "t_s", None, lo=0.0)
         if t0 is None:
@@ -116,11 +117,11 @@ def parse_fault(d: Mapping[str, Any], where: str = "faults", t_now: float | None
     fld = d.get("field")
     if fld is not None:
         if kind not in ("bias", "noisy"):
-            raise FaultError(f"{where}.field = {fld!r}: only bias and noisy faults take a field")
+            raise FaultError(f"{where}.field = {short_repr(fld)}: only bias and noisy faults take a field")
         topic = SENSOR_TOPICS[target]
         floats = [f.name for f in topic.fields[2:] if f.kind == "float"]
         if fld not in floats:
-            raise FaultError(f"{where}.field = {fld!r}: expected one of {target}'s float fields {floats}")
+            raise FaultError(f"{where}.field = {short_repr(fld)}: expected one of {target}'s float fields {floats}")
     value = _num(where, d, "value", None)
     if "angle_deg" in d:
         if kind != "jam":
@@ -177,7 +178,7 @@ class FaultInjector:
                 raise FaultError(f"fault command: 'clear' takes no other field, got {sorted(command)}")
             what = command["clear"]
             if what != "all" and what not in (*SENSOR_TOPICS, "leak", *ACTUATORS):
-                raise FaultError(f"fault command.clear = {what!r}: expected 'all' or a target, one of "
+                raise FaultError(f"fault command.clear = {short_repr(what)}: expected 'all' or a target, one of "
                                  f"{[*SENSOR_TOPICS, 'leak', *ACTUATORS]}")
             self.clear(t_now, None if what == "all" else what)
             return None

@@ -299,8 +299,9 @@ def main(argv: list[str] | None = None) -> int:
                 return
             from services.simulator.faults import FaultError
             for f in fault_sub.drain():
-                entry = {"n": fault_log.handled + 1, "seq": f.get("seq"), "t": t,
-                         "command": {k: v for k, v in f.items() if k not in ("t", "seq")}}
+                entry = {"n": fault_log.handled + 1, "seq": f.get("seq"), "t": t,   # (long strings cut short)
+                         "command": {k: v[:200] if isinstance(v, str) else v for k, v in f.items()
+                                     if k not in ("t", "seq")}}
                 try:
                     applied = sim.apply_fault(f, t)
                 except FaultError as e:

@@ -316,8 +316,10 @@ def parse_vehicle(data: dict, source: str = "<vehicle>") -> Vehicle:
         mass = MassProperties(m, cg, _inertia_from_table(mt))
     radius = hull.diameter / 2.0
     if not (0.0 <= mass.cg[0] <= hull.length and math.hypot(mass.cg[1], mass.cg[2]) <= radius):
-        mt.fail("cg", list(mass.cg), f"a centre of gravity inside the hull (x from the nose within "
-                                     f"[0, {hull.length:.3f}] m, sqrt(y^2 + z^2) <= {radius:.3f} m)")
+        mt.fail("cg" if "layout" not in mt.data else "layout", list(mass.cg),
+                f"a centre of gravity inside the hull (x from the nose within [0, {hull.length:.3f}] m, "
+                f"sqrt(y^2 + z^2) <= {radius:.3f} m)" + (": the layout's items put it outside"
+                                                         if "layout" in mt.data else ""))
     mt.done()
 
     bt = root.sub("buoyancy", {})
@@ -333,7 +335,7 @@ def parse_vehicle(data: dict, source: str = "<vehicle>") -> Vehicle:
     displaced = rho * vol
     if not (MASS_RATIO[0] <= mass.mass / displaced <= MASS_RATIO[1]):
         where = "mass.mass" if "layout" not in mt.data else "mass.layout"
-        raise VehicleError(f"{source}: [{where}] = {mass.mass:g} kg: expected a mass near the {displaced:.1f} kg of "
+        raise VehicleError(f"{source}: [vehicle file.{where}] = {mass.mass:g} kg: expected a mass near the {displaced:.1f} kg of "
                            f"water the hull displaces ({MASS_RATIO[0]:g} to {MASS_RATIO[1]:g} times it: an AUV is "
                            f"trimmed near neutral buoyancy)")
 

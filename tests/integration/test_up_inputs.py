@@ -153,7 +153,7 @@ def test_a_tool_beside_hil_up_joins_its_bus(tmp_path):
                                    'remote = "notanaddress.invalid:5000"\n'),
      "endpoint 'actuator_node', remote notanaddress.invalid:5000: not an address"),
     (('controller = "stand_in"\n', 'controller = "stand_in"\nanswer_wait = -1.0\n'),
-     "controller_proxy.wire.answer_wait = -1.0: expected a number of seconds in (0, 10]"),
+     "controller_proxy.wire.answer_wait = -1.0: expected a number of seconds in [0, 10]"),
     (('controller = "stand_in"\n', 'controller = "stand_in"\n[controller_proxy.wire.endpoints.actuator_node]\n'
                                    'allow = ["999.1.1.1"]\n'),
      "endpoint 'actuator_node': allow entry '999.1.1.1' is not an IP address, a network"),

@@ -184,3 +184,29 @@ def test_a_platform_role_whose_link_cannot_bind_says_where_and_never_looks_alive
             node.close()
     finally:
         taken.close()
+
+
+def test_a_reading_with_a_time_no_run_has_is_refused_not_fatal(mesh):
+    """A sensors packet is raw doubles: its t (say a clock in ms, 1.7e12) is whatever the
+    sender wrote.  The samples would be refused by the topics, so the reading is refused
+    whole, counted, and the platform role goes on (it died with exit 70)."""
+    from services.platform.link import PlatformBridge
+    from services.runtime.node import Node
+
+    m = mesh(["platform"])
+    node = Node("platform", zenoh=m.options("platform"))
+    bridge = PlatformBridge(node, {"stand_in": True}, "platform.link")
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        prof = bridge.link.profile if hasattr(bridge.link, "profile") else platform_profile()
+        bad = prof.messages["sensors"].encode({f: 0.0 for f in ("ax", "ay", "az", "gx", "gy", "gz", "heading",
+                                                                 "pitch", "roll")} | {"t": 1.7e12})
+        tx.sendto(bad, bridge.link.address)
+        time.sleep(0.05)
+        bridge.exchange({"roll": 0.0, "pitch": 0.0, "yaw": 0.0, "heave": 0.0}, 1.0)
+        assert bridge.link.counters["out_of_range"] == 1, dict(bridge.link.counters)
+        assert node.health.snapshot()["rejected"] >= 1
+    finally:
+        tx.close()
+        bridge.close()
+        node.close()

@@ -285,7 +285,7 @@ def test_replay_refuses_a_selection_of_nothing_and_an_unknown_role(tmp_path):
     make_run(p, n=20, flush_interval=0.05, foxglove_rate=0)
     base = [sys.executable, "-m", "services.cli", "replay", str(p), "--connect", "tcp/127.0.0.1:9"]
     r = subprocess.run(base + ["--only", "simulator/stat"], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and f"{p}: --only simulator/stat matches none of its keys" in r.stderr, r.stderr
+    assert r.returncode == 2 and f"{p}: --only simulator/stat leaves none of its keys" in r.stderr, r.stderr
     r = subprocess.run(base + ["--wait-for", "simulatr"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--wait-for 'simulatr': unknown role" in r.stderr, r.stderr
 

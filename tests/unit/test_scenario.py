@@ -398,7 +398,7 @@ def test_a_typed_set_point_the_mode_ignores_is_refused():
 
     with pytest.raises(ValueError, match=r"rudder=5: no effect in mode 'auto', which uses heading, depth, speed"):
         parse_operator_line("auto depth=5 rudder=5", Setpoints())
-    with pytest.raises(ValueError, match=r"depth=5: no effect in mode 'idle', which uses no set-point"):
+    with pytest.raises(ValueError, match=r"depth=5: no effect in mode .idle., which uses no set-point \(type .auto depth=5.\)"):
         parse_operator_line("depth=5", Setpoints())
 
 

@@ -161,6 +161,33 @@ def test_a_flood_from_one_sender_leaves_another_senders_datagrams_alone():
         real.close()
 
 
+def test_a_flood_from_many_ports_is_held_to_the_rate_in_all():
+    """A per-sender bucket alone let a sender rotating over many ports through at full burst
+    on every one; the senders that have sent no good message share one bucket (after the
+    first datagram of each)."""
+    c = Counters()
+    ep = UdpEndpoint(("127.0.0.1", 0), max_rate=100.0, name="flood", counters=c)
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(80)]
+    try:
+        t0 = time.monotonic()
+        got = []
+        for _ in range(25):
+            for sk in socks:
+                sk.sendto(b"#ACT,1,1500,1500,1500,1500,+600*00\r\n", ep.address)
+            got += ep.recv()
+        time.sleep(0.01)
+        got += ep.recv()
+        elapsed = time.monotonic() - t0
+        burst = ep.shared.burst
+        # each sender's first datagram (its chance to prove itself), then the shared bucket
+        assert len(got) <= len(socks) + burst + 100.0 * elapsed + 1, (len(got), elapsed)    # was all 2000
+        assert c["rate_limited"] >= 2000 - len(got) - 10
+    finally:
+        ep.close()
+        for sk in socks:
+            sk.close()
+
+
 def test_an_oversized_datagram_is_logged_with_its_real_length(caplog):
     """Before, a 60 kB datagram was logged as 2048 bytes (the receive buffer's size)."""
     import logging
