@@ -40,7 +40,8 @@ def parse_fault_words(words: list[str]) -> dict:
         if len(words) < 3 or "=" in words[1] or "=" in words[2]:
             raise FaultError(f"expected: {USAGE}")
         table: dict = {"target": words[1], "kind": words[2]}
-        bad = []
+        given = [w.partition("=")[0] for w in words[3:] if "=" in w]
+        bad = [f"{k!r} given {given.count(k)} times" for k in dict.fromkeys(given) if given.count(k) > 1]
         for w in words[3:]:
             k, eq, v = w.partition("=")
             if not eq:

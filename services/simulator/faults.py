@@ -71,6 +71,8 @@ class Fault:
         s = f"{self.kind} on {self.target}"
         if self.field:
             s += f".{self.field}"
+        elif self.kind in ("bias", "noisy"):
+            s += " (every float field)"
         if self.value is not None:
             s += f" value={self.value:g}"
         end = "" if math.isinf(self.duration) else f" for {self.duration:g} s"
@@ -88,8 +90,11 @@ def _num(where, d, key, default, lo=None):
     return float(v)
 
 
-def parse_fault(d: Mapping[str, Any], where: str = "faults", t_now: float | None = None) -> Fault:
-    """Validate one fault table / command; raise FaultError naming the field."""
+def parse_fault(d: Mapping[str, Any], where: str = "faults", t_now: float | None = None,
+                limits: Mapping[str, float] | None = None) -> Fault:
+    """Validate one fault table / command; raise FaultError naming the field.  ``limits``
+    (the vehicle's: ``fin`` the fins' stop, rad; ``prop`` the motor's top speed, rev/s)
+    bound what a jam may hold: a surface cannot be held beyond its stop."""
     if not isinstance(d, Mapping):
         raise FaultError(f"{where}: is a {type(d).__name__}, expected a table")
     extra = sorted(set(d) - _KEYS)
@@ -126,6 +131,8 @@ def parse_fault(d: Mapping[str, Any], where: str = "faults", t_now: float | None
     if "angle_deg" in d:
         if kind != "jam":
             raise FaultError(f"{where}.angle_deg: only a jam takes an angle")
+        if target == "prop":
+            raise FaultError(f"{where}.angle_deg: a propeller jam holds a speed: give value (rev/s)")
         if value is not None:
             raise FaultError(f"{where}: give value (rad) or angle_deg, not both")
         value = math.radians(_num(where, d, "angle_deg", None))
@@ -135,14 +142,24 @@ def parse_fault(d: Mapping[str, Any], where: str = "faults", t_now: float | None
         raise FaultError(f"{where}.value = {value!r}: a standard deviation must be >= 0")
     if kind in ("stick", "dropout", "power_loss", "leak") and value is not None:
         raise FaultError(f"{where}.value: a {kind} fault takes no value")
+    if kind == "jam" and value is not None and limits:
+        lim = limits.get("prop" if target == "prop" else "fin")
+        if lim is not None and abs(value) > lim + 1e-12:
+            shown = (f"{value:g} rev/s: beyond the motor's {lim:g} rev/s" if target == "prop" else
+                     f"{math.degrees(value):g} deg: beyond the fins' stop at {math.degrees(lim):g} deg")
+            raise FaultError(f"{where}: a jam of {target} at {shown}")
+    if t_now is not None and t0 + dur <= t_now:
+        raise FaultError(f"{where}: it would end at t = {t0 + dur:g} s, before now (t = {t_now:g} s)")
     return Fault(target, kind, t0, dur, fld, value)
 
 
 class FaultInjector:
     """Holds the faults of a run; the sensor suite and the actuator path consult it each step."""
 
-    def __init__(self, faults: list[Fault] | None = None, seed: int | None = 0):
+    def __init__(self, faults: list[Fault] | None = None, seed: int | None = 0,
+                 limits: Mapping[str, float] | None = None):
         self.faults: list[Fault] = list(faults or [])
+        self.limits = dict(limits or {})     # the vehicle's (parse_fault): bus commands are held to them too
         self.rng = rng_for(seed, "faults")
         self.log: list[tuple[float, str]] = []  # (t, "on: ..."/"off: ...") as faults start and end
         self._announced: set[int] = set()
@@ -150,13 +167,13 @@ class FaultInjector:
         self._last: dict[str, dict] = {}  # last healthy output of each sensor (for stick)
 
     @classmethod
-    def from_config(cls, tables, seed: int | None = 0) -> "FaultInjector":
+    def from_config(cls, tables, seed: int | None = 0, limits: Mapping[str, float] | None = None) -> "FaultInjector":
         """Parse a scenario's ``[[faults]]`` list (None -> no faults)."""
         if tables is None:
             tables = []
         if not isinstance(tables, list):
             raise FaultError(f"faults: is a {type(tables).__name__}, expected an array of tables ([[faults]])")
-        return cls([parse_fault(d, f"faults[{i}]") for i, d in enumerate(tables)], seed)
+        return cls([parse_fault(d, f"faults[{i}]", limits=limits) for i, d in enumerate(tables)], seed, limits)
 
     # -- bus commands --------------------------------------------------------
     def apply(self, command: Mapping[str, Any], t_now: float) -> Fault | None:
@@ -182,7 +199,7 @@ class FaultInjector:
                                  f"{[*SENSOR_TOPICS, 'leak', *ACTUATORS]}")
             self.clear(t_now, None if what == "all" else what)
             return None
-        f = parse_fault(command, "fault command", t_now=t_now)
+        f = parse_fault(command, "fault command", t_now=t_now, limits=self.limits)
         self.faults.append(f)
         return f
 

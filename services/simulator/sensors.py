@@ -638,8 +638,11 @@ class SensorSuite:
             if s.enabled:
                 self.sensors.append(s)
         self.by_name = {s.name: s for s in self.sensors}
+        fins, motor = getattr(vehicle, "fins", None), getattr(vehicle, "motor", None)
+        limits = ({"fin": fins.max_angle, "prop": motor.max_rpm / 60.0}
+                  if fins is not None and motor is not None else None)      # what a jam may hold
         self.faults = FaultInjector.from_config((scenario or {}).get("faults") if isinstance(scenario, dict) else None,
-                                                seed)
+                                                seed, limits)
         if "analog" in self.by_name:
             self.by_name["analog"].faults = self.faults
         self._queue: deque = deque()

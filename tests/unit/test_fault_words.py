@@ -4,6 +4,7 @@ typed words (not the table's keys) in the messages."""
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 
@@ -54,3 +55,39 @@ def test_the_outcome_is_the_simulators_entry_for_that_command_after_the_count():
     assert outcome(cfg, 2, 1, cmd) is None                                    # another seq
     assert outcome(cfg, 2, 0, {"target": "gps", "kind": "stick"}) is None     # other fields
     assert outcome(None, 0, 0, cmd) is None
+
+
+def test_a_key_typed_twice_is_refused():
+    with pytest.raises(FaultError, match=r"'duration' given 2 times"):
+        parse_fault_words("fault gps dropout duration=1 duration=2".split())
+
+
+def test_the_vehicle_bounds_what_a_jam_holds_and_a_past_fault_is_refused():
+    """Before: a rudder 'jammed at 90 deg' was reported applied (the fins sat at their
+    30 deg stop), and a propeller jam given an angle held 0.17 rev/s."""
+    from services.simulator.faults import FaultInjector
+
+    fi = FaultInjector(limits={"fin": math.radians(30.0), "prop": 25.0})
+    for cmd, msg in (({"target": "rudder", "kind": "jam", "angle_deg": 90.0},
+                      "a jam of rudder at 90 deg: beyond the fins' stop at 30 deg"),
+                     ({"target": "prop", "kind": "jam", "value": 30.0},
+                      "a jam of prop at 30 rev/s: beyond the motor's 25 rev/s"),
+                     ({"target": "prop", "kind": "jam", "angle_deg": 10.0},
+                      "a propeller jam holds a speed: give value (rev/s)"),
+                     ({"target": "gps", "kind": "dropout", "t_s": 20.0, "duration_s": 1.0},
+                      "it would end at t = 21 s, before now (t = 88 s)")):
+        with pytest.raises(FaultError, match=re.escape(msg)):
+            fi.apply(cmd, 88.0)
+    assert fi.faults == []                                            # nothing applied
+    f = fi.apply({"target": "rudder", "kind": "jam", "angle_deg": 30.0}, 88.0)   # the stop itself is fine
+    assert f.value == pytest.approx(math.radians(30.0))
+    b = fi.apply({"target": "imu", "kind": "bias", "value": 0.1}, 88.0)
+    assert "bias on imu (every float field) value=0.1" in b.describe()
+
+
+def test_the_simulator_suite_holds_scenario_jams_to_the_vehicle():
+    from services.simulator.sensors import SensorSuite
+    from services.simulator.vehicle import load_vehicle
+
+    with pytest.raises(FaultError, match=r"faults\[0\]: a jam of rudder at 171\.887 deg: beyond the fins' stop"):
+        SensorSuite(load_vehicle(None), {"faults": [{"t_s": 1.0, "target": "rudder", "kind": "jam", "value": 3.0}]})
