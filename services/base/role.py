@@ -132,7 +132,7 @@ def status_line(s: dict | None, alive: set[str]) -> str:
     if s is None:
         return f"waiting for the simulator ... roles: {roles}"
     fs = " FAILSAFE" if s.get("failsafe") else ""
-    return (f"t {s['t']:7.1f} s  depth {s['z']:6.2f} m  heading {math.degrees(s['psi']) % 360:6.1f} deg  "
+    return (f"t {s['t']:7.1f} s  depth {s['z']:6.2f} m  heading {round(math.degrees(s['psi']), 1) % 360:6.1f} deg  "
             f"speed {s['speed']:5.2f} m/s  roles: {roles}{fs}")
 
 
@@ -167,7 +167,9 @@ def main(argv: list[str] | None = None) -> int:
         if r not in topics.ROLES:
             log.error(f"--wait-roles: unknown role {r!r}; expected any of {', '.join(topics.ROLES)}")
             return 2
-    show = sys.stdout.isatty() if args.status is None else args.status
+    # the live status line: on a terminal with a scenario; typing would be overwritten by its
+    # redraws, so an interactive base shows it on request (typed `status`, or --status)
+    show = (sys.stdout.isatty() if scenario is not None else False) if args.status is None else args.status
     alive_timeout = args.alive_timeout or d.alive_timeout
 
     from services.runtime.node import Node
@@ -187,10 +189,15 @@ def main(argv: list[str] | None = None) -> int:
         if scenario is not None:
             return _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout,
                                  args, show, stopper, presence, log)
-        if wait_roles and not node.wait_for(wait_roles, alive_timeout):
+        if wait_roles and not set(wait_roles) <= node.alive():
             # typed commands wait for the controller: sent before it is up, they would be lost
-            log.warning(f"{', '.join(sorted(set(wait_roles) - node.alive()))} not up after {alive_timeout:g} s: "
-                        "commands typed now may reach no one")
+            log.info(f"waiting for {', '.join(sorted(set(wait_roles) - node.alive()))} before taking commands "
+                     "(lines typed meanwhile are held, then taken in order)")
+            if node.wait_for(wait_roles, alive_timeout):
+                log.info("ready: commands are taken")
+            else:
+                log.warning(f"{', '.join(sorted(set(wait_roles) - node.alive()))} not up after {alive_timeout:g} s: "
+                            "commands typed now may reach no one")
         return _interactive(node, d, states, pub, show, stopper, presence, log)
 
 
@@ -390,9 +397,8 @@ def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
     fault_pub = node.publisher(topics.FAULT, block=True)
     faults_sent: list = []    # (simulator's count before, seq, fields, line, when) until its word on each
     last_fault_ask = 0.0
-    if not show:
-        print("operator: type e.g. 'auto depth=5 heading=90 speed=1', 'manual rudder=5 rps=12', 'idle', "
-              "'fault gps dropout duration=10', 'clear all', 'quit'", flush=True)
+    print("operator: type e.g. 'auto depth=5 heading=90 speed=1', 'manual rudder=5 rps=12', 'idle', "
+          "'fault gps dropout duration=10', 'clear all', 'status', 'quit'", flush=True)
     while not stopper.stop:
         s = states.latest()
         if s is not None:
@@ -405,6 +411,9 @@ def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
             line = ""
         if line is None or line.strip() in ("quit", "exit"):
             break
+        if line.strip() == "status":
+            print(status_line(last, node.alive()), flush=True)
+            continue
         if line.split()[:1] in (["fault"], ["clear"]):
             try:
                 fields = parse_fault_words(line.split())

@@ -307,6 +307,8 @@ class Supervisor:
         self.record = os.path.abspath(record) if record else None   # hil up --record DIR: MCAP there
         self.procs: dict[str, Proc] = {}
         self._tees: dict[str, threading.Thread] = {}   # role -> the thread copying its stderr (interactive base)
+        self._states = None            # --interactive: STATE, for the report's final_state
+        self._last_state: dict | None = None
         self.stop_event = _Flag()      # set by the signal handler: no lock taken there
         self.signal: int | None = None
         self.health: dict[str, dict] = {}
@@ -473,6 +475,9 @@ class Supervisor:
             node = Node(role="supervisor", vehicle=d.vehicle, zenoh=mesh.options("supervisor"),
                         config={"run_dir": str(self.run_dir), "roles": roles})
             hsub = node.subscribe(f"hil/{d.vehicle}/*/health", maxlen=4096)
+            if self.interactive:      # no base result: the report's final_state is the last state seen here
+                from protocols import topics as _topics
+                self._states = node.subscribe(_topics.STATE, maxlen=64)
             for r in roles:
                 self.procs[r] = self._start(r, mesh)
                 if r == "recorder":       # up (subscribed) before any other role publishes a sample
@@ -536,6 +541,8 @@ class Supervisor:
                         fresh.add(item.key.split("/")[2])
                     time.sleep(0.02)
             alive_end = node.alive()
+            if self._states is not None:
+                self._last_state = self._states.latest()
             for r in roles:
                 if r in alive_end:
                     try:
@@ -674,7 +681,7 @@ class Supervisor:
             "wall_time": wall,
             "run_dir": str(self.run_dir),
             "roles": roles,
-            "final_state": (result or {}).get("final_state"),
+            "final_state": (result or {}).get("final_state") or self._last_state,
             # roles lost during the run, as the base saw them (not the ones stopped at its end)
             "outages": [o for o in (result or {}).get("outages", [])
                         if isinstance(o, dict) and o.get("lost", 0) < getattr(self, "t_end_wall", float("inf"))],
@@ -709,7 +716,7 @@ class Supervisor:
         fs = rep.get("final_state")
         if fs:
             import math
-            print(f"  final: t {fs['t']:.2f} s, depth {fs['z']:.2f} m, heading {math.degrees(fs['psi']) % 360:.1f} deg, "
+            print(f"  final: t {fs['t']:.2f} s, depth {fs['z']:.2f} m, heading {round(math.degrees(fs['psi']), 1) % 360:.1f} deg, "
                   f"speed {fs['speed']:.2f} m/s", file=out)
             sim_cfg = (rep["roles"].get("simulator") or {}).get("config") or {}
             n_fs = sim_cfg.get("failsafe_count") or 0
@@ -723,8 +730,9 @@ class Supervisor:
                 print("  failsafe: ENGAGED at the end of the run (no actuator commands for longer than the "
                       "simulator's command timeout: fins neutral, propeller stopped)", file=out)
         if rep.get("interrupted"):
-            print(f"  interrupted by {signal.Signals(rep['exit'] - 128).name if rep['exit'] > 128 else 'a signal'}: "
-                  "the scenario did not run to its end, so its criteria were not all reached", file=out)
+            print(f"  interrupted by {signal.Signals(rep['exit'] - 128).name if rep['exit'] > 128 else 'a signal'}"
+                  + (": the interactive run ended there" if self.interactive else
+                     ": the scenario did not run to its end, so its criteria were not all reached"), file=out)
         sc = rep.get("scenario")
         if sc:
             for c in sc["criteria"]:

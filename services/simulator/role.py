@@ -378,20 +378,17 @@ def main(argv: list[str] | None = None) -> int:
             return rc
         # --- hold at the end until terminated -------------------------------
         wall = time.monotonic() - t_started
-        health.publish_if_due(sim_time_end(k_end, dt), 0.0)   # the end-of-run health at once
         steps = run_info.get("steps", 0)
+        t_reached = steps * dt                 # (not the planned end: a run can be cut short)
+        health.publish_if_due(t_reached, 0.0)  # the end-of-run health at once
         waitf = f", {100 * run_info['wait'] / wall:.0f}% of it waiting for the controller" if "wait" in run_info else ""
         log.info(f"end of run: {steps} steps, {steps * dt:.2f} s simulated in {wall:.3f} s wall "
                  f"({steps * dt / wall if wall > 0 else 0:.1f}x real time{waitf}); holding the final state")
         while not stopper.stop:
             presence.poll()
-            health.publish_if_due(sim_time_end(k_end, dt), d.health_interval)
+            health.publish_if_due(t_reached, d.health_interval)
             stopper.wait(0.05)
     return 0
-
-
-def sim_time_end(k_end, dt):
-    return (k_end or 0) * dt
 
 
 def _run_lockstep(node, sim, publish, cmd_sub, k_end, d, stopper, presence, log, info,

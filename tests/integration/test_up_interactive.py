@@ -48,6 +48,9 @@ def test_typed_commands_and_faults_reach_the_roles_and_quit_ends_the_run(tmp_pat
     assert "command sent: auto depth=3" in log and "the simulator applied" in log
     rep = json.loads((tmp_path / "r.json").read_text())
     assert rep["ok"] and rep["scenario"] is None
+    assert rep["final_state"] is not None and rep["final_state"]["t"] > 1.0, rep["final_state"]
+    h = rep["roles"]["simulator"]["health"]
+    assert h["t"] > 1.0, h                              # the time reached, not 0 or the planned end
     cfg = rep["roles"]["controller_proxy"]["config"]
     assert cfg["operator_commands"] == 1 and cfg["operator_refused"] == 0, cfg   # the good one, taken
     assert rep["roles"]["simulator"]["config"]["fault_commands"] == 1
