@@ -181,17 +181,29 @@ class PlatformBridge:
         if not isinstance(stand_in, bool):
             raise ValueError(f"{where}.stand_in = {stand_in!r}: expected true or false")
         ov = {k: cfg[k] for k in ("local", "remote", "allow") if k in cfg}
+        if stand_in and "remote" in cfg:
+            raise ValueError(f"{where}.remote = {cfg['remote']!r}: the real platform computer's address, used with "
+                             "stand_in = false (with the stand-in, it answers on loopback)")
         if stand_in:
             ov["local"] = "127.0.0.1:0"
         try:
             prof = platform_profile(str(cfg.get("profile", "pirajuba")), {"platform": ov} if ov else None)
         except ProfileError as e:
             raise ValueError(f"{where}: {e}") from None
+        import socket
         for e in prof.endpoints.values():
             try:
                 AllowList(e.allow)
             except ValueError as err:
                 raise ValueError(f"{where}: {err}") from None
+            for side, addr in (("local", e.local), ("remote", None if stand_in else e.remote)):
+                if addr is None:
+                    continue
+                try:
+                    socket.getaddrinfo(addr[0], addr[1], type=socket.SOCK_DGRAM)
+                except (socket.gaierror, UnicodeError) as err:
+                    raise ValueError(f"{where}.{side} = '{addr[0]}:{addr[1]}': not an address of this network "
+                                     f"({err})") from None
         return prof, stand_in
 
     def __init__(self, node, cfg: dict, where: str, logger=None):

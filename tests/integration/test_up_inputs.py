@@ -45,7 +45,8 @@ def test_relative_paths_are_the_users_directorys(tmp_path):
 
 
 @pytest.mark.parametrize("case", ["duration", "placeholder", "platform", "report", "report_unwritable",
-                                  "report_folder", "record_file", "rate", "platform_link", "role_args"])
+                                  "report_folder", "record_file", "rate", "platform_link", "platform_remote",
+                                  "platform_stand_in_remote", "role_args"])
 def test_inputs_that_cannot_work_are_refused_before_any_role_starts(tmp_path, case):
     work = tmp_path / "work"
     work.mkdir()
@@ -68,9 +69,17 @@ def test_inputs_that_cannot_work_are_refused_before_any_role_starts(tmp_path, ca
         args += ["--rate", "5"]
         want = "step rate 5 Hz is below pirajuba's lowest stable rate of 12.1 Hz"
     elif case == "platform_link":       # (was found only when the platform role started: exit 3)
-        (work / "c.toml").write_text(cfg + '\n[platform.link]\nremote = "bad"\n')
+        (work / "c.toml").write_text(cfg + '\n[platform.link]\nstand_in = false\nremote = "bad"\n')
         args += ["--config", "c.toml"]
         want = "platform.link: override: endpoint 'platform', remote: address 'bad' is not 'host:port'"
+    elif case == "platform_remote":     # (was a run that passed, the platform's set-points going nowhere)
+        (work / "c.toml").write_text(cfg + '\n[platform.link]\nstand_in = false\nremote = "999.0.0.1:5000"\n')
+        args += ["--config", "c.toml"]
+        want = "platform.link.remote = '999.0.0.1:5000': not an address of this network"
+    elif case == "platform_stand_in_remote":   # (a remote the stand-in would silently ignore)
+        (work / "c.toml").write_text(cfg + '\n[platform.link]\nremote = "127.0.0.1:5000"\n')
+        args += ["--config", "c.toml"]
+        want = "platform.link.remote = '127.0.0.1:5000': the real platform computer's address, used with stand_in"
     elif case == "role_args":           # (was the role's usage text, naming no file or key)
         text = cfg.replace('args = []                   # extra arguments for the interface role',
                            'args = ["--nonsense"]')
