@@ -115,12 +115,14 @@ def add_command(sub) -> None:
 
     p = sub.add_parser("fault", help="inject or clear a fault in the running simulator",
                        description="Inject a fault into the running simulator, or clear one, and print "
-                                   "what it applied (exit 0) or why it refused (exit 2). Usage: hil "
+                                   "what it applied (exit 0) or why it refused (exit 2; 1: no simulator, or "
+                                   "no word from it). Usage: hil "
                                    + USAGE.replace("  |  clear", "  |  hil fault clear"),
                        epilog="examples: hil fault imu bias field=gz value=0.01 duration=10;  "
                               "hil fault gps dropout;  hil fault rudder jam angle=5;  hil fault clear all")
     p.add_argument("words", nargs="+", metavar="WORD", help="TARGET KIND [key=value ...], or clear TARGET|all")
-    p.add_argument("--timeout", type=float, default=3.0, help="s to wait for the simulator (default 3)")
+    from services.runtime.cli import positive_float
+    p.add_argument("--timeout", type=positive_float, default=3.0, help="s to wait for the simulator (> 0, default 3)")
     p.add_argument("--vehicle", default="pirajuba")
     add_zenoh_args(p)
     p.set_defaults(func=cmd_fault)

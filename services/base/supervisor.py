@@ -456,7 +456,7 @@ class Supervisor:
                 continue
             roles.append(r)
         if "simulator" not in roles or "base" not in roles:
-            log.error("roles.start must include simulator and base")
+            log.error(f"{d.path}: roles.start must include simulator and base")
             return EXIT_CONFIG
         self.procs_planned = roles
         if self.clock == "lockstep" and "controller_proxy" not in roles:

@@ -126,5 +126,6 @@ def cmd_report(args) -> int:
         return 1
     for name, p in s["figures"].items():
         print(f"  {name:<15} {p}")
+    print(f"  {'summary':<15} {Path(args.out) / 'summary.json'}  (what was plotted: counts and ranges)")
     print(f"report of {src} in {time.perf_counter() - t0:.1f} s -> {args.out}")
     return 0

@@ -305,7 +305,9 @@ def options_from_args(args: argparse.Namespace, role: str, attach: bool = False)
             if eps:
                 return ZenohOptions(connect=eps)
             opts = resolve_options(None, role)
-            print(f"{role.rsplit('-', 1)[0] if role[-1:].isdigit() else role}: no hil up run on this machine: "
+            tool = role.rsplit('-', 1)[0] if role[-1:].isdigit() else role
+            tool = f"topic {tool}" if tool in ("echo", "hz", "list", "config") else tool
+            print(f"hil {tool}: no hil up run on this machine: "
                   f"using the well-known ports ({', '.join(opts.connect + opts.listen)})", file=sys.stderr)
             return opts
         return resolve_options(None, role)

@@ -299,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
                 return
             from services.simulator.faults import FaultError
             for f in fault_sub.drain():
-                entry = {"n": fault_log.handled + 1, "seq": f.get("seq"), "t": t,   # (long strings cut short)
+                entry = {"n": fault_log.handled + 1, "seq": f.get("seq"), "t": round(t, 9),   # (long strings cut short)
                          "command": {k: v[:200] if isinstance(v, str) else v for k, v in f.items()
                                      if k not in ("t", "seq")}}
                 try:
@@ -330,7 +330,8 @@ def main(argv: list[str] | None = None) -> int:
             pubs["simulator/clock"].put({"k": k, "dt": dt, "mode": mode}, t)
 
         sim.fill_env(0.0)
-        log.info(f"clock {mode} at {rate:g} Hz, duration {duration if duration is not None else 'open'} s")
+        log.info(f"clock {mode} at {rate:g} Hz, " + (f"duration {duration:g} s" if duration is not None
+                                                     else "no set duration (until stopped)"))
         # --- wait for the start --------------------------------------------
         if args.wait_operator or mode == "lockstep":
             last_pub = last_q = last_note = 0.0

@@ -141,14 +141,15 @@ class _Table:
         self.used: set[str] = set()
 
     def fail(self, key, value, expected):
-        where = f"{self.path}.{key}" if key else self.path
+        where = (f"{self.path}.{key}" if self.path else key) if key else (self.path or "the file's top level")
         raise VehicleError(f"{self.src}: [{where}] = {value!r}: expected {expected}")
 
     def get(self, key, default=...):
         self.used.add(key)
         if key not in self.data:
             if default is ...:
-                raise VehicleError(f"{self.src}: [{self.path}] missing field {key!r}")
+                raise VehicleError(f"{self.src}: [{self.path or 'the top level'}] missing "
+                                   f"{'table' if not self.path else 'field'} {key!r}")
             return default
         return self.data[key]
 
@@ -197,13 +198,14 @@ class _Table:
         v = self.get(key, default)
         if v is None:
             return None
-        return _Table(self.src, f"{self.path}.{key}", v)
+        return _Table(self.src, f"{self.path}.{key}" if self.path else key, v)
 
     def done(self):
         extra = set(self.data) - self.used
         if extra:
             k = sorted(extra)[0]
-            raise VehicleError(f"{self.src}: [{self.path}] unknown field {k!r} (known: {', '.join(sorted(self.used))})")
+            raise VehicleError(f"{self.src}: [{self.path or 'the top level'}] unknown "
+                               f"{'table' if not self.path else 'field'} {k!r} (known: {', '.join(sorted(self.used))})")
 
 
 def _inertia_from_table(t: _Table):
@@ -263,7 +265,7 @@ def _mass_from_layout(t: _Table, items) -> MassProperties:
 
 def parse_vehicle(data: dict, source: str = "<vehicle>") -> Vehicle:
     root = _Table(source, "", data)
-    root.path = "vehicle file"
+    root.path = ""
     v = root.sub("vehicle")
     name = v.string("name")
     desc = v.string("description", "")
@@ -335,7 +337,7 @@ def parse_vehicle(data: dict, source: str = "<vehicle>") -> Vehicle:
     displaced = rho * vol
     if not (MASS_RATIO[0] <= mass.mass / displaced <= MASS_RATIO[1]):
         where = "mass.mass" if "layout" not in mt.data else "mass.layout"
-        raise VehicleError(f"{source}: [vehicle file.{where}] = {mass.mass:g} kg: expected a mass near the {displaced:.1f} kg of "
+        raise VehicleError(f"{source}: [{where}] = {mass.mass:g} kg: expected a mass near the {displaced:.1f} kg of "
                            f"water the hull displaces ({MASS_RATIO[0]:g} to {MASS_RATIO[1]:g} times it: an AUV is "
                            f"trimmed near neutral buoyancy)")
 

@@ -27,8 +27,8 @@ CASES = [
     ("sensor_typo", "[sensors.compass]\n", "[sensors.compass]\nheading_nose = 0.3\n",
      "sensors.compass: unknown field(s) ['heading_nose']"),
     ("fins", "count = 4", "count = 7", "fins.count] = 7: expected an integer in [2, 4]"),
-    ("mass_huge", "mass = 63.9 ", "mass = 1e308 ", "[vehicle file.mass.mass] = 1e+308 kg: expected a mass near the 64.2 kg of water"),
-    ("mass_tiny", "mass = 63.9 ", "mass = 1e-9 ", "[vehicle file.mass.mass] = 1e-09 kg: expected a mass near"),
+    ("mass_huge", "mass = 63.9 ", "mass = 1e308 ", "[mass.mass] = 1e+308 kg: expected a mass near the 64.2 kg of water"),
+    ("mass_tiny", "mass = 63.9 ", "mass = 1e-9 ", "[mass.mass] = 1e-09 kg: expected a mass near"),
     ("cg", "cg = [0.8327, 0.0, 0.012]", "cg = [5.0, 0.0, 0.012]",
      "mass.cg] = [5.0, 0.0, 0.012]: expected a centre of gravity inside the hull"),
 ]
