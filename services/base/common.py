@@ -210,7 +210,7 @@ class PresenceLog:
     def __init__(self, node, log: logging.Logger, watch=HIL_ROLES):
         self.q: queue.SimpleQueue = queue.SimpleQueue()
         self.log = log
-        self.watch = set(watch)
+        self.watch = set(watch) - {node.role}     # (its own token is no news)
         self.lost: dict[str, float] = {}
         self.outages: list[dict] = []    # every loss of a watched role: {role, lost, back (None: not back)}
         node.on_presence(lambda role, alive: self.q.put((role, alive, time.time())))
