@@ -502,7 +502,7 @@ class Supervisor:
                     log.info(f"all roles alive after {time.monotonic() - t0:.2f} s: {', '.join(roles)}")
                     self._say_where_to_look()
                     if run_file is not None:
-                        log.info("tools on this machine (hil topic, hil record, hil replay) join this run "
+                        log.info("tools on this machine (hil topic, hil fault, hil record, hil replay) join this run "
                                  "by themselves")
                     break
                 if time.monotonic() > deadline:
