@@ -3,6 +3,7 @@ and the pass criteria's judgement."""
 from __future__ import annotations
 
 import math
+import time
 import re
 import tomllib
 
@@ -189,6 +190,26 @@ def test_status_line_shows_depth_heading_speed_and_roles():
     assert "depth   3.21 m" in line and "heading  270.0 deg" in line and "speed  1.00 m/s" in line
     assert "sim" in line and "ctl" not in line and "---" in line
     assert "FAILSAFE" in status_line(dict(s, failsafe=True), set())
+    assert "heading    0.0 deg" in status_line(dict(s, psi=-1e-9), set())     # not 360.0
+
+
+def test_a_roles_presence_log_is_silent_about_its_own_token(mesh, caplog):
+    import logging
+
+    from services.base.common import PresenceLog
+    from services.runtime.node import Node
+
+    m = mesh(["base", "simulator"])
+    log = logging.getLogger("test.presence")
+    with Node("base", zenoh=m.options("base"), announce="later") as a:
+        pl = PresenceLog(a, log)
+        a.announce()
+        with Node("simulator", zenoh=m.options("simulator")):
+            assert a.wait_for(["simulator"], 10)
+            with caplog.at_level(logging.INFO, logger="test.presence"):
+                time.sleep(0.1)
+                pl.poll()
+    assert "presence: simulator up" in caplog.text and "presence: base up" not in caplog.text
 
 
 # --- bounds on the initial state and on the commands (timed and typed) ----------
