@@ -100,6 +100,7 @@ class Envelope:
     depth_max: float        # m (inf: no depth sensor)
     fin_max_deg: float      # deg
     prop_rps_max: float     # 1/s
+    trim: str = ""          # a word on a vehicle far from neutral buoyancy (its speeds are then a sink's)
 
     @classmethod
     def of(cls, vehicle_file: str | Path | None = None) -> "Envelope":
@@ -141,15 +142,18 @@ class Envelope:
                     mid = 0.5 * (lo + hi)
                     lo, hi = (mid, hi) if water(mid)["pressure"] < depth.p_max else (lo, mid)
                 depth_max = math.floor(lo)
-        return cls(str(path), speeds[0], speeds[1], depth_max, round(math.degrees(v.fins.max_angle), 9), rps)
+        from services.simulator.cli import trim_note
+        return cls(str(path), speeds[0], speeds[1], depth_max, round(math.degrees(v.fins.max_angle), 9), rps,
+                   trim_note(m) or "")
 
     @property
     def initial(self) -> dict[str, Bound | None]:
         why = f"{Path(self.vehicle).stem}'s envelope: {self.speed_ahead:g} m/s at full power ahead"
+        trim = f"; it is {self.trim.split(':')[0]}" if self.trim else ""
         return {
             "depth": self._depth,
             "heading_deg": None,
-            "speed": Bound(-self.speed_astern, self.speed_ahead, "m/s", why + f", {self.speed_astern:g} astern"),
+            "speed": Bound(-self.speed_astern, self.speed_ahead, "m/s", why + f", {self.speed_astern:g} astern{trim}"),
             "north": Bound(-OFFSET_MAX, OFFSET_MAX, "m", "the local frame's flat-earth reach"),
             "east": Bound(-OFFSET_MAX, OFFSET_MAX, "m", "the local frame's flat-earth reach"),
         }
@@ -162,7 +166,8 @@ class Envelope:
             "heading_deg": None,
             "depth": self._depth,
             # the auto loops steer with the fins, which act the other way round astern
-            "speed": Bound(0.0, self.speed_ahead, "m/s", why + "; auto steers ahead only"),
+            "speed": Bound(0.0, self.speed_ahead, "m/s", why + "; auto steers ahead only"
+                           + (f"; it is {self.trim.split(':')[0]}" if self.trim else "")),
             "delta_r_deg": fins,
             "delta_e_deg": fins,
             "prop_rps": Bound(-self.prop_rps_max, self.prop_rps_max, "1/s", "the motor's maximum speed"),

@@ -62,3 +62,14 @@ def test_a_vehicle_far_from_neutral_is_taken_with_a_note(tmp_path):
     r = subprocess.run([sys.executable, "-m", "services.cli", "vehicle", "check", str(DEFAULT_VEHICLE)],
                        cwd=str(ROOT), capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and "note:" not in r.stdout        # Pirajuba: 0.4 % light
+
+
+def test_a_scenario_refused_by_a_heavy_vehicles_envelope_says_why(tmp_path):
+    """A vehicle 40 % heavy sinks rather than cruises: its envelope's top speed is tiny, and
+    the refusal says it is that heavy (before, it read as a bare 0.1 m/s)."""
+    from services.base.scenario import ScenarioError, parse_scenario
+
+    p = _variant(tmp_path, "heavy", "mass = 63.9 ", "mass = 90.0 ")
+    with pytest.raises(ScenarioError) as e:
+        parse_scenario({"duration": 10.0, "vehicle": str(p), "initial": {"speed": 1.0}}, str(tmp_path / "s.toml"))
+    assert "heavy's envelope" in str(e.value) and "it is 40 % heavier than the 64.2 kg of water" in str(e.value)
