@@ -58,8 +58,6 @@ def check_controller_proxy(d, sc=None, where: str | None = None) -> str | None:
     wire table, its profile and endpoints), checked before any role starts; with
     a scenario `sc` (of file `where`), that the wire's base link message can carry
     each of its timed commands, which the proxy would otherwise refuse in the run."""
-    import socket
-
     from protocols.wire import ProfileError, load_profile
     from services.controller_proxy.reference import Gains
     from services.controller_proxy.wire_proxy import command_fault, command_message, wire_config
@@ -82,7 +80,7 @@ def check_controller_proxy(d, sc=None, where: str | None = None) -> str | None:
         prof = load_profile(w.get("profile", "pirajuba"), overrides=w.get("endpoints"))
     except (ValueError, ProfileError) as e:
         return f"{d.path}: controller_proxy.wire: {e}"
-    from services.controller_proxy.wire_io import AllowList
+    from services.controller_proxy.wire_io import AllowList, address_error
     for name, e in prof.endpoints.items():
         try:
             AllowList(e.allow)             # its host names resolve, as when the endpoint opens
@@ -98,11 +96,8 @@ def check_controller_proxy(d, sc=None, where: str | None = None) -> str | None:
         return None              # every socket on free loopback ports, the stand-in's too
     for e in prof.endpoints.values():
         for side, addr in (("local", e.local), ("remote", e.remote)):
-            if e.transport != "udp" or addr is None:
-                continue
-            try:
-                socket.getaddrinfo(addr[0], addr[1], type=socket.SOCK_DGRAM)
-            except (socket.gaierror, UnicodeError) as err:
+            err = address_error(addr) if e.transport == "udp" and addr is not None else None
+            if err:
                 return (f"{d.path}: controller_proxy.wire endpoint {e.name!r}, {side} {addr[0]}:{addr[1]}: "
                         f"not an address of this network ({err})")
     return None

@@ -17,6 +17,7 @@ is how :func:`send_fault` learns the outcome.
 """
 from __future__ import annotations
 
+import math
 import re
 import time
 
@@ -25,6 +26,13 @@ from services.simulator.faults import FaultError, FaultInjector
 
 _WORDS = {"field": "field", "value": "value", "angle": "angle_deg", "duration": "duration_s", "at": "t_s"}
 USAGE = ("fault TARGET KIND [field=NAME] [value=X] [angle=DEG] [duration=S] [at=T]  |  clear TARGET|all")
+
+
+def repeated_keys(words: list[str]) -> list[str]:
+    """A message for each key of ``key=value`` words typed more than once (fault words and
+    operator commands alike: a command is taken whole, never with one of two values)."""
+    keys = [w.partition("=")[0] for w in words if "=" in w]
+    return [f"{k!r} given {keys.count(k)} times" for k in dict.fromkeys(keys) if keys.count(k) > 1]
 
 
 def parse_fault_words(words: list[str]) -> dict:
@@ -40,8 +48,7 @@ def parse_fault_words(words: list[str]) -> dict:
         if len(words) < 3 or "=" in words[1] or "=" in words[2]:
             raise FaultError(f"expected: {USAGE}")
         table: dict = {"target": words[1], "kind": words[2]}
-        given = [w.partition("=")[0] for w in words[3:] if "=" in w]
-        bad = [f"{k!r} given {given.count(k)} times" for k in dict.fromkeys(given) if given.count(k) > 1]
+        bad = repeated_keys(words[3:])
         for w in words[3:]:
             k, eq, v = w.partition("=")
             if not eq:
@@ -60,7 +67,6 @@ def parse_fault_words(words: list[str]) -> dict:
         fields = table
     check_fault(fields)
     if "angle_deg" in fields:               # the bus topic carries the angle as value, rad
-        import math
         fields["value"] = math.radians(fields.pop("angle_deg"))
     return fields
 
@@ -129,6 +135,7 @@ def add_command(sub) -> None:
 
 
 def cmd_fault(args) -> int:
+    import os
     import sys
 
     from services.runtime.node import Node
@@ -141,7 +148,7 @@ def cmd_fault(args) -> int:
     except FaultError as e:
         print(f"hil fault: {e}", file=sys.stderr)
         return 2
-    role = f"fault-{__import__('os').getpid()}"
+    role = f"fault-{os.getpid()}"
     try:
         node = Node(role, vehicle=args.vehicle, zenoh=options_from_args(args, role, attach=True), announce=False)
     except (ZenohConfigError, ValueError) as e:

@@ -96,8 +96,7 @@ def parse_operator_line(line: str, current: Setpoints, seabed: float | None = No
         mode, rest = words[0], words[1:]
     kw = dict(current.__dict__)
     kw["mode"] = check_mode(mode, "mode")
-    keys = [w.split("=", 1)[0] for w in rest if "=" in w]
-    bad = [f"{k!r} given {keys.count(k)} times" for k in dict.fromkeys(keys) if keys.count(k) > 1]
+    bad = faultcmd.repeated_keys(rest)
     for w in rest:
         if "=" not in w:
             bad.append(f"{w!r}: expected key=value with key one of {sorted(_KEYS)}, or a mode {MODES}")

@@ -104,6 +104,15 @@ MAX_SOURCES = 64    # senders an endpoint keeps a rate limit for, or trusts (the
 MAX_SEEN = 4096     # senders it remembers having heard from (each one's first datagram skips the shared limit)
 
 
+def address_error(addr) -> str | None:
+    """Why the UDP address (host, port) is not one of this network (None: it resolves)."""
+    try:
+        socket.getaddrinfo(addr[0], addr[1], type=socket.SOCK_DGRAM)
+    except (socket.gaierror, UnicodeError) as err:
+        return str(err)
+    return None
+
+
 class TokenBucket:
     def __init__(self, rate: float, burst: float | None = None):
         self.rate = float(rate)

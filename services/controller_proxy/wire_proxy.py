@@ -112,6 +112,9 @@ class WireProxy:
         except Exception:
             self.close()
             raise
+        # the UDP endpoints that only send: what arrives there is drained and counted (poll)
+        self.send_only = [(n, tr) for n, tr in self.transports.items()
+                          if n not in self.inboxes and isinstance(tr, UdpEndpoint)]
         self.routes: dict[str, list] = {}          # topic suffix -> [(endpoint, message)]
         self.tick = None
         self.command = None
@@ -291,15 +294,14 @@ class WireProxy:
     def poll(self) -> list[dict]:
         """ACTUATOR_CMD samples (without t/seq) of every accepted actuator message."""
         out = []
-        for name, tr in self.transports.items():
+        for name, tr in self.send_only:
             # an endpoint that only sends reads nothing: what arrives there is counted, not left to pile up
             # (a device's own writes, say a main unit configuring its compass at boot: counted, not an error)
-            if name not in self.inboxes and isinstance(tr, UdpEndpoint):
-                for _, addr, _ in tr.recv():
-                    if not self.counters.get("send_only"):
-                        self.log.logger.info(f"endpoint {name!r} only sends: what arrives there (first from "
-                                             f"{addr[0]}:{addr[1]}) is counted as send_only and not read")
-                    self.counters.add("send_only")
+            for _, addr, _ in tr.recv():
+                if not self.counters.get("send_only"):
+                    self.log.logger.info(f"endpoint {name!r} only sends: what arrives there (first from "
+                                         f"{addr[0]}:{addr[1]}) is counted as send_only and not read")
+                self.counters.add("send_only")
         for ib in self.inboxes.values():
             for a in ib.poll():
                 if self.trace:

@@ -170,7 +170,7 @@ class PlatformBridge:
         """The ``[platform.link]`` table as (profile, stand_in); ValueError naming the key
         (``hil up`` calls it before any role starts, the role when it opens the link)."""
         from protocols.wire import ProfileError
-        from services.controller_proxy.wire_io import AllowList
+        from services.controller_proxy.wire_io import AllowList, address_error
 
         if not isinstance(cfg, dict):
             raise ValueError(f"{where} = {cfg!r}: expected a table")
@@ -190,20 +190,16 @@ class PlatformBridge:
             prof = platform_profile(str(cfg.get("profile", "pirajuba")), {"platform": ov} if ov else None)
         except ProfileError as e:
             raise ValueError(f"{where}: {e}") from None
-        import socket
         for e in prof.endpoints.values():
             try:
                 AllowList(e.allow)
             except ValueError as err:
                 raise ValueError(f"{where}: {err}") from None
             for side, addr in (("local", e.local), ("remote", None if stand_in else e.remote)):
-                if addr is None:
-                    continue
-                try:
-                    socket.getaddrinfo(addr[0], addr[1], type=socket.SOCK_DGRAM)
-                except (socket.gaierror, UnicodeError) as err:
+                err = address_error(addr) if addr is not None else None
+                if err:
                     raise ValueError(f"{where}.{side} = '{addr[0]}:{addr[1]}': not an address of this network "
-                                     f"({err})") from None
+                                     f"({err})")
         return prof, stand_in
 
     def __init__(self, node, cfg: dict, where: str, logger=None):

@@ -108,7 +108,7 @@ def _tool_node(args, name: str):
 
     role = f"{name}-{os.getpid()}"
     try:
-        opts = options_from_args(args, role, attach=True)   # beside a hil up run: join it
+        opts = options_from_args(args, role, attach=True, tool=f"topic {name}")   # beside a hil up run: join it
         return Node(role, vehicle=args.vehicle, zenoh=opts, announce=False)
     except (ZenohConfigError, ValueError) as e:
         print(f"hil topic: {e}", file=sys.stderr)

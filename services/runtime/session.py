@@ -289,10 +289,12 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
                    help="connect endpoint, e.g. tcp/192.168.1.10:7447 (repeatable)")
 
 
-def options_from_args(args: argparse.Namespace, role: str, attach: bool = False) -> Any:
+def options_from_args(args: argparse.Namespace, role: str, attach: bool = False,
+                      tool: str | None = None) -> Any:
     """The wiring of --zenoh / --listen / --connect, else resolve_options(None, role).
-    ``attach`` (the tools: hil topic, record, replay): given no wiring at all,
-    join the newest ``hil up`` run on this machine (services/runtime/runs.py)."""
+    ``attach`` (the tools: hil topic, record, replay, fault): given no wiring at all,
+    join the newest ``hil up`` run on this machine (services/runtime/runs.py);
+    ``tool``: the command as typed, for the message when there is none (default: the role)."""
     spec = getattr(args, "zenoh", None)
     listen = getattr(args, "listen", None)
     connect = getattr(args, "connect", None)
@@ -305,8 +307,7 @@ def options_from_args(args: argparse.Namespace, role: str, attach: bool = False)
             if eps:
                 return ZenohOptions(connect=eps)
             opts = resolve_options(None, role)
-            tool = role.rsplit('-', 1)[0] if role[-1:].isdigit() else role
-            tool = f"topic {tool}" if tool in ("echo", "hz", "list", "config") else tool
+            tool = tool or (role.rsplit('-', 1)[0] if role[-1:].isdigit() else role)
             print(f"hil {tool}: no hil up run on this machine: "
                   f"using the well-known ports ({', '.join(opts.connect + opts.listen)})", file=sys.stderr)
             return opts
