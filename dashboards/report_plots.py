@@ -7,8 +7,9 @@
 * :func:`cpu_per_role` - CPU use of every role over time, Eq. (10) (Fig. 7).
 
 Each takes the series of a run (``dict`` topic suffix -> ``dict`` field ->
-numpy array, plus ``_rx``: receive time in s since the first sample) and
-returns a matplotlib Figure.  Angles are drawn in degrees, the propeller in
+numpy array, plus ``_rx``: receive time in s since the first sample, and
+``_gaps``: where samples are missing by seq, left blank) and returns a
+matplotlib Figure.  Angles are drawn in degrees, the propeller in
 rpm; everything else in SI units.  The Agg backend is used (no display).
 """
 from __future__ import annotations
@@ -31,6 +32,16 @@ def _deg(a) -> np.ndarray:
 def heading_deg(psi) -> np.ndarray:
     """Heading in degrees, unwrapped so that a turn through 360 deg stays continuous."""
     return _deg(np.unwrap(np.asarray(psi, float)))
+
+
+def _gapped(d: dict, *cols) -> tuple:
+    """Columns of one topic's series with a NaN after each of its gaps (``_gaps``:
+    samples missing by seq), so that a line breaks there instead of drawing a
+    straight line across what was never recorded."""
+    g = d.get("_gaps")
+    if g is None or len(g) == 0:
+        return cols
+    return tuple(np.insert(np.asarray(c, float), np.asarray(g) + 1, np.nan) for c in cols)
 
 
 def _empty(fig, ax, what: str):
@@ -80,7 +91,7 @@ def trajectory(s: Series, subtitle: str | None = None):
     if not st or len(st["t"]) == 0:
         return _finish(_empty(fig, ax, "simulator/state"), "Trajectory (plan view)", subtitle)
     n, e = st["x"], st["y"]
-    ax.plot(e, n, color=C_TRUTH, lw=1.8, label="vehicle (truth)")
+    ax.plot(*_gapped(st, e, n), color=C_TRUTH, lw=1.8, label="vehicle (truth)")
     ax.plot(e[0], n[0], "o", color="green", ms=8, label=f"start, t = {st['t'][0]:.1f} s")
     ax.plot(e[-1], n[-1], "s", color="red", ms=8, label=f"end, t = {st['t'][-1]:.1f} s")
     gps = s.get("simulator/sensors/gps")
@@ -112,20 +123,20 @@ def heading_rudder(s: Series, subtitle: str | None = None):
     if not st or len(st["t"]) == 0:
         return _finish(_empty(fig, a1, "simulator/state"), "Heading and rudder", subtitle)
     t = st["t"]
-    a1.plot(t, heading_deg(st["psi"]), color=C_TRUTH, lw=1.8, label="heading ψ (truth)")
+    a1.plot(*_gapped(st, t, heading_deg(st["psi"])), color=C_TRUTH, lw=1.8, label="heading ψ (truth)")
     sp = _setpoints(s, "heading", _deg)
     if sp is not None:
         _step(a1, *sp, t[-1], color=C_SP, lw=1.0, ls=":", label="heading set-point")
     comp = s.get("simulator/sensors/compass")
     if comp and len(comp["t"]):
-        a1.plot(comp["t"], heading_deg(comp["heading"]), color="0.6", lw=0.8, alpha=0.8, label="compass (magnetic)")
+        a1.plot(*_gapped(comp, comp["t"], heading_deg(comp["heading"])), color="0.6", lw=0.8, alpha=0.8, label="compass (magnetic)")
     a1.set_ylabel("heading [deg]")
     a1.grid(True, alpha=0.4)
     a1.legend(loc="best", fontsize=9)
-    a2.plot(t, _deg(st["delta_r"]), color=C_TRUTH, lw=1.4, label="rudder δr (achieved)")
+    a2.plot(*_gapped(st, t, _deg(st["delta_r"])), color=C_TRUTH, lw=1.4, label="rudder δr (achieved)")
     c = _cmd(s)
     if c is not None:
-        a2.plot(c["t"], _deg(c["delta_r"]), color=C_CMD, lw=1.2, ls="--", label="rudder command")
+        a2.plot(*_gapped(c, c["t"], _deg(c["delta_r"])), color=C_CMD, lw=1.2, ls="--", label="rudder command")
     a2.set_ylabel("rudder [deg]")
     a2.set_xlabel("simulation time t [s]")
     a2.grid(True, alpha=0.4)
@@ -139,22 +150,22 @@ def depth_elevator(s: Series, subtitle: str | None = None):
     if not st or len(st["t"]) == 0:
         return _finish(_empty(fig, a1, "simulator/state"), "Depth and elevator", subtitle)
     t = st["t"]
-    a1.plot(t, st["z"], color=C_TRUTH, lw=1.8, label="depth z (truth)")
+    a1.plot(*_gapped(st, t, st["z"]), color=C_TRUTH, lw=1.8, label="depth z (truth)")
     sp = _setpoints(s, "depth")
     if sp is not None:
         _step(a1, *sp, t[-1], color=C_SP, lw=1.0, ls=":", label="depth set-point")
     ds = s.get("simulator/sensors/depth")
     if ds and len(ds["t"]):
-        a1.plot(ds["t"], ds["depth"], color="0.6", lw=0.8, alpha=0.8, label="depth sensor")
+        a1.plot(*_gapped(ds, ds["t"], ds["depth"]), color="0.6", lw=0.8, alpha=0.8, label="depth sensor")
     a1.invert_yaxis()
     a1.set_ylabel("depth [m] (down)")
     a1.grid(True, alpha=0.4)
     a1.legend(loc="best", fontsize=9)
-    a2.plot(t, _deg(st["delta_e"]), color=C_TRUTH, lw=1.4, label="elevator δe (achieved)")
+    a2.plot(*_gapped(st, t, _deg(st["delta_e"])), color=C_TRUTH, lw=1.4, label="elevator δe (achieved)")
     c = _cmd(s)
     if c is not None:
-        a2.plot(c["t"], _deg(c["delta_e"]), color=C_CMD, lw=1.2, ls="--", label="elevator command")
-    a2.plot(t, _deg(st["theta"]), color="0.5", lw=1.0, label="pitch θ")
+        a2.plot(*_gapped(c, c["t"], _deg(c["delta_e"])), color=C_CMD, lw=1.2, ls="--", label="elevator command")
+    a2.plot(*_gapped(st, t, _deg(st["theta"])), color="0.5", lw=1.0, label="pitch θ")
     a2.set_ylabel("angle [deg]")
     a2.set_xlabel("simulation time t [s]")
     a2.grid(True, alpha=0.4)
@@ -168,18 +179,18 @@ def speed_rpm(s: Series, subtitle: str | None = None):
     if not st or len(st["t"]) == 0:
         return _finish(_empty(fig, a1, "simulator/state"), "Speed and propeller", subtitle)
     t = st["t"]
-    a1.plot(t, st["speed"], color=C_TRUTH, lw=1.8, label="speed through water")
-    a1.plot(t, st["u"], color="0.5", lw=1.0, label="surge u (over ground)")
+    a1.plot(*_gapped(st, t, st["speed"]), color=C_TRUTH, lw=1.8, label="speed through water")
+    a1.plot(*_gapped(st, t, st["u"]), color="0.5", lw=1.0, label="surge u (over ground)")
     sp = _setpoints(s, "speed")
     if sp is not None:
         _step(a1, *sp, t[-1], color=C_SP, lw=1.0, ls=":", label="speed set-point")
     a1.set_ylabel("speed [m/s]")
     a1.grid(True, alpha=0.4)
     a1.legend(loc="best", fontsize=9)
-    a2.plot(t, 60.0 * st["prop_rps"], color=C_TRUTH, lw=1.4, label="propeller (achieved)")
+    a2.plot(*_gapped(st, t, 60.0 * st["prop_rps"]), color=C_TRUTH, lw=1.4, label="propeller (achieved)")
     c = _cmd(s)
     if c is not None:
-        a2.plot(c["t"], 60.0 * c["prop_rps"], color=C_CMD, lw=1.2, ls="--", label="command")
+        a2.plot(*_gapped(c, c["t"], 60.0 * c["prop_rps"]), color=C_CMD, lw=1.2, ls="--", label="command")
     a2.set_ylabel("propeller [rpm]")
     a2.set_xlabel("simulation time t [s]")
     a2.grid(True, alpha=0.4)

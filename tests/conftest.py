@@ -1,7 +1,8 @@
 """Shared test fixtures (owned by the runtime area; see docs/runtime-api.md).
 
-- ``free_port()`` / ``free_ports(n)``: TCP ports on 127.0.0.1 that were free a
-  moment ago (bind to port 0), importable: ``from tests.conftest import free_port``.
+- ``free_port()`` / ``free_ports(n)``: TCP (or UDP) ports on 127.0.0.1 that were
+  free a moment ago, below the ephemeral range and never repeated within the
+  session, importable: ``from tests.conftest import free_port``.
 - ``port_factory``: fixture returning ``free_port``-like callable that never
   repeats a port within the session.
 - ``spawn``: ``spawn(argv, env=None, **popen_kwargs) -> Popen``; every process
@@ -12,8 +13,10 @@
 """
 from __future__ import annotations
 
+import atexit
 import itertools
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -26,20 +29,21 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 # the tests' own `hil up` run files (services/runtime/runs.py): a tool in a test never
-# joins a run of the developer's, nor a developer's tool a test's
-os.environ["HIL_RUNS_DIR"] = tempfile.mkdtemp(prefix="hil-test-runs-")
+# joins a run of the developer's, nor a developer's tool a test's; removed at the end
+os.environ["HIL_RUNS_DIR"] = _RUNS_DIR = tempfile.mkdtemp(prefix="hil-test-runs-")
+atexit.register(shutil.rmtree, _RUNS_DIR, ignore_errors=True)
 _used_ports: set[int] = set()
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1, not handed out before in this test session."""
-    while True:
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            s.bind(("127.0.0.1", 0))
-            p = s.getsockname()[1]
-        if p not in _used_ports:
-            _used_ports.add(p)
-            return p
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A port on 127.0.0.1 (TCP; UDP with kind=socket.SOCK_DGRAM), not handed out
+    before in this test session, below the ephemeral range (the runtime's
+    free_port: no outgoing connection takes it before the listener binds it)."""
+    from services.runtime.session import free_port as pick
+
+    p = pick(kind, exclude=_used_ports)
+    _used_ports.add(p)
+    return p
 
 
 def free_ports(n: int) -> list[int]:
@@ -133,6 +137,64 @@ def mesh():
         members = list(members)
         return Mesh.local(members, ports=free_ports(len(members)))
     return make
+
+
+def _tree(root: int) -> set[int]:
+    """The pids of every live descendant of ``root`` (from /proc)."""
+    parents: dict[int, list[int]] = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as fh:
+                    ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue                                # gone meanwhile
+            parents.setdefault(ppid, []).append(int(d))
+    out, todo = set(), [root]
+    while todo:
+        for kid in parents.get(todo.pop(), ()):
+            out.add(kid)
+            todo.append(kid)
+    return out
+
+
+def end_tree(p: subprocess.Popen, grace: float = 10.0) -> None:
+    """End a process that starts others (hil up and its roles, a role and its stand-in):
+    SIGTERM (it stops its own), ``grace`` s, then SIGKILL to it and to whatever of its
+    tree is left; nothing depends on the product's own clean-up working."""
+    if p.poll() is not None:
+        return
+    tree = _tree(p.pid)
+    p.terminate()
+    try:
+        p.wait(timeout=grace)
+    except subprocess.TimeoutExpired:
+        tree |= _tree(p.pid)
+    for pid in tree:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+    if p.poll() is None:
+        p.kill()
+    p.wait()
+
+
+def run(argv, timeout: float, **kw) -> subprocess.CompletedProcess:
+    """subprocess.run(argv, capture_output=True, text=True, ...) for a command that starts
+    others: on the timeout its whole tree is ended (end_tree) and the test fails with
+    what it printed."""
+    p = subprocess.Popen([str(a) for a in argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+    try:
+        out, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        end_tree(p)
+        out, err = p.communicate()
+        raise AssertionError(f"{' '.join(map(str, argv))} did not end within {timeout} s:\n{(err or '')[-3000:]}")
+    finally:
+        if p.poll() is None:
+            end_tree(p)
+    return subprocess.CompletedProcess(p.args, p.returncode, out, err)
 
 
 def matched(pub, timeout: float = 5.0) -> None:

@@ -52,6 +52,7 @@ from services.controller_proxy.reference import MODES, Setpoints
 ROLE = "base"
 ACK_WAIT = 2.0          # s: how long a typed command is watched for the controller's refusal
 RESTART_STEPS = 3       # samples of rising k from k = 0 that make a simulator restart
+MATCH_WAIT = 2.0        # s: how long a typed line waits for its publisher to reach a subscriber
 FAULT_WAIT = 3.0        # s: how long a typed fault is watched for the simulator's word on it
 EXIT_FAILED, EXIT_REFUSED, EXIT_SILENT, EXIT_NOT_UP = 1, 2, 3, 4
 SHORT = {"simulator": "sim", "controller_proxy": "ctl", "platform": "plat", "interface": "intf",
@@ -374,6 +375,17 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
     return rc
 
 
+def _matched(pub, timeout: float | None = None) -> bool:
+    """Whether a typed line's publisher reaches a subscriber, waiting up to ``timeout``
+    (MATCH_WAIT) s for Zenoh to match them: a sample put before that is lost."""
+    end = time.monotonic() + (MATCH_WAIT if timeout is None else timeout)
+    while not pub.matching:
+        if time.monotonic() >= end:
+            return False
+        time.sleep(0.01)
+    return True
+
+
 def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
     try:
         envelope = Envelope.of(d.vehicle_file)      # the bounds of every typed command
@@ -419,16 +431,25 @@ def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
             except FaultError as e:
                 log.warning(f"fault refused: {e} (nothing sent)")
             else:
+                if not _matched(fault_pub):
+                    log.warning(f"fault not sent: {line.strip()!r}: nobody subscribes to {fault_pub.key} "
+                                f"within {MATCH_WAIT:g} s (is the simulator up?)")
+                    continue
                 before = faultcmd.handled(node.query_config("simulator", timeout=0.5))
                 seq = fault_pub.put(fields, last["t"] if last else 0.0)
                 log.info(f"fault sent: {line.strip()}")
                 faults_sent.append((before, seq, fields, line.strip(), time.monotonic()))
         elif line.strip():
             try:
-                sp = parse_operator_line(line, sp, envelope=envelope)
+                new_sp = parse_operator_line(line, sp, envelope=envelope)
             except ValueError as e:
                 log.warning(f"command refused: {e}")
             else:
+                if not _matched(pub):
+                    log.warning(f"command not sent: {line.strip()!r}: nobody subscribes to {pub.key} "
+                                f"within {MATCH_WAIT:g} s (is the controller_proxy up?)")
+                    continue
+                sp = new_sp
                 t_cmd = last["t"] if last else 0.0
                 pub.put(sp.as_command(), t_cmd)
                 log.info(f"command sent: {line.strip()}")

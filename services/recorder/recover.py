@@ -97,15 +97,21 @@ def recover(path: str | Path, out: str | Path | None = None) -> RecoverReport:
     """Recover ``path`` into ``out`` (default: in place, original kept as ``.unfinished``)."""
     src = Path(path)
     res = scan(src)
-    in_place = out is None
-    dst = Path(out) if out is not None else src.with_name(src.name + ".recovering")
-    n = write_scan(res, dst)
-    final = dst
+    # --out naming the input itself is the in-place recovery (the original kept), never
+    # a write over the file being recovered
+    in_place = out is None or (Path(out).exists() and os.path.samefile(out, src))
+    final = src if in_place else Path(out)
+    # written beside its destination, then renamed: a write that fails (a full disk, a
+    # size limit) leaves the destination as it was, and no partial file behind
+    tmp = final.with_name(final.name + ".recovering")
+    try:
+        n = write_scan(res, tmp)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     if in_place:
-        keep = src.with_name(src.name + ".unfinished")
-        os.replace(src, keep)
-        os.replace(dst, src)
-        final = src
+        os.replace(src, src.with_name(src.name + ".unfinished"))
+    os.replace(tmp, final)
     times = [m.log_time for m in res.messages]
     return RecoverReport(str(src), str(final), res.complete, n, res.chunks, res.bad_chunks,
                          res.partial_chunk_messages, res.dropped_bytes, list(res.problems),
@@ -121,6 +127,10 @@ def cmd_recover(args) -> int:
                 return 2
             if args.out and len(args.files) > 1:
                 print("hil recording recover: --out takes one input file", file=sys.stderr)
+                return 2
+            if args.out and Path(args.out).exists() and not os.path.samefile(args.out, f):
+                print(f"hil recording recover: --out {args.out}: exists already; nothing written "
+                      "(remove it, or name another file)", file=sys.stderr)
                 return 2
             res = scan(f)
             if res.complete and not args.force:

@@ -19,15 +19,28 @@ from .reading import Recording, recording_files
 from .scan import NotMcap
 
 
-def load_series(path: str | Path) -> tuple[dict, dict]:
+def load_series(path: str | Path, notes: dict | None = None) -> tuple[dict, dict]:
     """topic suffix -> field -> numpy array (receive order), plus ``_rx`` (s since
-    the first sample); and the recording's ``hil`` metadata."""
+    the first sample) and ``_gaps`` (the indices after which samples are missing by
+    seq: a figure leaves those spans blank); and the recording's ``hil`` metadata.
+
+    ``notes`` (a dict), when given, gets what the figures cannot show: ``gaps``
+    (suffix -> samples missing by seq and the spans of sim time they leave empty),
+    ``other_format`` (suffix -> the declared fields its samples lack: a recording
+    of an older format, left out of the figures) and ``complete`` (False for an
+    unfinished file, as a killed recorder leaves it)."""
+    from protocols import topics
+
     cols: dict[str, dict[str, list]] = {}
     t0 = None
     files = recording_files(path)
     md = Recording(files[0]).metadata().get("hil", {})
+    other: dict[str, list[str]] = {}
+    complete = True
     for f in files:
-        for m in Recording(f).messages():
+        rec = Recording(f)
+        complete = complete and rec.complete
+        for m in rec.messages():
             if m.encoding != "msgpack" or not m.topic.startswith("hil/"):
                 continue
             try:
@@ -41,6 +54,13 @@ def load_series(path: str | Path) -> tuple[dict, dict]:
             suffix = m.topic.split("/", 2)[2]
             c = cols.get(suffix)
             if c is None:
+                if suffix in other:
+                    continue
+                tp = topics.REGISTRY.for_key(m.topic)
+                lacks = [fd.name for fd in tp.fields if not fd.optional and fd.name not in s] if tp else []
+                if lacks:
+                    other[suffix] = lacks
+                    continue
                 c = cols[suffix] = {k: [] for k in s}
                 c["_rx"] = []
             if set(s) | {"_rx"} != set(c):
@@ -49,6 +69,7 @@ def load_series(path: str | Path) -> tuple[dict, dict]:
                 c[k].append(v)
             c["_rx"].append((m.log_time - t0) / 1e9)
     out = {}
+    gaps: dict[str, dict] = {}
     for suffix, c in cols.items():
         d = {}
         for k, v in c.items():
@@ -56,7 +77,19 @@ def load_series(path: str | Path) -> tuple[dict, dict]:
                 d[k] = np.asarray(v, dtype=float) if not (v and isinstance(v[0], str)) else np.asarray(v, dtype=object)
             except (TypeError, ValueError):
                 d[k] = np.asarray(v, dtype=object)
+        seq = d.get("seq")
+        after = np.array([], dtype=int)
+        if seq is not None and seq.dtype != object and seq.size > 1:
+            step = np.diff(seq)
+            after = np.flatnonzero(step > 1)
+            if after.size:
+                t = d["t"]
+                gaps[suffix] = {"missing": int(np.sum(step[after] - 1)),
+                                "spans_t": [[float(t[i]), float(t[i + 1])] for i in after[:20]]}
+        d["_gaps"] = after
         out[suffix] = d
+    if notes is not None:
+        notes.update(gaps=gaps, other_format=other, complete=complete)
     return out, md
 
 
@@ -68,7 +101,8 @@ def _rng(a) -> list[float] | None:
 def make_report(path: str | Path, out: str | Path, dpi: int = 120) -> dict:
     from dashboards import report_plots as rp
 
-    series, md = load_series(path)
+    notes: dict = {}
+    series, md = load_series(path, notes)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     sub = f"{Path(path).name}  ·  vehicle {md.get('vehicle', '?')}"
@@ -85,7 +119,8 @@ def make_report(path: str | Path, out: str | Path, dpi: int = 120) -> dict:
         files[name] = str(p)
     st = series.get("simulator/state", {})
     summary = {"file": str(path), "figures": files, "metadata": {k: v for k, v in md.items() if k != "config"},
-               "topics": {k: int(len(v["_rx"])) for k, v in series.items()}}
+               "topics": {k: int(len(v["_rx"])) for k, v in series.items()},
+               "complete": notes["complete"], "gaps": notes["gaps"], "other_format": notes["other_format"]}
     if st:
         summary["state"] = {
             "samples": int(len(st["t"])), "t": _rng(st["t"]),
@@ -99,6 +134,23 @@ def make_report(path: str | Path, out: str | Path, dpi: int = 120) -> dict:
                           for k, v in series.items() if k.endswith("/health") and len(v.get("cpu", []))}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
+
+
+def report_notes(summary: dict) -> list[str]:
+    """What a reader of the figures must know: an unfinished file, samples missing by
+    seq (blank spans in the figures), topics of another format (not drawn)."""
+    out = []
+    if not summary.get("complete", True):
+        out.append(f"{summary['file']} is unfinished (no footer: the recorder was killed, or its disk filled); "
+                   "the figures show what it holds")
+    for k, g in summary.get("gaps", {}).items():
+        spans = ", ".join(f"t={a:.2f}-{b:.2f} s" for a, b in g["spans_t"][:3])
+        more = f" and {len(g['spans_t']) - 3} more" if len(g["spans_t"]) > 3 else ""
+        out.append(f"{k}: {g['missing']} samples missing by seq ({spans}{more}): left blank in the figures")
+    for k, lacks in summary.get("other_format", {}).items():
+        out.append(f"{k}: its samples lack {', '.join(lacks[:6])}{' ...' if len(lacks) > 6 else ''} "
+                   "(a recording of another format): not drawn")
+    return out
 
 
 def cmd_report(args) -> int:
@@ -126,6 +178,8 @@ def cmd_report(args) -> int:
         return 1
     for name, p in s["figures"].items():
         print(f"  {name:<15} {p}")
+    for line in report_notes(s):
+        print(f"hil report: note: {line}", file=sys.stderr)
     print(f"  {'summary':<15} {Path(args.out) / 'summary.json'}  (what was plotted: counts and ranges)")
     print(f"report of {src} in {time.perf_counter() - t0:.1f} s -> {args.out}")
     return 0

@@ -342,7 +342,7 @@ def run(args, d, zopts, log) -> int:
                     f"samples, sim time up to {rec.last_t_ns / 1e9:.3f} s, in {', '.join(snap['files'])}")
         else:
             then = (f"{snap['flushed']} of {snap['received']} samples are in closed chunks on disk (sim time up "
-                    f"to {rec.last_t_ns / 1e9:.3f} s); the file is unfinished: `hil recording recover {rec.path}` "
+                    f"to {rec.on_disk_t_ns / 1e9:.3f} s); the file is unfinished: `hil recording recover {rec.path}` "
                     "keeps its complete chunks")
         log.error(f"cannot write {where}: {failure.strerror or failure}; {then}")
         return 1

@@ -309,6 +309,7 @@ class McapRecorder:
         self._closed = False
         self._clock_t_ns = 0        # latest t of the simulator's clock/state samples (ns)
         self._any_t_ns = 0          # latest t of any other sample (ns)
+        self.on_disk_t_ns = 0       # last_t_ns when the last chunk closed (on disk; survives a kill)
         self._clock_seen = False
         self._index = 0
         self._open_file()
@@ -362,10 +363,11 @@ class McapRecorder:
         self._open_file()
 
     def _finish_file(self) -> None:
-        self.stats.flushed += self._pending
-        self.stats.received += self._pending
-        self._pending = 0
-        self._w.finish()
+        pending, self._pending = self._pending, 0
+        self.stats.received += pending
+        self._w.finish()                  # (raises on a full disk: those samples are not on disk)
+        self.stats.flushed += pending
+        self.on_disk_t_ns = self.last_t_ns
         self.stats.bytes_closed += self._w.tell()
         self._fh.close()
 
@@ -476,6 +478,7 @@ class McapRecorder:
         self._w.flush()   # closes the chunk in progress and flushes the stream to the OS
         self.stats.flushed += self._pending
         self.stats.received += self._pending
+        self.on_disk_t_ns = self.last_t_ns
         self.stats.chunks += 1 if self._pending else 0
         self._pending = 0
         self._last_flush = now_ns
@@ -528,5 +531,6 @@ class McapRecorder:
                     "flushed": st.flushed, "foxglove": st.foxglove, "chunks": st.chunks,
                     "files": list(st.files), "channels": len(self.channels),
                     "gaps": sum(c.gaps for c in self.channels.values()),
+                    "counts": {k: c.count for k, c in self.channels.items()},   # samples written, per key
                     # channels whose first recorded sample is not seq 0: (key, first seq)
                     "late_start": sorted((k, c.first_seq) for k, c in self.channels.items() if c.first_seq)}

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import random
 import re
 import socket
 import sys
@@ -219,11 +220,48 @@ def open_session(opts: ZenohOptions | Any):
 
 
 # --- local wiring ----------------------------------------------------------
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def _ephemeral_low() -> int:
+    """The lowest port the kernel hands out for outgoing connections (Linux's
+    ip_local_port_range; 32768, its default, elsewhere)."""
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
+            low = int(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        low = 32768
+    return low
+
+
+PORT_RANGE_LOW = 20000     # local listen ports: from here to below the ephemeral range
+_pick = random.Random()    # (seeded from os.urandom: two processes pick differently)
+
+
+def free_port(kind: int = socket.SOCK_STREAM, exclude: set[int] | None = None) -> int:
+    """A port on 127.0.0.1 that was free a moment ago (TCP, or UDP with
+    kind=socket.SOCK_DGRAM), not in ``exclude``.
+
+    Picked at random below the ephemeral range: a port the kernel handed out
+    with bind(0) is an ephemeral one, which any outgoing connection (each Zenoh
+    link opens one) may take between this check and the listener's bind; these
+    it never gives to an outgoing connection.  Falls back to bind(0) when that
+    range is full or too small."""
+    hi = min(_ephemeral_low(), 65536)
+    exclude = exclude or set()
+    for _ in range(200 if hi - PORT_RANGE_LOW >= 1000 else 0):
+        p = _pick.randrange(PORT_RANGE_LOW, hi)
+        if p in exclude:
+            continue
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind(("127.0.0.1", p))
+            except OSError:
+                continue
+        return p
+    while True:
+        with socket.socket(socket.AF_INET, kind) as s:
+            s.bind(("127.0.0.1", 0))
+            p = s.getsockname()[1]
+        if p not in exclude:
+            return p
 
 
 class Mesh:
@@ -272,9 +310,7 @@ def _distinct_free_ports(n: int, exclude: set[int] | None = None) -> list[int]:
     out: list[int] = []
     exclude = set(exclude or ())
     while len(out) < n:
-        p = free_port()
-        if p not in out and p not in exclude:
-            out.append(p)
+        out.append(free_port(exclude=exclude | set(out)))
     return out
 
 

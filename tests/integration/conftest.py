@@ -61,8 +61,11 @@ def hil_up(spawn, tmp_path):
 
 def user_env(tmp_path: Path) -> dict:
     """The environment of a user's shell: the repository importable, no bus wiring of
-    the test's own, and this test's runs directory (tools find only its hil up runs)."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT), HIL_RUNS_DIR=str(tmp_path / "runs"))
+    the test's own, this test's runs directory (tools find only its hil up runs) and
+    its temporary directory."""
+    tmp = tmp_path / "tmp"        # hil up's default run dir (and any temporary file) stays in the test's
+    tmp.mkdir(exist_ok=True)
+    env = dict(os.environ, PYTHONPATH=str(ROOT), HIL_RUNS_DIR=str(tmp_path / "runs"), TMPDIR=str(tmp))
     for k in ("HIL_ZENOH", "ZENOH_CONFIG"):
         env.pop(k, None)
     return env

@@ -6,6 +6,7 @@ a bad command is refused before anything is sent, and one the simulator refuses
 stepping on."""
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import time
@@ -57,9 +58,13 @@ def test_a_fault_typed_with_hil_fault_acts_on_the_bus_and_clears(stepping):
 
     r = _hil_fault(m, "imu", "dropout")
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "hil fault: applied: dropout on imu from t=" in r.stdout, r.stdout
-    time.sleep(0.2)                                    # samples already on their way
-    assert _count(imu, 1.0) == 0                       # the IMU is silent ...
+    m_from = re.search(r"applied: dropout on imu from t=([0-9.]+)", r.stdout)
+    assert m_from, r.stdout
+    t_from = float(m_from.group(1))
+    imu.drain()
+    time.sleep(1.0)
+    late = [x["t"] for x in imu.drain() if x["t"] >= t_from]
+    assert late == []                                  # the IMU is silent from then on ...
     assert _count(state, 0.3) > 10                     # ... the simulation is not
 
     r = _hil_fault(m, "clear", "imu")
@@ -122,7 +127,6 @@ def test_the_operator_types_a_fault_and_reads_the_simulators_word(spawn, mesh):
         assert node.wait_for(["simulator"], 60), sim.log()[-2000:]
         base = spawn(role_argv("base", "--no-status"), env=m.env("base"), stdin=subprocess.PIPE)
         assert node.wait_for(["base"], 60), base.log()[-3000:]
-        time.sleep(0.5)
         for line in ("fault gps melt", "fault compass stick duration=3", "clear all"):
             base.stdin.write((line + "\n").encode())
             base.stdin.flush()

@@ -11,14 +11,14 @@ import sys
 import pytest
 
 from tests.integration.conftest import ROOT, descendants, left_in, procs, wait_until
+from tests.conftest import end_tree, run
 
 pytestmark = pytest.mark.integration
 
 
 def hil(*args, timeout=60):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "services.cli", *map(str, args)], cwd=str(ROOT), env=env,
-                          capture_output=True, text=True, timeout=timeout)
+    return run([sys.executable, "-m", "services.cli", *args], timeout, cwd=str(ROOT), env=env)
 
 
 def test_up_refuses_a_bad_scenario_naming_the_field(tmp_path):
@@ -72,9 +72,7 @@ def test_supervisor_killed_takes_its_roles_with_it(tmp_path):
             alive = [e for e in procs() if e[0] == pid and e[4] != "Z"]
             assert not alive, alive
     finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
+        end_tree(p)
 
 
 def test_a_role_stops_on_repeated_signals(spawn, mesh):

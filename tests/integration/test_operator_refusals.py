@@ -18,6 +18,7 @@ import time
 import pytest
 
 from tests.integration.conftest import ROOT, bus_config, role_argv, user_env, wait_until
+from tests.conftest import run
 
 pytestmark = pytest.mark.integration
 
@@ -107,9 +108,8 @@ def test_hil_up_refuses_a_scenario_the_wire_profile_cannot_carry(tmp_path):
     cfg.write_text((ROOT / "deploy/local.toml").read_text().replace(
         'profile = "pirajuba"', f'profile = "{_slow_profile(tmp_path)}"'))
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "services.cli", "up", "--headless", "--config", str(cfg),
-                        "--scenario", str(sc), "--run-dir", str(tmp_path / "rd")],
-                       capture_output=True, text=True, timeout=60, env=user_env(tmp_path))
+    r = run([sys.executable, "-m", "services.cli", "up", "--headless", "--config", cfg,
+             "--scenario", sc, "--run-dir", tmp_path / "rd"], 60, env=user_env(tmp_path))
     assert r.returncode == 2, r.stderr[-2000:]
     assert (f"{sc}: commands[1] (t = 1 s, manual): the wire profile 'pirajuba' ({cfg}) cannot carry it: "
             "out_of_range: message 'cmd', field 'rpm'") in r.stderr, r.stderr[-2000:]

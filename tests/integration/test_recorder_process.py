@@ -3,6 +3,7 @@ a SIGKILLed recorder recovered, and a replay recorded again."""
 from __future__ import annotations
 
 import json
+import re
 import signal
 import time
 from pathlib import Path
@@ -36,6 +37,17 @@ def _recorder(spawn, mesh, out: Path, *extra):
                          *mesh.args("recorder")])
 
 
+def _recorded(stats: Path, sent: dict[str, int], timeout: float = 30.0) -> None:
+    """Wait until the recorder (run with --stats) has written every sample sent, per key."""
+    def done():
+        try:
+            counts = json.loads(stats.read_text())["counts"]
+        except (OSError, ValueError, KeyError):
+            return False
+        return all(counts.get(k, 0) >= n for k, n in sent.items())
+    assert wait_until(done, timeout), (stats.read_text() if stats.exists() else "no stats", sent)
+
+
 def _stop(spawn, proc):
     spawn.kill(proc, signal.SIGTERM)
     assert proc.wait(timeout=30) == 0, proc.log()
@@ -51,10 +63,10 @@ def _by_key(path: Path) -> dict[str, list]:
 def test_recorded_run_has_every_sample_in_order_and_reports_gaps(spawn, mesh, tmp_path):
     m = mesh(["recorder", "benchpub"])
     out = tmp_path / "run.mcap"
-    rec = _recorder(spawn, m, out)
+    rec = _recorder(spawn, m, out, "--stats", str(tmp_path / "stats.json"))
     pub = _publisher(spawn, m, 6, 500.0, 2.0, "--block", "--gap-at", "100,101,500")
     sent = _sent(pub)
-    time.sleep(0.5)
+    _recorded(tmp_path / "stats.json", sent)
     _stop(spawn, rec)
     with open(out, "rb") as fh:        # a finished, valid file
         r = make_reader(fh, validate_crcs=True)
@@ -118,24 +130,24 @@ def test_killed_recorder_recovered_keeps_what_it_had_received(spawn, mesh, tmp_p
 def test_replay_recorded_again_gives_the_same_samples(spawn, mesh, tmp_path):
     m = mesh(["recorder", "benchpub"])
     a = tmp_path / "a.mcap"
-    rec = _recorder(spawn, m, a)
+    rec = _recorder(spawn, m, a, "--stats", str(tmp_path / "a.json"))
     sent = _sent(_publisher(spawn, m, 10, 100.0, 1.5, "--block"))
-    time.sleep(0.3)
+    _recorded(tmp_path / "a.json", sent)
     _stop(spawn, rec)
     assert f"hil/{V}/controller_proxy/actuators" in sent
 
     m2 = mesh(["recorder", "replay"])
     b = tmp_path / "b.mcap"
-    rec2 = _recorder(spawn, m2, b)
+    rec2 = _recorder(spawn, m2, b, "--stats", str(tmp_path / "b.json"))
     rp = spawn.python(["-m", "services.cli", "replay", str(a), "--replace", "controller_proxy",
                        "--wait-for", "recorder", *m2.args("replay")])
     assert rp.wait(timeout=60) == 0, rp.log()
     assert "replayed" in rp.log()
-    time.sleep(0.3)
+    want = {k for k in sent if "/controller_proxy/" not in k}
+    _recorded(tmp_path / "b.json", {k: sent[k] for k in want})
     _stop(spawn, rec2)
 
     ga, gb = _by_key(a), _by_key(b)
-    want = {k for k in sent if "/controller_proxy/" not in k}
     got = {k for k in gb if k.startswith("hil/") and "/recorder/" not in k}
     assert got == want                 # the replaced role's output stayed off the bus
     for k in want:
@@ -225,13 +237,14 @@ def test_replay_sensors_into_a_new_controller(spawn, mesh, tmp_path):
 
     m2 = mesh(["recorder", "controller_proxy", "replay"])
     b = tmp_path / "b.mcap"
-    rec2 = _recorder(spawn, m2, b)
+    rec2 = _recorder(spawn, m2, b, "--stats", str(tmp_path / "b.json"))
     spawn.python(["-m", "services.controller_proxy", *m2.args("controller_proxy")])
     rp = spawn.python(["-m", "services.cli", "replay", str(a), "--replace", "controller_proxy",
                        "--only", "simulator/**", "--wait-for", "recorder", "controller_proxy",
                        *m2.args("replay")])
     assert rp.wait(timeout=90) == 0, rp.log()
-    time.sleep(0.5)
+    _recorded(tmp_path / "b.json", {ks: len(ga[ks])})       # every replayed state
+    time.sleep(0.5)                                          # (the controller's last answers: at least 80 %)
     _stop(spawn, rec2)
     gb = _by_key(b)
     assert [x.data for x in gb[ks]] == [x.data for x in ga[ks]]          # the recorded truth, byte for byte
@@ -291,9 +304,16 @@ def test_a_write_failure_names_the_file_and_how_to_recover_it(spawn, mesh, tmp_p
     (line,) = [ln for ln in log.splitlines() if " error: " in ln]
     assert f"cannot write {out}: File too large" in line, line
     assert f"`hil recording recover {out}` keeps its complete chunks" in line, line
-    assert "samples are in closed chunks on disk" in line
+    m_on = re.search(r"(\d+) of \d+ samples are in closed chunks on disk \(sim time up to ([0-9.]+) s\)", line)
+    assert m_on, line
     fixed = recover(out, tmp_path / "fixed.mcap")
     assert fixed.messages > 100 and not fixed.was_complete, fixed
+    # what it said is on disk, the recovery finds (before, the samples of the chunk being
+    # written when the disk filled were counted, and the sim time was the last received)
+    got = _by_key(tmp_path / "fixed.mcap")
+    bus = sum(len(v) for k, v in got.items() if k.startswith("hil/"))
+    assert int(m_on.group(1)) <= bus, (line, bus)
+    assert float(m_on.group(2)) <= max(x.publish_time for x in got[T.STATE.key(V)]) / 1e9 + 1e-6, line
 
 
 def test_a_second_recorder_records_beside_the_first_without_a_health_of_its_own(spawn, mesh, tmp_path):

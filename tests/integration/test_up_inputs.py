@@ -4,7 +4,6 @@ starts, and the tools on the same machine find the run's bus by themselves."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import time
@@ -12,14 +11,14 @@ import time
 import pytest
 
 from tests.integration.conftest import ROOT, SHORT_DIVE, user_env, wait_until
+from tests.conftest import end_tree, run
 
 pytestmark = pytest.mark.integration
 
 
 def hil_in(cwd, tmp_path, *args, timeout=60):
     # -P: as the `hil` script, the user's directory is not on the supervisor's sys.path
-    return subprocess.run([sys.executable, "-P", "-m", "services.cli", *map(str, args)], cwd=str(cwd),
-                          env=user_env(tmp_path), capture_output=True, text=True, timeout=timeout)
+    return run([sys.executable, "-P", "-m", "services.cli", *args], timeout, cwd=str(cwd), env=user_env(tmp_path))
 
 
 def test_relative_paths_are_the_users_directorys(tmp_path):
@@ -139,9 +138,7 @@ def test_a_tool_beside_hil_up_joins_its_bus(tmp_path):
             topics = {ch.topic for ch in make_reader(f).get_summary().channels.values()}
         assert "hil/pirajuba/simulator/state" in topics, topics
     finally:
-        if up.poll() is None:
-            os.killpg(up.pid, 15)
-        up.wait(30)
+        end_tree(up)
     assert list((tmp_path / "runs").glob("up-*.json")) == []
     # the report of the interrupted run: whole-run rates, the controller's commands at ~100 Hz
     rep = json.loads((work / "rep.json").read_text())
@@ -193,7 +190,7 @@ def test_a_vehicle_named_in_a_scenario_is_found_beside_it(tmp_path):
     (sc_dir / "myveh.toml").write_text(veh)
     (sc_dir / "dive.toml").write_text('vehicle = "myveh.toml"\n' + SHORT_DIVE.format(duration=8.0))
     r = hil_in(tmp_path, tmp_path, "up", "--headless", "--clock", "lockstep", "--scenario", "scenarios/dive.toml",
-               "--report", "rep.json", timeout=120)
+               "--report", "rep.json", "--run-dir", "rd", timeout=120)
     assert r.returncode == 0, r.stderr[-3000:]
     rep = json.loads((tmp_path / "rep.json").read_text())
     assert rep["ok"] and rep["final_state"]["t"] >= 7.9

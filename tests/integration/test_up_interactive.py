@@ -11,6 +11,7 @@ import time
 import pytest
 
 from tests.integration.conftest import descendants, left_in, user_env, wait_until
+from tests.conftest import end_tree, run
 
 pytestmark = pytest.mark.integration
 
@@ -36,9 +37,7 @@ def test_typed_commands_and_faults_reach_the_roles_and_quit_ends_the_run(tmp_pat
         say("quit")
         out, err = p.communicate(timeout=90)
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
+        end_tree(p)
     assert p.returncode == 0, err[-3000:]
     assert "operator: type e.g." in out                 # the base's prompt, on the operator's terminal
     assert "base info: command sent: auto depth=3 heading=45 speed=1" in err, err[-3000:]
@@ -58,7 +57,7 @@ def test_typed_commands_and_faults_reach_the_roles_and_quit_ends_the_run(tmp_pat
 
 
 def test_interactive_takes_no_scenario(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "services.cli", "up", "--interactive", "--duration", "10"],
-                       cwd=str(tmp_path), env=user_env(tmp_path), capture_output=True, text=True, timeout=60)
+    r = run([sys.executable, "-m", "services.cli", "up", "--interactive", "--duration", "10"], 60,
+            cwd=str(tmp_path), env=user_env(tmp_path))
     assert r.returncode == 2
     assert "hil up: --interactive runs until you type quit, without a scenario: drop --duration" in r.stderr

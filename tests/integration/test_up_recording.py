@@ -13,6 +13,7 @@ import msgpack
 import pytest
 
 from tests.integration.conftest import SHORT_DIVE, user_env
+from tests.conftest import end_tree, run
 
 pytestmark = pytest.mark.integration
 
@@ -23,9 +24,8 @@ def _up(tmp_path, *args, limit=None, timeout=120):
     def pre():
         if limit:
             resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
-    return subprocess.run([sys.executable, "-m", "services.cli", "up", "--headless", *map(str, args)],
-                          cwd=str(tmp_path), env=user_env(tmp_path), capture_output=True, text=True,
-                          timeout=timeout, preexec_fn=pre)
+    return run([sys.executable, "-m", "services.cli", "up", "--headless", *args], timeout,
+               cwd=str(tmp_path), env=user_env(tmp_path), preexec_fn=pre)
 
 
 def test_the_recording_holds_every_roles_first_and_last_samples(tmp_path):
@@ -91,8 +91,6 @@ def test_ctrl_c_while_the_roles_start_is_an_interruption_not_a_failure(tmp_path,
         p.send_signal(signal.SIGINT)
         _, err = p.communicate(timeout=60)
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
+        end_tree(p)
     assert p.returncode == 130, err[-3000:]
     assert "failed as it stopped" not in err, err[-3000:]

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import end_tree, free_port, run
+
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -62,9 +64,7 @@ def _hil_up(tmp_path: Path, cfg: Path, sc: Path, clock: str, tag: str = "", env=
     try:
         out, _ = p.communicate(timeout=150)
     finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
+        end_tree(p)
     return p.returncode, out, report, run
 
 
@@ -148,9 +148,7 @@ def test_a_dead_stand_in_controller_is_a_dead_controller_proxy(tmp_path):
         out, _ = p.communicate(timeout=120)
         took = time.monotonic() - t_kill
     finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
+        end_tree(p)
     assert p.returncode == 3, out                     # a role died
     assert took < 20.0, took                          # the run ended then, not at the scenario's 30 s
     r = json.loads(report.read_text())
@@ -195,9 +193,7 @@ def test_a_sensor_taken_from_the_platform_reaches_the_controller(tmp_path):
 
 def _free_udp_port() -> int:
     import socket
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_port(socket.SOCK_DGRAM)     # never one handed out before in this session
 
 
 def test_an_external_controller_is_a_change_of_addresses(tmp_path):
@@ -243,9 +239,8 @@ def test_an_external_controller_is_a_change_of_addresses(tmp_path):
         assert f"-> ('127.0.0.1', {remote['actuator_node']['udp'][1]})" in log
         assert ctl.poll() is None            # the lab's controller outlives the run
     finally:
-        if p is not None and p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
+        if p is not None:
+            end_tree(p)
         stop_process(ctl)
 
 
@@ -264,9 +259,8 @@ def test_a_silent_external_controller_is_named_behind_the_live_proxy(tmp_path):
     cfg.write_text(text)
     sc = tmp_path / "scenario.toml"
     sc.write_text(SCENARIO)
-    r = subprocess.run([sys.executable, "-m", "services.cli", "up", "--config", str(cfg), "--scenario", str(sc),
-                        "--clock", "lockstep", "--headless", "--run-dir", str(tmp_path / "run")],
-                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    r = run([sys.executable, "-m", "services.cli", "up", "--config", cfg, "--scenario", sc,
+             "--clock", "lockstep", "--headless", "--run-dir", tmp_path / "run"], 120, cwd=ROOT)
     assert r.returncode == 3, r.stderr[-3000:]
     log = (tmp_path / "run" / "simulator.log").read_text()
     assert "lockstep: the controller_proxy is silent" in log, log[-2000:]

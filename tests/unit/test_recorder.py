@@ -24,6 +24,8 @@ from services.recorder.reading import Recording, recording_files
 from services.recorder.recover import recover
 from services.recorder.replay import replay, replay_keys, wait_matched
 from services.recorder.scan import NotMcap, scan
+
+ROOT = Path(__file__).resolve().parents[2]
 from services.recorder.writer import (BODY_FRAME, POSE_TOPIC, SCHEMA_FRAME_TRANSFORM, SCHEMA_POSE_IN_FRAME,
                                       TF_TOPIC, WORLD_FRAME, McapRecorder, run_metadata, sample_header)
 
@@ -244,6 +246,39 @@ def test_recover_salvages_records_of_a_truncated_uncompressed_chunk(tmp_path):
            f"{res.partial_chunk_messages} messages salvaged from it" in text
 
 
+def test_recover_onto_its_own_input_keeps_it_when_the_write_fails(tmp_path):
+    """--out naming the input was a write over the file being recovered: under a size
+    limit (a full disk alike) the recording was cut to what fitted.  Now it is the
+    in-place recovery, written beside and renamed; a failed write leaves the input
+    whole and no partial file behind."""
+    p = tmp_path / "run.mcap"
+    make_run(p, n=2000, flush_interval=0.05, foxglove_rate=0)
+    data = p.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 3 // 4])
+    limit = len(data) // 4
+    code = ("import resource, sys; resource.setrlimit(resource.RLIMIT_FSIZE, (%d, %d)); "
+            "from services.cli import main; sys.exit(main())" % (limit, limit))
+    r = subprocess.run([sys.executable, "-c", code, "recording", "recover", str(cut), "--out", str(cut)],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 2 and "File too large" in r.stderr, r.stderr
+    assert cut.read_bytes() == data[: len(data) * 3 // 4]            # untouched
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["cut.mcap", "run.mcap"]
+    # without the limit it is the in-place recovery: the original kept beside
+    r = subprocess.run([sys.executable, "-m", "services.cli", "recording", "recover", str(cut), "--out", str(cut)],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "cut.mcap.unfinished").read_bytes() == data[: len(data) * 3 // 4]
+    assert Recording(cut).complete
+    # and another existing file is not overwritten
+    other = tmp_path / "other.mcap"
+    other.write_bytes(b"keep me")
+    r = subprocess.run([sys.executable, "-m", "services.cli", "recording", "recover", str(tmp_path / "cut.mcap.unfinished"),
+                        "--out", str(other)], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 2 and f"--out {other}: exists already" in r.stderr, r.stderr
+    assert other.read_bytes() == b"keep me"
+
+
 def test_recover_cli_errors_name_the_file(tmp_path):
     f = tmp_path / "not.mcap"
     f.write_bytes(b"hello world, not mcap at all")
@@ -430,3 +465,51 @@ def test_report_pngs_exist_and_show_the_run(tmp_path):
     assert s["cpu_pct"]["simulator"]["mean"] == pytest.approx(30.0)
     assert s["cpu_pct"]["controller_proxy"]["mean"] == pytest.approx(5.0)
     assert json.loads((tmp_path / "rep" / "summary.json").read_text())["state"]["samples"] == 3000
+
+
+def test_a_report_leaves_gaps_blank_and_says_what_it_could_not_draw(tmp_path):
+    """Samples missing by seq were joined by a straight line (a made-up 20 s ramp of
+    heading), an unfinished file and an older format were not mentioned, and a state
+    topic lacking 'speed' ended the report with a KeyError."""
+    from dashboards import report_plots as rp
+    from services.recorder.report import load_series, make_report, report_notes
+
+    p = tmp_path / "gap.mcap"
+    make_run(p, n=3000, skip=set(range(1000, 2000)))
+    notes: dict = {}
+    series, _ = load_series(p, notes)
+    assert notes["gaps"] == {"simulator/state": {"missing": 1000, "spans_t": [[pytest.approx(9.99), pytest.approx(20.0)]]}}
+    assert notes["complete"] is True and notes["other_format"] == {}
+    fig = rp.heading_rudder(series)
+    x, y = fig.axes[0].lines[0].get_data()
+    i = int(np.flatnonzero(np.isnan(y))[0])                  # the heading line breaks at the gap ...
+    assert np.isnan(y).sum() == 1 and x[i - 1] == pytest.approx(9.99) and x[i + 1] == pytest.approx(20.0)
+    xc, yc = fig.axes[1].lines[1].get_data()                  # ... the rudder command (no gap) does not
+    assert not np.isnan(yc).any() and len(xc) == 3000
+    rp.plt.close(fig)
+    s = make_report(p, tmp_path / "rep")
+    assert s["gaps"]["simulator/state"]["missing"] == 1000
+    (line,) = report_notes(s)
+    assert "simulator/state: 1000 samples missing by seq (t=9.99-20.00 s): left blank" in line, line
+
+    # an older state format (no 'speed'), in an unfinished file
+    old = tmp_path / "old.mcap"
+    rec = McapRecorder(old, metadata=run_metadata(vehicle=V))
+    for k in range(200):
+        s_old = state_sample(k)
+        del s_old["speed"], s_old["u_r"]
+        rec.write(K_STATE, msgpack.packb(s_old), T0_NS + k * 1_000_000)
+        rec.write(K_CMD, encode(T.ACTUATOR_CMD, cmd_sample(k)), T0_NS + k * 1_000_000 + 1000)
+    rec.flush()
+    cut = tmp_path / "old_cut.mcap"
+    cut.write_bytes(old.read_bytes())                         # before close: no footer
+    rec.close()
+    r = subprocess.run([sys.executable, "-m", "services.cli", "report", str(cut), "--out", str(tmp_path / "rep2")],
+                       capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr
+    assert f"{cut} is unfinished" in r.stderr, r.stderr
+    assert "simulator/state: its samples lack u_r, speed (a recording of another format): not drawn" in r.stderr
+    summ = json.loads((tmp_path / "rep2" / "summary.json").read_text())
+    assert summ["complete"] is False and "simulator/state" not in summ["topics"]
+    assert summ["topics"]["controller_proxy/actuators"] == 200

@@ -1,7 +1,5 @@
 """Run files of `hil up` (services/runtime/runs.py): what a tool joins."""
 import json
-import subprocess
-import sys
 
 from services.runtime import runs
 
@@ -12,11 +10,12 @@ def test_a_tool_joins_the_newest_live_run_and_stale_files_go(tmp_path, monkeypat
     assert runs.live_runs() == [] and runs.attach_endpoints("topic-1") is None
     mine = runs.publish(["tcp/127.0.0.1:17001"], "pirajuba", "/tmp/run-a")
     assert mine == tmp_path / f"up-{runs.os.getpid()}.json"
-    # a run whose supervisor is gone (a pid that just exited) and a broken file
-    dead = subprocess.Popen([sys.executable, "-c", "pass"])
-    dead.wait()
-    stale = tmp_path / f"up-{dead.pid}.json"
-    stale.write_text(json.dumps({"pid": dead.pid, "started": 9e12, "endpoints": ["tcp/127.0.0.1:1"]}))
+    # a run whose supervisor is gone (a pid above the kernel's largest: no process can have
+    # it, where a pid that just exited may be reused meanwhile) and a broken file
+    with open("/proc/sys/kernel/pid_max") as fh:
+        gone = int(fh.read()) + 1
+    stale = tmp_path / f"up-{gone}.json"
+    stale.write_text(json.dumps({"pid": gone, "started": 9e12, "endpoints": ["tcp/127.0.0.1:1"]}))
     (tmp_path / "up-1.json").write_text("{not json")
     assert [r["run_dir"] for r in runs.live_runs()] == ["/tmp/run-a"]
     assert not stale.exists()
