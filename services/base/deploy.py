@@ -59,6 +59,16 @@ class Deploy:
         return {k: v for k, v in self.__dict__.items() if k != "raw"}
 
 
+
+# the keys of each [ROLE] table (besides args and headless_args, which every role takes),
+# where each is read: services/controller_proxy/role.py, services/platform/role.py,
+# services/interface/role.py (_DEFAULTS); a key outside these was ignored without a word
+ROLE_KEYS = {
+    "controller_proxy": ("transport", "gains", "wire"),
+    "platform": ("limits", "washout", "rate", "link"),
+    "interface": ("rate", "plot_rate", "max_rate", "window"),
+}
+
 def _num(v: Any, where: str, lo: float | None = None, positive: bool = False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise ConfigError(f"{where} = {v!r}: expected a finite number")
@@ -175,7 +185,11 @@ def parse_deploy(data: dict, source: str = "<config>") -> Deploy:
 
     for role in (*HIL_ROLES, "recorder"):
         if role in data:
-            d.roles[role] = _table(data, role, w)
+            t = d.roles[role] = _table(data, role, w)
+            known = (*ROLE_KEYS.get(role, ()), "args", "headless_args")
+            for k in t:
+                if k not in known:
+                    raise ConfigError(f"{w}{role}.{k}: unknown key; expected one of {', '.join(known)}")
 
     h = _table(data, "hosts", w)
     for host, entry in h.items():
@@ -192,7 +206,27 @@ def parse_deploy(data: dict, source: str = "<config>") -> Deploy:
                                 or not 0 < entry["port"] < 65536):
             raise ConfigError(f"{hw}.port = {entry['port']!r}: expected a TCP port 1..65535")
     d.hosts = h
+    _check_hosts(d, w)
     return d
+
+
+def _check_hosts(d: Deploy, w: str) -> None:
+    """A role on two hosts (the later one silently won), two hosts on one address and
+    port (the second role could not listen)."""
+    where: dict[str, str] = {}
+    listen: dict[tuple[str, int], str] = {}
+    for host, entry in d.hosts.items():
+        for role in entry.get("roles", []):
+            if role in where:
+                raise ConfigError(f"{w}hosts.{host}.roles: {role} is on hosts.{where[role]} too; "
+                                  "a role runs on one host")
+            where[role] = host
+        if "port" in entry:
+            at = (entry["address"], entry["port"])
+            if at in listen:
+                raise ConfigError(f"{w}hosts.{host}: address {at[0]} port {at[1]} is hosts.{listen[at]}'s too; "
+                                  "two hosts on one machine need two ports")
+            listen[at] = host
 
 
 def load_deploy(path: str | Path | None = None) -> Deploy:

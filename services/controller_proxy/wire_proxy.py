@@ -424,6 +424,14 @@ WIRE_KEYS = {"profile", "controller", "endpoints", "tick_message", "command_mess
              "answer_wait", "command_repeat", "sources"}
 
 
+# sensors a [controller_proxy.wire] sources entry may name: the simulated ones, and those
+# the motion platform carries for real (platform/sensors/NAME topics)
+SIMULATED_SENSORS = tuple(sorted(t.suffix.rsplit("/", 1)[-1] for t in topics.REGISTRY.topics.values()
+                                 if t.role == "simulator" and t.suffix.startswith("simulator/sensors/")))
+PLATFORM_SENSORS = tuple(sorted(t.suffix.rsplit("/", 1)[-1] for t in topics.REGISTRY.topics.values()
+                                if t.role == "platform" and t.suffix.startswith("platform/sensors/")))
+
+
 def wire_config(rc_cfg: dict, where: str) -> dict:
     """Check ``[controller_proxy.wire]``; raise ValueError naming the key."""
     w = rc_cfg.get("wire", {})
@@ -445,6 +453,13 @@ def wire_config(rc_cfg: dict, where: str) -> dict:
     if not isinstance(src, dict) or any(v not in ("simulator", "platform") for v in src.values()):
         raise ValueError(f"{where}: controller_proxy.wire.sources = {src!r}: expected a table "
                          "sensor = 'simulator' | 'platform' (e.g. imu = 'platform')")
+    for name, v in src.items():
+        if v == "platform" and name not in PLATFORM_SENSORS:
+            raise ValueError(f"{where}: controller_proxy.wire.sources.{name} = 'platform': the platform has no "
+                             f"{name}; its real sensors are {', '.join(PLATFORM_SENSORS)}")
+        if name not in SIMULATED_SENSORS:
+            raise ValueError(f"{where}: controller_proxy.wire.sources.{name}: unknown sensor; expected one of "
+                             f"{', '.join(SIMULATED_SENSORS)}")
     return w
 
 
@@ -466,6 +481,15 @@ def run_wire(args, d, log_, rc_cfg: dict) -> int:
         log_.error(f"{d.path}: controller_proxy.wire: {e}")
         return 2
     stand_in = w.get("controller", "stand_in") == "stand_in"
+    if not stand_in:
+        # an external controller with some endpoints moved off loopback and others left at the
+        # profile's 127.0.0.1: those messages go to this machine, not to the embedded computer
+        loop = [n for n, e in prof.endpoints.items() if e.remote and str(e.remote[0]).startswith("127.")]
+        if loop and len(loop) < len(prof.endpoints):
+            log_.warning(f"controller = 'external': endpoint(s) {', '.join(loop)} still send to "
+                         f"{', '.join(sorted({f'{e.remote[0]}:{e.remote[1]}' for n, e in prof.endpoints.items() if n in loop}))} "
+                         f"(the profile's loopback defaults) while the others go to the embedded computer; "
+                         f"set controller_proxy.wire.endpoints.NAME.remote in {d.path} for each")
     if stand_in:
         # the stand-in runs on this machine: every socket on free loopback ports
         for e in prof.endpoints.values():

@@ -40,10 +40,13 @@ def info(path: str | Path) -> dict:
         if c is None:
             c = chans[m.topic] = {"topic": m.topic, "encoding": m.encoding, "schema": m.schema, "count": 0,
                                   "first_seq": m.sequence, "last_seq": None, "gaps": 0, "resets": 0,
-                                  "gap_list": [], "t0": m.log_time, "t1": m.log_time, "t_range": None}
+                                  "gap_list": [], "t0": m.log_time, "t1": m.log_time, "t_range": None,
+                                  # seq counts on a registry topic (it has a schema), and on any other
+                                  # whose first sample has our header (a recording made without schemas)
+                                  "_seq": m.encoding == "msgpack" and (bool(m.schema) or sample_header(m.data) is not None)}
         c["count"] += 1
         c["t1"] = m.log_time
-        if m.encoding == "msgpack" and m.schema:      # seq is declared only for registry topics
+        if c["_seq"]:
             last = c["last_seq"]
             if last is not None:
                 if m.sequence > last + 1:
@@ -63,7 +66,7 @@ def info(path: str | Path) -> dict:
     for c in sorted(chans.values(), key=lambda c: c["topic"]):
         span = (c["t1"] - c["t0"]) / 1e9
         c["rate_hz"] = (c["count"] - 1) / span if span > 0.5 and c["count"] > 2 else 0.0
-        del c["t0"], c["t1"]
+        del c["t0"], c["t1"], c["_seq"]
         if c["t_range"] is not None:
             c["t_range"] = [c["t_range"][0] / 1e9, c["t_range"][1] / 1e9]
         out_ch.append(c)

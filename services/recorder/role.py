@@ -45,7 +45,13 @@ SIDE_LOOK = 0.3      # s to learn whether another recorder is alive (liveliness 
 
 
 def default_out(directory: str | Path, vehicle: str = "pirajuba") -> Path:
-    return Path(directory) / time.strftime(f"{vehicle}-%Y%m%d-%H%M%S.mcap", time.gmtime())
+    """DIR/{vehicle}-YYYYmmdd-HHMMSS.mcap, with -2, -3, ... when a file of that second is there."""
+    base = time.strftime(f"{vehicle}-%Y%m%d-%H%M%S", time.gmtime())
+    p, n = Path(directory) / f"{base}.mcap", 1
+    while p.exists():
+        n += 1
+        p = Path(directory) / f"{base}-{n}.mcap"
+    return p
 
 
 def start_recorder_args(directory: str | Path, *, flush_interval: float | None = None,
@@ -81,7 +87,9 @@ def build_parser(prog: str = "hil run recorder") -> argparse.ArgumentParser:
 
 def add_record_args(p: argparse.ArgumentParser) -> None:
     o = p.add_mutually_exclusive_group()
-    o.add_argument("--out", metavar="FILE", default=None, help="the MCAP file to write")
+    o.add_argument("--out", metavar="FILE", default=None,
+                   help="the MCAP file to write (an existing one only with --overwrite)")
+    p.add_argument("--overwrite", action="store_true", help="--out may name an existing file, which is replaced")
     o.add_argument("--dir", metavar="DIR", default=None,
                    help="write DIR/{vehicle}-YYYYmmdd-HHMMSS.mcap (default: ./recordings)")
     p.add_argument("--flush-interval", type=float, default=0.25, metavar="S",
@@ -170,6 +178,9 @@ def run(args, d, zopts, log) -> int:
 
     vehicle = d.vehicle
     out = Path(args.out) if args.out else default_out(args.dir or "recordings", vehicle)
+    if args.out and out.exists() and not getattr(args, "overwrite", False):
+        log.error(f"--out {out}: exists already; nothing recorded (--overwrite replaces it, or name another file)")
+        return EXIT_CONFIG
     vfile = args.vehicle_file or d.vehicle_file or default_vehicle_file()
     vtoml = None
     if vfile:
@@ -205,7 +216,14 @@ def run(args, d, zopts, log) -> int:
     stopper = Stopper()
     key = args.key or f"hil/{vehicle}/**"
     config = {"out": str(rec.path), "key": key, "flush_interval": args.flush_interval}
-    node = Node(ROLE, vehicle=vehicle, zenoh=zopts, config=config, announce="later")
+    try:
+        node = Node(ROLE, vehicle=vehicle, zenoh=zopts, config=config, announce="later")
+    except Exception as e:               # a listen port taken, a bad endpoint: said, not a traceback
+        log.error(f"cannot open the Zenoh session: {e}")
+        rec.close()
+        if rec.path.exists() and rec.stats.received == 0:
+            rec.path.unlink()            # (an empty file of a recording that never began)
+        return EXIT_CONFIG
     # a recorder already on this bus (hil record beside hil up --record): this one records as a
     # tool, without a liveliness token or health of its own, whose keys would be the other's
     # (two seq counters on one health key read as gaps; one token going would read as "lost")

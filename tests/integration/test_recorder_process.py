@@ -211,6 +211,22 @@ def test_recorder_rejects_bad_arguments_with_a_clear_message(spawn, tmp_path):
                       "--vehicle-file", str(tmp_path / "missing.toml")])
     assert p.wait(timeout=60) == 2
     assert "missing.toml" in p.log()
+    old = tmp_path / "earlier.mcap"                  # an earlier recording is not replaced unasked
+    old.write_bytes(b"an earlier run")
+    p = spawn.python(["-m", "services.recorder", "--out", str(old), "--duration", "0.5"])
+    assert p.wait(timeout=60) == 2
+    assert f"--out {old}: exists already; nothing recorded (--overwrite replaces it" in p.log()
+    assert old.read_bytes() == b"an earlier run"
+    import socket
+    with socket.socket() as taken:                   # a listen port another process holds
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        p = spawn.python(["-m", "services.recorder", "--out", str(tmp_path / "z.mcap"),
+                          "--listen", f"tcp/127.0.0.1:{port}", "--duration", "1"])
+        assert p.wait(timeout=60) == 2
+    assert "cannot open the Zenoh session" in p.log() and "Address already in use" in p.log(), p.log()
+    assert "Traceback" not in p.log() and not (tmp_path / "z.mcap").exists()
 
 
 def test_replay_sensors_into_a_new_controller(spawn, mesh, tmp_path):

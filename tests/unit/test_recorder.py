@@ -513,3 +513,19 @@ def test_a_report_leaves_gaps_blank_and_says_what_it_could_not_draw(tmp_path):
     summ = json.loads((tmp_path / "rep2" / "summary.json").read_text())
     assert summ["complete"] is False and "simulator/state" not in summ["topics"]
     assert summ["topics"]["controller_proxy/actuators"] == 200
+
+
+def test_info_counts_missing_seq_on_a_topic_without_a_schema(tmp_path):
+    """A topic outside the registry (no JSON schema in the file) read '0 missing by seq'
+    though every sample carries our header."""
+    p = tmp_path / "noschema.mcap"
+    rec = McapRecorder(p, metadata=run_metadata(vehicle=V))
+    key = "hil/pirajuba/lab/thing"
+    for k in [*range(0, 50), *range(60, 100)]:
+        rec.write(key, msgpack.packb({"t": k * 0.01, "seq": k, "v": 1.0}), T0_NS + k * 1_000_000)
+    rec.write("hil/pirajuba/lab/raw", b"\x01\x02", T0_NS)        # not msgpack of ours: no seq to count
+    rec.close()
+    ch = {c["topic"]: c for c in info(p)["channels"]}
+    assert ch[key]["schema"] == "" and ch[key]["gaps"] == 10 and ch[key]["gap_list"] == [(49, 10)]
+    assert ch[key]["first_seq"] == 0 and ch[key]["last_seq"] == 99
+    assert ch["hil/pirajuba/lab/raw"]["gaps"] == 0 and ch["hil/pirajuba/lab/raw"]["last_seq"] is None

@@ -133,6 +133,10 @@ def test_shipped_deploy_configs_load():
     assert set(d.start) >= {"simulator", "controller_proxy", "platform", "interface", "base"}
     lab = load_deploy(load_deploy().path.replace("local.toml", "lab.toml"))
     assert lab.hosts and all(e["roles"] for e in lab.hosts.values())
+    # the lab's external controller gets every node's messages, not the actuator node's alone
+    from protocols.wire import load_profile
+    prof = load_profile("pirajuba", overrides=lab.role("controller_proxy")["wire"]["endpoints"])
+    assert {n: e.remote[0] for n, e in prof.endpoints.items()} == {n: "192.168.10.50" for n in prof.endpoints}
 
 
 @pytest.mark.parametrize("text, match", [
@@ -146,10 +150,29 @@ def test_shipped_deploy_configs_load():
     ("[clock]\nlow_latency = 'yes'", r"clock\.low_latency = 'yes': expected true or false"),
     ("[roles]\nstart = ['simulator', 'base', 'simulator']", r"roles\.start: 'simulator' more than once"),
     ("seed = -1", r"seed = -1: expected an integer >= 0"),
+    # role tables: a misspelt key was ignored (transprot: the real controller bypassed; lnk:
+    # the real platform dropped for the model), now named
+    ("[controller_proxy]\ntransprot = 'wire'", r"controller_proxy\.transprot: unknown key; expected one of "
+                                               r"transport, gains, wire, args, headless_args"),
+    ("[platform]\nlnk = {}", r"platform\.lnk: unknown key; expected one of limits, washout, rate, link"),
+    ("[simulator]\nclock = 'lockstep'", r"simulator\.clock: unknown key; expected one of args, headless_args"),
+    ("[interface]\narg = []", r"interface\.arg: unknown key"),
+    # lab manifests: a role on two hosts (the later won), two hosts on one port
+    ("[hosts.a]\naddress = 'h1'\nroles = ['platform']\n[hosts.b]\naddress = 'h2'\nroles = ['platform']",
+     r"hosts\.b\.roles: platform is on hosts\.a too"),
+    ("[hosts.a]\naddress = 'h1'\nport = 9000\nroles = ['base']\n[hosts.b]\naddress = 'h1'\nport = 9000\n"
+     "roles = ['platform']", r"hosts\.b: address h1 port 9000 is hosts\.a's too"),
 ])
 def test_bad_deploy_configs_name_the_key(text, match):
     with pytest.raises(ConfigError, match=match):
         parse_deploy(doc(text), "cfg.toml")
+
+
+def test_the_interface_keys_a_deploy_file_takes_are_those_it_reads():
+    from services.base.deploy import ROLE_KEYS
+    from services.interface.role import _DEFAULTS
+
+    assert set(ROLE_KEYS["interface"]) == set(_DEFAULTS)
 
 
 def test_lab_manifest_gives_each_role_its_endpoint():

@@ -104,6 +104,14 @@ def test_wire_config_is_checked():
         wire_config({"wire": {"controller": "robot"}}, "x.toml")
     with pytest.raises(ValueError, match="profil"):
         wire_config({"wire": {"profil": "x"}}, "x.toml")
+    # sources: a sensor the platform does not carry (the simulated one was dropped, none came
+    # instead) and a misspelt one (ignored) are named
+    assert wire_config({"wire": {"sources": {"imu": "platform", "gps": "simulator"}}}, "x.toml")
+    with pytest.raises(ValueError, match=r"sources\.gps = 'platform': the platform has no gps; "
+                                         r"its real sensors are compass, imu"):
+        wire_config({"wire": {"sources": {"gps": "platform"}}}, "x.toml")
+    with pytest.raises(ValueError, match=r"sources\.imuu: unknown sensor; expected one of analog, compass"):
+        wire_config({"wire": {"sources": {"imuu": "simulator"}}}, "x.toml")
 
 
 # -- operator commands the base link cannot carry --------------------------------
