@@ -145,6 +145,10 @@ def zenoh_options(args, d: Deploy, role: str):
         lab = lab_options(d, role)
         if lab is not None:
             return lab
+        if role != "recorder":   # (the recorder is also a tool: it joins a run as the tools do)
+            raise ValueError(f"{d.path}: hosts: no host runs {role} (it would listen on this machine's "
+                             "well-known ports, where no role of the lab looks for it); add it to a host's roles, "
+                             "or give --listen/--connect")
     # the recorder is also a tool (hil record): beside a hil up run, it joins it
     return options_from_args(args, role, attach=(role == "recorder"))
 

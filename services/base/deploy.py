@@ -191,6 +191,8 @@ def parse_deploy(data: dict, source: str = "<config>") -> Deploy:
                 if k not in known:
                     raise ConfigError(f"{w}{role}.{k}: unknown key; expected one of {', '.join(known)}")
 
+    _profiles_beside(d, source)
+
     h = _table(data, "hosts", w)
     for host, entry in h.items():
         hw = f"{w}hosts.{host}"
@@ -210,23 +212,46 @@ def parse_deploy(data: dict, source: str = "<config>") -> Deploy:
     return d
 
 
+def _profiles_beside(d: Deploy, source: str) -> None:
+    """A wire profile given as a relative path (or a name no shipped profile has) is
+    the deploy file's neighbour, as vehicle_file is: the same wherever hil runs from."""
+    from protocols.wire.profile import PROFILES_DIR
+
+    if not Path(source).exists():
+        return
+    tables = [d.roles.get("controller_proxy", {}).get("wire")]
+    link = d.roles.get("platform", {}).get("link")
+    tables.append(link)
+    for t in tables:
+        prof = t.get("profile") if isinstance(t, dict) else None
+        if not isinstance(prof, str) or not prof or Path(prof).is_absolute():
+            continue
+        if "/" not in prof and (PROFILES_DIR / prof).exists():
+            continue                          # a shipped profile's name
+        beside = Path(source).parent / prof
+        if beside.exists():
+            t["profile"] = str(beside)
+
+
 def _check_hosts(d: Deploy, w: str) -> None:
-    """A role on two hosts (the later one silently won), two hosts on one address and
-    port (the second role could not listen)."""
+    """A role on two hosts (the later one silently won), two roles on one address and
+    port (the second could not listen: a host's roles listen on port, port + 1, ...)."""
     where: dict[str, str] = {}
-    listen: dict[tuple[str, int], str] = {}
+    listen: dict[tuple[str, int], tuple[str, str]] = {}
     for host, entry in d.hosts.items():
-        for role in entry.get("roles", []):
+        base = int(entry.get("port", 7447))
+        for i, role in enumerate(entry.get("roles", [])):
             if role in where:
                 raise ConfigError(f"{w}hosts.{host}.roles: {role} is on hosts.{where[role]} too; "
                                   "a role runs on one host")
             where[role] = host
-        if "port" in entry:
-            at = (entry["address"], entry["port"])
+            at = (entry["address"], base + i)
             if at in listen:
-                raise ConfigError(f"{w}hosts.{host}: address {at[0]} port {at[1]} is hosts.{listen[at]}'s too; "
-                                  "two hosts on one machine need two ports")
-            listen[at] = host
+                other, r2 = listen[at]
+                raise ConfigError(f"{w}hosts.{host}: {role} would listen on {at[0]}:{at[1]}, where hosts.{other}'s "
+                                  f"{r2} listens (a host's roles take port, port + 1, ...); give the hosts "
+                                  "ports far enough apart")
+            listen[at] = (host, role)
 
 
 def load_deploy(path: str | Path | None = None) -> Deploy:

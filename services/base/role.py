@@ -233,10 +233,16 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
     log.info(f"scenario {scenario.name!r}: {len(scenario.commands)} commands, "
              f"{len(scenario.criteria)} criteria, {scenario.duration:g} s")
     t_up = time.monotonic()
+    t_said = t_up
     while not node.wait_for(wait_roles, 0.1):
         if stopper.stop:
             return 130
-        if time.monotonic() - t_up < alive_timeout:
+        now = time.monotonic()
+        if now - t_up < alive_timeout:
+            if now - t_said >= 5.0:         # a wait a person sees: whom for, every 5 s
+                t_said = now
+                log.info(f"waiting for {', '.join(sorted(set(wait_roles) - node.alive()))} "
+                         f"({now - t_up:.0f} of {alive_timeout:g} s)")
             continue
         missing = sorted(set(wait_roles) - node.alive())
         log.error(f"roles not up within {alive_timeout:g} s: {', '.join(missing)}")

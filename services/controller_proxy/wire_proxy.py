@@ -685,12 +685,14 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
             else:
                 ledger.refuse(c, proxy.refusal or "refused")   # counted and logged once, never taken
             node.set_config({**base_cfg, **ledger.config(), "wire": dict(proxy.counters)})
+        asked = tick is not None                # a step the controller owes an answer
         if tick is not None:
             k, t = int(tick["k"]), float(tick["t"])
             t_begin = time.perf_counter()
             proxy.last_wait = 0.0
             if answered is not None and answered["k"] == k:
                 pub.put(answered, t)            # the simulator re-sent a step it had an answer for
+                asked = False                   # (nothing asked of the controller: no silence of its)
             elif proxy.k == k and time.perf_counter() - proxy.t_tick < retick_after:
                 pass                            # re-sent step, its answer is on its way: one control cycle per step
             else:
@@ -707,7 +709,7 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
                 pub.put(c, proxy.t or 0.0)
                 answered = c
                 quiet.answered()
-        if tick is not None:
+        if asked:
             quiet.ticked()
         rj = proxy.counters.rejected
         if rj != rejected_seen:

@@ -22,12 +22,17 @@ import math
 import select
 import signal
 import sys
+import time
 
 from protocols.schema import SampleError
 from protocols.wire import Profile, WireError, load_profile
 from services.controller_proxy.wire_io import Counters, Inbox, RateLimitedLog, UdpEndpoint
 
 G = 9.80665   # m/s^2, standard gravity
+
+
+SILENT_AFTER = 2.0     # s of set-points without a reading back: the platform computer is silent
+LAG_WARN = 1.0         # s between a reading's t and the set-point's: stamped with another clock
 
 
 def codec_check(topic, fields: dict, t: float) -> dict:
@@ -216,7 +221,12 @@ class PlatformBridge:
         self._rejected = 0
         self.readings = 0
         from services.base.common import Throttled
-        self._odd = Throttled(logger or logging.getLogger("hil.platform"))
+        self.log = logger or logging.getLogger("hil.platform")
+        self._odd = Throttled(self.log)
+        self._t_heard = None             # monotonic time of the last reading (None: none yet)
+        self._t_first = None             # of the first set-point sent
+        self._quiet = False              # warned of a silent platform computer
+        self._lag_warned = False
 
     def exchange(self, pose: dict, t: float) -> int:
         """Send the set-point, publish whatever readings have come back; returns how many."""
@@ -242,11 +252,42 @@ class PlatformBridge:
             self.pubs["compass"].put(compass, ts)
             n += 1
         self.readings += n
+        self._watch(n, t, ts if n else None)
         rj = self.link.counters.rejected
         if rj != self._rejected:
             self.node.health.add_rejected(rj - self._rejected)
             self._rejected = rj
         return n
+
+    def _watch(self, n: int, t: float, ts: float | None) -> None:
+        """Say when the platform computer goes silent (or never answers) and when it is
+        back, and once when it stamps its readings with another time than the run's:
+        the proxy paces sensor messages by t, so a reading stamped t=0 throughout gives
+        the controller one IMU frame a run, without a word."""
+        now = time.monotonic()
+        if self._t_first is None:
+            self._t_first = now
+        if n:
+            if self._quiet:
+                self.log.info("the platform computer answers again")
+            self._quiet = False
+            self._t_heard = now
+            if not self._lag_warned and abs(ts - t) > LAG_WARN:
+                self._lag_warned = True
+                self.log.warning(f"the platform computer stamps its readings t={ts:.3f} s while the run is at "
+                                 f"t={t:.3f} s: they must carry the set-point's t (docs/wire-protocol.md), else "
+                                 "the controller gets them late or not at all")
+            return
+        since = self._t_heard if self._t_heard is not None else self._t_first
+        if not self._quiet and now - since > SILENT_AFTER:
+            self._quiet = True
+            what = "has sent no reading since the run began" if self._t_heard is None else \
+                f"has sent no reading for {now - since:.1f} s"
+            rem = self.link.udp.remote
+            at = f" at {rem[0]}:{rem[1]}" if rem else ""
+            self.log.warning(f"the platform computer{at} {what}: "
+                             "the platform's real sensors reach no one (is it running, and sending to "
+                             f"{self.link.address[0]}:{self.link.address[1]}?)")
 
     def close(self):
         self.link.close()

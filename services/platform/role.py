@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 
 from protocols import topics
 from services.base.common import (PresenceLog, Stopper, Throttled, add_common_args, load_config,
@@ -128,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         fx = 0.0
         n = 0
         odd = Throttled(log)
+        t_cfg = 0.0
         while not stopper.stop:
             items = sub.drain()
             if not items:
@@ -140,6 +142,11 @@ def main(argv: list[str] | None = None) -> int:
             if n % 10 == 0:
                 presence.poll()
                 h.publish_if_due(last_t or 0.0, d.health_interval)
+                if link is not None and time.monotonic() - t_cfg >= 1.0:
+                    # the link's counters (rejections by kind, readings) where hil topic config shows them
+                    t_cfg = time.monotonic()
+                    node.set_config({**node.config, "readings": link.readings,
+                                     "link_counters": dict(link.link.counters)})
             if not items:
                 continue
             h.begin()

@@ -83,6 +83,18 @@ def trim_note(model) -> str | None:
             f"per cent; turning circles and zig-zags may not hold depth")
 
 
+def plot_path(arg: str, tool: str) -> str:
+    """Where --plot ARG writes: a folder (existing, or ARG ending in '/') gets TOOL.png
+    inside; a name without an extension gets .png (as matplotlib would add it), so
+    that the path printed is the file written."""
+    from pathlib import Path
+
+    p = Path(arg)
+    if arg.endswith("/") or p.is_dir():
+        return str(p / f"{tool}.png")
+    return str(p.with_suffix(".png")) if not p.suffix else str(p)
+
+
 def _plot(fn, runs, path, title) -> bool:
     """Draw a maneuver plot into `path` (its folder made); False, with one line naming the
     file, when it cannot be written."""
@@ -94,6 +106,23 @@ def _plot(fn, runs, path, title) -> bool:
         print(f"hil maneuver: --plot {path}: cannot write it ({e.strerror or e})", file=sys.stderr)
         return False
     return True
+
+
+def _speed_error(tool: str, speed: float, vehicle_file, name: str) -> str | None:
+    """An approach speed the vehicle cannot reach, or None.  Above its speed at full
+    power the propeller saturates and the maneuver runs slower than it says (a
+    5 m/s turning circle of a 3 m/s vehicle read as a 47 % speed loss)."""
+    if not 0 < speed <= 5:
+        return f"hil maneuver {tool}: --speed {speed}: expected 0 < speed <= 5 m/s"
+    from services.base.scenario import Envelope, ScenarioError
+    try:
+        env = Envelope.of(vehicle_file)
+    except ScenarioError:
+        return None                       # (the model's own load names a broken file)
+    if speed > env.speed_ahead:
+        return (f"hil maneuver {tool}: --speed {speed:g}: above what {name} reaches at full power "
+                f"({env.speed_ahead:.2f} m/s)")
+    return None
 
 
 def _progress(i, n, what):
@@ -112,8 +141,9 @@ def cmd_turning(args) -> int:
         print(f"hil maneuver turning: --rudder {bad[0]}: expected a non-zero angle within the fins' "
               f"+-{math.degrees(model.vehicle.fins.max_angle):.0f} deg", file=sys.stderr)
         return 2
-    if not 0 < args.speed <= 5:
-        print(f"hil maneuver turning: --speed {args.speed}: expected 0 < speed <= 5 m/s", file=sys.stderr)
+    err = _speed_error("turning", args.speed, args.vehicle, model.vehicle.name)
+    if err:
+        print(err, file=sys.stderr)
         return 2
     results, runs = [], []
     for i, r in enumerate(args.rudder):
@@ -125,6 +155,8 @@ def cmd_turning(args) -> int:
     _progress(len(args.rudder), len(args.rudder), "turning")
     if args.plot:
         from dashboards.maneuver_plots import plot_turning
+
+        args.plot = plot_path(args.plot, "turning")
 
         if not _plot(plot_turning, runs, args.plot, f"{model.vehicle.name}: turning circles at {args.speed:g} m/s"):
             return 1
@@ -161,8 +193,9 @@ def cmd_zigzag(args) -> int:
         if not 0 < a <= lim:
             print(f"hil maneuver zigzag: --angle {a}: expected 0 < angle <= {lim:.0f} deg", file=sys.stderr)
             return 2
-    if not 0 < args.speed <= 5:
-        print(f"hil maneuver zigzag: --speed {args.speed}: expected 0 < speed <= 5 m/s", file=sys.stderr)
+    err = _speed_error("zigzag", args.speed, args.vehicle, model.vehicle.name)
+    if err:
+        print(err, file=sys.stderr)
         return 2
     if args.switch is not None and not 0 < args.switch < 90:
         print(f"hil maneuver zigzag: --switch {args.switch}: expected 0 < switch < 90 deg", file=sys.stderr)
@@ -177,6 +210,8 @@ def cmd_zigzag(args) -> int:
     _progress(len(args.angle), len(args.angle), "zig-zag")
     if args.plot:
         from dashboards.maneuver_plots import plot_zigzag
+
+        args.plot = plot_path(args.plot, "zigzag")
 
         if not _plot(plot_zigzag, runs, args.plot, f"{model.vehicle.name}: zig-zag at {args.speed:g} m/s"):
             return 1

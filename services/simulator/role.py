@@ -355,7 +355,8 @@ def main(argv: list[str] | None = None) -> int:
                 if now - last_note > 5.0:
                     last_note = now
                     if now - t_wait > 1.0:
-                        log.info("waiting for " + ("the operator's plan" if not operator_ready else "controller_proxy"))
+                        log.info("waiting for " + ("the operator's plan (the base role: hil run base --scenario ...)"
+                                                  if not operator_ready else "controller_proxy"))
                 health.publish_if_due(0.0, d.health_interval)
                 time.sleep(0.01)
         if stopper.stop:

@@ -210,3 +210,45 @@ def test_a_reading_with_a_time_no_run_has_is_refused_not_fatal(mesh):
         tx.close()
         bridge.close()
         node.close()
+
+
+def test_a_silent_or_wrongly_stamped_platform_computer_is_said(mesh, caplog, monkeypatch):
+    """With no platform computer at the link's remote, the role said nothing and the
+    controller got no IMU; one that stamped its readings t=0 gave it one IMU frame a run."""
+    import logging
+
+    from services.platform import link as L
+    from services.runtime.node import Node
+
+    monkeypatch.setattr(L, "SILENT_AFTER", 0.3)
+    m = mesh(["platform"])
+    node = Node("platform", zenoh=m.options("platform"))
+    quiet = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)     # a remote that never answers
+    quiet.bind(("127.0.0.1", 0))
+    far = f"127.0.0.1:{quiet.getsockname()[1]}"
+    bridge = L.PlatformBridge(node, {"stand_in": False, "remote": far, "local": "127.0.0.1:0"}, "platform.link",
+                              logging.getLogger("hil.test.platform"))
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    pose = {"roll": 0.0, "pitch": 0.0, "yaw": 0.0, "heave": 0.0}
+    try:
+        with caplog.at_level(logging.INFO, logger="hil.test.platform"):
+            for i in range(8):
+                bridge.exchange(pose, 0.02 * i)
+                time.sleep(0.06)
+            said = [r.getMessage() for r in caplog.records]
+            assert sum("has sent no reading since the run began" in x for x in said) == 1, said
+            assert f"the platform computer at {far}" in said[0]
+            # now it answers, stamped with another clock (t = 0 at t = 5 s)
+            zero = platform_profile().messages["sensors"].encode(
+                {f: 0.0 for f in ("t", "ax", "ay", "az", "gx", "gy", "heading", "pitch", "roll")} | {"gz": 0.0})
+            tx.sendto(zero, bridge.link.address)
+            time.sleep(0.05)
+            assert bridge.exchange(pose, 5.0) == 1
+            said = [r.getMessage() for r in caplog.records]
+            assert "the platform computer answers again" in said
+            assert any("stamps its readings t=0.000 s while the run is at t=5.000 s" in x for x in said), said
+    finally:
+        tx.close()
+        quiet.close()
+        bridge.close()
+        node.close()

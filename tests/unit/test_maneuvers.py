@@ -74,3 +74,27 @@ def test_maneuver_cli_rejects_bad_input():
     assert out.returncode == 2 and "--rudder 70" in out.stderr
     out = _hil("maneuver", "zigzag", "--angle", "0")
     assert out.returncode == 2 and "--angle 0" in out.stderr
+
+
+def test_maneuver_cli_refuses_a_speed_the_vehicle_cannot_reach():
+    """5 m/s was taken: the propeller saturated, the run went at 3 m/s and the output
+    said 5 m/s (a 47 % speed loss that was not there)."""
+    out = _hil("maneuver", "turning", "--rudder", "10", "--speed", "5")
+    assert out.returncode == 2
+    assert "--speed 5: above what pirajuba reaches at full power (3.00 m/s)" in out.stderr, out.stderr
+    out = _hil("maneuver", "zigzag", "--speed", "3.5")
+    assert out.returncode == 2 and "above what pirajuba reaches at full power" in out.stderr
+
+
+def test_plot_paths_name_the_file_written(tmp_path):
+    from services.simulator.cli import plot_path
+
+    d = tmp_path / "plots"
+    d.mkdir()
+    assert plot_path(str(d), "turning") == str(d / "turning.png")              # a folder: a file inside
+    assert plot_path(str(tmp_path / "new") + "/", "zigzag") == str(tmp_path / "new" / "zigzag.png")
+    assert plot_path(str(tmp_path / "noext"), "turning") == str(tmp_path / "noext.png")
+    assert plot_path(str(tmp_path / "a.svg"), "turning") == str(tmp_path / "a.svg")
+    out = _hil("maneuver", "zigzag", "--angle", "10", "--plot", str(d))
+    assert out.returncode == 0, out.stderr
+    assert f"plot: {d / 'zigzag.png'}" in out.stdout and (d / "zigzag.png").read_bytes()[:4] == b"\x89PNG"

@@ -161,7 +161,10 @@ def test_shipped_deploy_configs_load():
     ("[hosts.a]\naddress = 'h1'\nroles = ['platform']\n[hosts.b]\naddress = 'h2'\nroles = ['platform']",
      r"hosts\.b\.roles: platform is on hosts\.a too"),
     ("[hosts.a]\naddress = 'h1'\nport = 9000\nroles = ['base']\n[hosts.b]\naddress = 'h1'\nport = 9000\n"
-     "roles = ['platform']", r"hosts\.b: address h1 port 9000 is hosts\.a's too"),
+     "roles = ['platform']", r"hosts\.b: platform would listen on h1:9000, where hosts\.a's base listens"),
+    ("[hosts.a]\naddress = 'h1'\nport = 9000\nroles = ['simulator', 'controller_proxy']\n[hosts.b]\n"
+     "address = 'h1'\nport = 9001\nroles = ['platform']", r"platform would listen on h1:9001, where hosts\.a's "
+                                                         r"controller_proxy listens"),
 ])
 def test_bad_deploy_configs_name_the_key(text, match):
     with pytest.raises(ConfigError, match=match):
@@ -184,6 +187,38 @@ def test_lab_manifest_gives_each_role_its_endpoint():
     assert a.listen == ["tcp/192.168.10.10:7447"] and b.listen == ["tcp/192.168.10.10:7448"]
     assert "tcp/192.168.10.10:7448" in a.connect and a.listen[0] not in a.connect
     assert "tcp/192.168.10.20:7447" in a.connect
+
+
+def test_a_wire_profile_path_is_the_deploy_files_neighbour(tmp_path, monkeypatch):
+    """As vehicle_file: 'profdir/myprof' in lab/c.toml is lab/profdir/myprof from any directory."""
+    import shutil
+
+    from protocols.wire import load_profile
+    from protocols.wire.profile import PROFILES_DIR
+
+    lab = tmp_path / "lab"
+    shutil.copytree(PROFILES_DIR / "pirajuba", lab / "profdir" / "myprof")
+    cfg = lab / "c.toml"
+    cfg.write_text("[controller_proxy]\ntransport = 'wire'\n[controller_proxy.wire]\nprofile = 'profdir/myprof'\n")
+    monkeypatch.chdir(tmp_path)                      # not the deploy file's directory
+    d = load_deploy(cfg)
+    assert d.role("controller_proxy")["wire"]["profile"] == str(lab / "profdir" / "myprof")
+    assert load_profile(d.role("controller_proxy")["wire"]["profile"]).name == "pirajuba"
+    cfg.write_text("[controller_proxy.wire]\nprofile = 'pirajuba'\n")     # a shipped name stays a name
+    assert load_deploy(cfg).role("controller_proxy")["wire"]["profile"] == "pirajuba"
+
+
+def test_a_role_on_no_host_of_a_lab_manifest_is_an_error_not_the_well_known_ports():
+    import argparse
+
+    from services.base.common import zenoh_options
+
+    lab = parse_deploy(doc("[hosts.a]\naddress = '192.168.10.10'\nroles = ['simulator', 'controller_proxy']"),
+                       "lab.toml")
+    args = argparse.Namespace(zenoh=None, listen=None, connect=None)
+    assert zenoh_options(args, lab, "simulator").listen == ["tcp/192.168.10.10:7447"]
+    with pytest.raises(ValueError, match=r"lab\.toml: hosts: no host runs base"):
+        zenoh_options(args, lab, "base")
 
 
 def test_operator_line_sets_points_in_degrees_and_refuses_bad_words():
