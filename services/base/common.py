@@ -121,34 +121,31 @@ def load_config(args, role: str, log: logging.Logger) -> Deploy | None:
 
 def lab_options(d: Deploy, role: str):
     """Zenoh options from a [hosts] manifest: this role listens on its host
-    (port + its index among the host's roles), connects to every other role."""
-    from services.runtime.session import ZenohOptions
+    (port + its index among the host's roles), connects to every other role;
+    None for a role on no host."""
+    from services.runtime.session import host_options
 
-    me = host_of(d, role)
-    if me is None:
+    if host_of(d, role) is None:
         return None
-    eps = {}
-    for host, entry in d.hosts.items():
-        base = int(entry.get("port", 7447))
-        for i, r in enumerate(entry["roles"]):
-            eps[r] = f"tcp/{entry['address']}:{base + i}"
-    listen = [eps[role]]
-    return ZenohOptions(listen=listen, connect=[ep for r, ep in eps.items() if r != role])
+    return host_options(d.hosts, role, listen_any=False)
 
 
 def zenoh_options(args, d: Deploy, role: str):
     from services.runtime.session import options_from_args, ENV_OPTIONS
     import os
 
-    explicit = args.zenoh or args.listen is not None or args.connect is not None or os.environ.get(ENV_OPTIONS)
+    explicit = (args.zenoh or args.listen is not None or args.connect is not None or getattr(args, "lab", None)
+                or os.environ.get(ENV_OPTIONS))
     if not explicit and d.hosts:
         lab = lab_options(d, role)
         if lab is not None:
             return lab
-        if role != "recorder":   # (the recorder is also a tool: it joins a run as the tools do)
-            raise ValueError(f"{d.path}: hosts: no host runs {role} (it would listen on this machine's "
-                             "well-known ports, where no role of the lab looks for it); add it to a host's roles, "
-                             "or give --listen/--connect")
+        if role == "recorder":   # (on no host: it visits the lab, as the tools do with --lab)
+            from services.runtime.session import host_options
+            return host_options(d.hosts, role, visitor=True)
+        raise ValueError(f"{d.path}: hosts: no host runs {role} (it would listen on this machine's "
+                         "well-known ports, where no role of the lab looks for it); add it to a host's roles, "
+                         "or give --listen/--connect")
     # the recorder is also a tool (hil record): beside a hil up run, it joins it
     return options_from_args(args, role, attach=(role == "recorder"))
 

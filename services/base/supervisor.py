@@ -525,6 +525,9 @@ class Supervisor:
                         p.died = True
                         p.exit_code = p.popen.returncode
                         log.error(f"role {p.role} died (exit code {p.exit_code}):\n" + self.log_tail(p.role))
+                        if p.role == "recorder" and self.record:
+                            log.error(f"its recording in {self.record} may be unfinished (no footer): "
+                                      "`hil recording recover FILE` keeps its complete chunks")
                     rc = EXIT_DIED
                     break
                 self.stop_event.wait(0.05)

@@ -6,7 +6,7 @@ import sys
 import time
 from pathlib import Path
 
-from .reading import Recording
+from .reading import Recording, recording_files
 from .scan import NotMcap
 from .writer import is_clock_key, sample_header
 
@@ -67,8 +67,12 @@ def info(path: str | Path) -> dict:
         span = (c["t1"] - c["t0"]) / 1e9
         c["rate_hz"] = (c["count"] - 1) / span if span > 0.5 and c["count"] > 2 else 0.0
         del c["t0"], c["t1"], c["_seq"]
+        c["sim_rate_hz"] = None     # per second of simulation time (a lockstep run's wall rate is not)
         if c["t_range"] is not None:
             c["t_range"] = [c["t_range"][0] / 1e9, c["t_range"][1] / 1e9]
+            sim_span = c["t_range"][1] - c["t_range"][0]
+            if sim_span > 0.5 and c["count"] > 2:
+                c["sim_rate_hz"] = (c["count"] - 1) / sim_span
         out_ch.append(c)
     timed = [c for c in out_ch if c["t_range"] is not None]
     clock = [c for c in timed if is_clock_key(c["topic"])]
@@ -94,6 +98,8 @@ def info(path: str | Path) -> dict:
                                                   if c["encoding"] == "msgpack" and c["schema"] and c["first_seq"]],
         "metadata": rec.metadata(),
         "attachments": [(name, mt, len(data)) for name, mt, data in rec.attachments()],
+        # the rotated series this file begins (hil report and export read all of it; this is one part)
+        "series": [str(x) for x in recording_files(path)] if Path(path).is_file() else [str(path)],
     }
 
 
@@ -109,6 +115,9 @@ def format_info(d: dict) -> str:
     start = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(d["start_ns"] / 1e9)) if d["start_ns"] else "-"
     lines = [f"file:      {d['file']}" + ("" if d["complete"] else
                                           "   (UNFINISHED: no footer; `hil recording recover` makes it valid)"),
+             *([f"series:    part 1 of {len(d['series'])} files ({', '.join(Path(x).name for x in d['series'][1:4])}"
+                 f"{' ...' if len(d['series']) > 4 else ''} follow): the figures below are this file's; "
+                 "hil report and export read the series"] if len(d.get("series", [])) > 1 else []),
              f"start:     {start}",
              f"duration:  {d['duration_s']:.3f} s (receive time)"]
     if d["sim_time_s"]:
@@ -131,10 +140,12 @@ def format_info(d: dict) -> str:
         lines.append(f"           {len(late)} channels start after seq 0: {sum(n for _, n in late)} samples were "
                      "published before the recording began (not in the file)")
     w = max([len(c["topic"]) for c in d["channels"]] + [7])
-    lines.append(f"  {'channel':<{w}}  {'count':>8}  {'rate/Hz':>8}  {'seq':>17}  {'gaps':>6}  {'resets':>6}")
+    lines.append(f"  {'channel':<{w}}  {'count':>8}  {'Hz wall':>8}  {'Hz sim':>8}  {'seq':>17}  {'gaps':>6}  "
+                 f"{'resets':>6}")
     for c in d["channels"]:
         seq = f"{c['first_seq']}..{c['last_seq']}" if c["last_seq"] is not None else "-"
-        lines.append(f"  {c['topic']:<{w}}  {c['count']:>8}  {c['rate_hz']:>8.1f}  {seq:>17}  "
+        sim = f"{c['sim_rate_hz']:.1f}" if c.get("sim_rate_hz") is not None else "-"
+        lines.append(f"  {c['topic']:<{w}}  {c['count']:>8}  {c['rate_hz']:>8.1f}  {sim:>8}  {seq:>17}  "
                      f"{c['gaps']:>6}  {c['resets']:>6}")
         if (c["topic"], c["first_seq"]) in set(map(tuple, d.get("late_start") or [])):
             lines.append(f"  {'':<{w}}    starts at seq {c['first_seq']}: {c['first_seq']} earlier not recorded")

@@ -323,6 +323,10 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
                    help="listen endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
     g.add_argument("--connect", metavar="EP", action="append", default=None,
                    help="connect endpoint, e.g. tcp/192.168.1.10:7447 (repeatable)")
+    if not any("--lab" in a.option_strings for a in parser._actions):
+        g.add_argument("--lab", metavar="DEPLOY.toml", default=None,
+                       help="connect to every role of this deploy file's [hosts] (a lab's manifest, "
+                            "e.g. deploy/lab.toml)")
 
 
 def options_from_args(args: argparse.Namespace, role: str, attach: bool = False,
@@ -334,6 +338,9 @@ def options_from_args(args: argparse.Namespace, role: str, attach: bool = False,
     spec = getattr(args, "zenoh", None)
     listen = getattr(args, "listen", None)
     connect = getattr(args, "connect", None)
+    lab = getattr(args, "lab", None)
+    if lab and not spec and listen is None and connect is None:
+        return lab_visitor_options(lab, role)
     if spec:
         opts = options_from_spec(spec)
     elif listen is None and connect is None:
@@ -357,11 +364,29 @@ def options_from_args(args: argparse.Namespace, role: str, attach: bool = False,
     return opts
 
 
-def host_options(hosts: dict, role: str, listen_any: bool = True) -> ZenohOptions:
+def lab_visitor_options(path: str, role: str) -> ZenohOptions:
+    """--lab FILE: the wiring of a tool that visits a lab (connects to every role of
+    the file's [hosts]; ZenohConfigError naming the file)."""
+    import tomllib
+
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except OSError as e:
+        raise ZenohConfigError(f"--lab {path}: cannot read it ({e.strerror or e})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ZenohConfigError(f"--lab {path}: not valid TOML ({e})") from None
+    try:
+        return host_options(data.get("hosts"), role, visitor=True)
+    except ZenohConfigError as e:
+        raise ZenohConfigError(f"--lab {path}: {e}") from None
+
+
+def host_options(hosts: dict, role: str, listen_any: bool = True, visitor: bool = False) -> ZenohOptions:
     """Wiring from a host manifest (``[hosts.NAME]`` tables of deploy/lab.toml:
     ``address``, ``port``, ``roles``).  The i-th role of a host listens on
     ``port + i`` (on every interface when `listen_any`); every role connects
-    to all the other roles' endpoints."""
+    to all the other roles' endpoints.  ``visitor`` (a tool, the recorder): a
+    ``role`` on no host listens nowhere and connects to every role."""
     eps: dict[str, tuple[str, int]] = {}
     if not isinstance(hosts, dict) or not hosts:
         raise ZenohConfigError("hosts: expected a table of [hosts.NAME] entries")
@@ -381,6 +406,8 @@ def host_options(hosts: dict, role: str, listen_any: bool = True) -> ZenohOption
                 raise ZenohConfigError(f"{where}.roles: role {r!r} is on two hosts")
             eps[r] = (addr, port + i)
     if role not in eps:
+        if visitor:
+            return ZenohOptions(listen=[], connect=[f"tcp/{a}:{p}" for a, p in eps.values()])
         raise ZenohConfigError(f"hosts: role {role!r} is on no host (roles: {sorted(eps)})")
     addr, port = eps[role]
     listen = [f"tcp/{'0.0.0.0' if listen_any else addr}:{port}"]

@@ -135,7 +135,10 @@ def run_zigzag(model: VehicleModel, angle_deg: float = 10.0, switch_deg: float |
     m = zigzag_metrics(s["t"], s["psi"], s["rudder_cmd"], a, sw, t_execute=APPROACH)
     out = {"angle_deg": float(angle_deg), "switch_deg": float(switch_deg),
            "overshoot_deg": m.get("overshoot_deg"), "period_s": m.get("period_s"),
-           "speed_mps": speed}
+           # the approach speed, and the lowest speed over ground once the rudder moved (the
+           # turning circle's speed_mps is a measured one: here it was the approach's, unsaid)
+           "approach_speed_mps": speed,
+           "min_speed_mps": float(np.min(s["speed"][s["t"] >= APPROACH])) if np.any(s["t"] >= APPROACH) else None}
     for k2 in ("initial_turning_time_s",):
         if k2 in m:
             out[k2] = m[k2]

@@ -143,6 +143,23 @@ def test_topic_echo_and_hz_against_a_publisher(spawn, mesh):
     assert quiet.log().count("hil/pirajuba/controller_proxy/nothing: no samples in 0.3 s") == 2
 
 
+def test_a_tool_given_a_lab_manifest_connects_to_its_roles(spawn, mesh, tmp_path):
+    """--lab FILE: a tool in a lab reaches the roles of the file's [hosts] (before, it had
+    only --connect by hand, or the well-known ports)."""
+    m = mesh(["simulator", "x"])
+    probe(spawn, m, "simulator", "--publish", "controller_proxy/actuators", "--rate", "100")
+    lab = tmp_path / "lab.toml"
+    lab.write_text(f"[hosts.sim]\naddress = '127.0.0.1'\nport = {m.ports['simulator']}\nroles = ['simulator']\n")
+    echo = spawn([sys.executable, "-m", "services.cli", "topic", "echo", "controller_proxy/actuators",
+                  "--count", "2", "--timeout", "30", "--lab", str(lab)])
+    assert echo.wait(timeout=60) == 0, echo.log()
+    assert len([ln for ln in echo.log().splitlines() if ln.startswith("hil/pirajuba/controller_proxy/actuators")]) == 2
+    bad = spawn([sys.executable, "-m", "services.cli", "topic", "echo", "controller_proxy/actuators",
+                 "--lab", str(tmp_path / "nope.toml")])
+    assert bad.wait(timeout=60) == 2, bad.log()
+    assert f"--lab {tmp_path / 'nope.toml'}: cannot read it" in bad.log()
+
+
 def test_topic_config_reads_another_process(spawn, mesh):
     m = mesh(["platform", "cfg", "cfg2"])
     probe(spawn, m, "platform", config={"rate": 50.0, "limits": {"roll_deg": 25.0}})
@@ -187,6 +204,12 @@ def test_bench_bus_measures_both_paths():
         # runtime_cb is read on the loop's thread before the loop has the sample
         assert r[name]["runtime_cb"]["p50_us"] <= r[name]["runtime"]["p50_us"]
         assert r[name]["vs_raw_loop"]["p50"] > 0
-        assert bench_bus.verdict(r, name).split(" (")[0] in ("met", "NOT met")
+        # the verdict is the worst comparable figure printed (each mode's p50 when bimodal), against 1.2x
+        v = bench_bus.verdict(r, name)
+        c = r[name]["vs_raw_loop"]
+        figs = [c[f"{m}_mode"]["ratio"] for m in ("fast", "slow") if f"{m}_mode" in c] if r[name]["modes"] else []
+        worst = max(figs or [c["p50"]])
+        assert f"(worst {worst:.2f}x, goal <= 1.2x)" in v, v
+        assert v.startswith("met") == (worst <= bench_bus.GOAL), v
     assert r["rejected"] == 0 and r["gaps"] == 0
     assert "goal, runtime within 1.2x of raw_loop" in bench_bus.format_result(r)

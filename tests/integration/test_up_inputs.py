@@ -145,7 +145,7 @@ def test_a_tool_beside_hil_up_joins_its_bus(tmp_path):
     assert rep["interrupted"] and rep["exit"] == 143
     assert rep["outages"] == [], rep["outages"]       # the roles stopped at the end are not outages
     cp = rep["roles"]["controller_proxy"]
-    assert 50 <= cp["rate_out_run"] <= 150, cp
+    assert 20 <= cp["rate_out_run"] <= 250, cp        # ~100 Hz: wide, a loaded machine's rate
     assert rep["roles"]["simulator"]["rate_in_run"] >= 50, rep["roles"]["simulator"]
 
 

@@ -5,7 +5,9 @@ finish its output (here the dashboard's .rrd on a full disk) fails the run."""
 from __future__ import annotations
 
 import json
+import os
 import resource
+import signal
 import subprocess
 import sys
 
@@ -80,7 +82,6 @@ def test_ctrl_c_while_the_roles_start_is_an_interruption_not_a_failure(tmp_path,
     """SIGINT while roles are still importing: they are ended by the supervisor's
     SIGTERM before their handlers exist; that is the user's stop (exit 130), not a
     role that failed as it stopped (exit 3)."""
-    import signal
     import time
 
     p = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--headless", "--clock", "lockstep",
@@ -94,3 +95,23 @@ def test_ctrl_c_while_the_roles_start_is_an_interruption_not_a_failure(tmp_path,
         end_tree(p)
     assert p.returncode == 130, err[-3000:]
     assert "failed as it stopped" not in err, err[-3000:]
+
+
+def test_a_recorder_killed_mid_run_is_named_with_how_to_recover_its_file(tmp_path):
+    from tests.integration.conftest import descendants, wait_until
+
+    (tmp_path / "dive.toml").write_text(SHORT_DIVE.format(duration=60.0))
+    p = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--headless", "--scenario", "dive.toml",
+                          "--record", "rec", "--run-dir", "rd"], cwd=str(tmp_path), env=user_env(tmp_path),
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_until(lambda: any((tmp_path / "rec").glob("*.mcap")) if (tmp_path / "rec").exists() else False,
+                          90), "no recording began"
+        (rec,) = [e[0] for e in descendants(p.pid) if "services.recorder" in e[5] and e[4] != "Z"]
+        os.kill(rec, signal.SIGKILL)
+        _, err = p.communicate(timeout=60)
+    finally:
+        end_tree(p)
+    assert p.returncode == 3, err[-3000:]
+    assert "role recorder died (exit code -9)" in err
+    assert f"its recording in {tmp_path / 'rec'} may be unfinished (no footer): `hil recording recover FILE`" in err

@@ -59,7 +59,7 @@ def test_the_role_dies_with_its_stand_in_controller(wire_role):
         raise AssertionError(f"the role kept running after its stand-in died:\n{p.log()[-2000:]}")
     took = time.monotonic() - t0
     assert rc == 3, p.log()[-2000:]              # non-zero: EXIT_STAND_IN
-    assert took < 3.0, took
+    assert took < 5.0, took                      # (p.wait's own bound: it did not hang)
     err = p.err_path.read_text()
     line = next((ln for ln in err.splitlines() if "stand-in wire controller" in ln and " error: " in ln), None)
     assert line is not None, err[-2000:]

@@ -67,6 +67,7 @@ def test_zigzag_cli_json(tmp_path):
     assert r["angle_deg"] == 10.0 and r["switch_deg"] == 5.0
     assert isinstance(r["overshoot_deg"], list) and len(r["overshoot_deg"]) >= 2
     assert r["period_s"] > 0
+    assert r["approach_speed_mps"] == 1.0 and 0.5 < r["min_speed_mps"] < 1.0     # it slows in the zig-zag
 
 
 def test_maneuver_cli_rejects_bad_input():

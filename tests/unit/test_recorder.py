@@ -339,6 +339,12 @@ def test_rotation_by_size_splits_into_valid_files_that_add_up(tmp_path):
             total.setdefault(m.topic, []).append(m.data)
     for key, sent in run["sent"].items():
         assert total[key] == [pl for _, pl in sent]
+    # info on the first file says it begins a series (it read as the whole run)
+    from services.recorder.info import format_info
+    d = info(p)
+    assert d["series"] == [str(f) for f in files]
+    assert f"series:    part 1 of {len(files)} files ({files[1].name}" in format_info(d)
+    assert "series:" not in format_info(info(files[1]))
 
 
 def test_rotation_by_duration(tmp_path):
@@ -529,3 +535,18 @@ def test_info_counts_missing_seq_on_a_topic_without_a_schema(tmp_path):
     assert ch[key]["schema"] == "" and ch[key]["gaps"] == 10 and ch[key]["gap_list"] == [(49, 10)]
     assert ch[key]["first_seq"] == 0 and ch[key]["last_seq"] == 99
     assert ch["hil/pirajuba/lab/raw"]["gaps"] == 0 and ch["hil/pirajuba/lab/raw"]["last_seq"] is None
+
+
+def test_info_gives_rates_per_second_of_simulation_time_too(tmp_path):
+    """A lockstep run is recorded faster than real time: its rate per wall second
+    (here 1000 Hz) is not the topic's 100 Hz, which info now gives beside it."""
+    from services.recorder.info import format_info
+
+    p = tmp_path / "fast.mcap"
+    make_run(p, n=2000)                       # 100 Hz of sim time, received 1 ms apart
+    d = info(p)
+    st_ = {c["topic"]: c for c in d["channels"]}[K_STATE]
+    assert st_["rate_hz"] == pytest.approx(1000.0, rel=0.01)
+    assert st_["sim_rate_hz"] == pytest.approx(100.0, rel=0.01)
+    (line,) = [ln for ln in format_info(d).splitlines() if ln.strip().startswith(K_STATE)]
+    assert line.split()[2:4] == ["1000.0", "100.0"], line

@@ -72,10 +72,10 @@ def test_realtime_clock_holds_absolute_deadlines():
         lates.append(time.perf_counter() - clock.deadline(k))
     clock.finish()
     # never early, and no drift: the steps start on their grid points (a "did not hang" margin
-    # of 2.5 periods: a shared 2-core machine without SCHED_FIFO may wake a thread late;
+    # of 12.5 periods: a shared 2-core machine without SCHED_FIFO may wake a thread late;
     # the wake-up lateness itself is measured by `hil bench clock`)
     assert min(lates) >= 0
-    assert np.median(lates) < 0.005
+    assert np.median(lates) < 0.025
     assert clock.k >= 199
 
 

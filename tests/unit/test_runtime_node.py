@@ -193,7 +193,7 @@ def test_tool_node_is_invisible(mesh):
     with Node("base", zenoh=m.options("base")) as base, \
             Node("echo-1", zenoh=m.options("echo-1"), announce=False) as tool:
         assert tool.wait_for(["base"], 10)
-        time.sleep(0.2)
+        assert not base.wait_for(["echo-1"], 1.0)          # a second for its token to arrive, were there one
         assert base.alive() == {"base"}
 
 

@@ -219,6 +219,8 @@ def test_a_role_on_no_host_of_a_lab_manifest_is_an_error_not_the_well_known_port
     assert zenoh_options(args, lab, "simulator").listen == ["tcp/192.168.10.10:7447"]
     with pytest.raises(ValueError, match=r"lab\.toml: hosts: no host runs base"):
         zenoh_options(args, lab, "base")
+    rec = zenoh_options(args, lab, "recorder")          # hil record in the lab: it visits every role
+    assert rec.listen == [] and rec.connect == ["tcp/192.168.10.10:7447", "tcp/192.168.10.10:7448"]
 
 
 def test_operator_line_sets_points_in_degrees_and_refuses_bad_words():
