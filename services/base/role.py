@@ -284,6 +284,7 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
     new_run: list[int] = []           # the steps k = 0, 1, ... of what may be a new run
     new_run_t = (0.0, 0.0)
     proxy_lost = False                # the controller_proxy went away during the run
+    failsafe_s = 0.0                  # sim time with the simulator's failsafe engaged
     rc = None
     h = node.health
     while not stopper.stop:
@@ -326,6 +327,8 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
                             f"run went on: ignored (a stray or forged sample, not a restarted simulator)")
                 new_run = []
             ev.feed(s)
+            if s.get("failsafe") and last is not None:
+                failsafe_s += s["t"] - last["t"]   # the controller's commands were not arriving
             last = s
             last_new = now
         h.end()
@@ -355,6 +358,11 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
         log.warning("stopped before the end of the scenario")
         rc = 130
     results = ev.finish()
+    if failsafe_s > 0 and last is not None:
+        share = 100.0 * failsafe_s / max(last["t"], 1e-9)
+        log.warning(f"the failsafe was engaged for {failsafe_s:.2f} s of the run ({share:.0f} %): the "
+                    "controller's commands were not reaching the simulator then (fins neutral, propeller "
+                    "stopped); the criteria judge that run")
     passed = all(r["passed"] for r in results)
     if rc is None:
         rc = 0 if passed else EXIT_FAILED
@@ -370,6 +378,7 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
         "alive_at_end": sorted(node.alive()),
         "lost": dict(presence.lost),
         "outages": list(presence.outages),     # roles lost during the run, and when they came back
+        "failsafe_s": failsafe_s,              # sim time the failsafe held (the controller silent)
         "exit": rc,
     }
     if args.result:

@@ -252,3 +252,26 @@ def test_platform_follows_the_vehicle_attitude(realtime_loop):
             assert p["pitch"] == pytest.approx(s["theta"], abs=1e-9)
     assert matched > 10
     assert min(p["pitch"] for p in ps) < -0.02           # the nose-down attitude is cued
+
+
+def test_a_scenario_run_says_how_long_the_failsafe_held(spawn, mesh, tmp_path):
+    """A run whose controller was frozen for a while passed its criteria without a word
+    on the failsafe; the base now gives the time it held, in its log and its result."""
+    m = mesh(["simulator", "controller_proxy", "base"])
+    sc = write_scenario(tmp_path / "dive.toml", SHORT_DIVE.format(duration=8.0))
+    res = tmp_path / "result.json"
+    sim = spawn(role_argv("simulator", "--clock", "realtime", "--scenario", sc, "--wait-operator",
+                          "--command-timeout", "0.3"), env=m.env("simulator"))
+    ctl = spawn(role_argv("controller_proxy"), env=m.env("controller_proxy"))
+    base = spawn(role_argv("base", "--scenario", sc, "--no-status", "--result", res), env=m.env("base"))
+    assert wait_until(lambda: "plan delivered" in base.log(), 60), base.log()[-2000:]
+    time.sleep(2.0)
+    os.killpg(ctl.pid, signal.SIGSTOP)               # the controller freezes for ~1.5 s
+    time.sleep(1.5)
+    os.killpg(ctl.pid, signal.SIGCONT)
+    assert base.wait(timeout=60) in (0, 3), base.log()[-3000:]
+    r = json.loads(res.read_text())
+    assert 0.5 < r["failsafe_s"] < 5.0, r["failsafe_s"]          # ~1.5 s less the 0.3 s timeout
+    line = next((ln for ln in base.log().splitlines() if "the failsafe was engaged for" in ln), "")
+    assert f"the failsafe was engaged for {r['failsafe_s']:.2f} s of the run" in line, base.log()[-2000:]
+    assert sim.poll() is None or sim.returncode == 0
