@@ -112,7 +112,7 @@ def dashboard_blueprint(
     health = rrb.Tabs(
         rrb.TimeSeriesView(origin=TET, name="TET [ms]", contents=tet_contents,
                            **({"time_ranges": _history(timeline, window_s)} if window_s else {})),
-        rrb.TimeSeriesView(origin=CPU, name="CPU, Eq. (10) [%]",
+        rrb.TimeSeriesView(origin=CPU, name="CPU, Eq. (10), and ROLE_process: the process's every thread [%]",
                            **({"time_ranges": _history(timeline, window_s)} if window_s else {})),
         rrb.TimeSeriesView(origin=OVERRUNS, name="Overruns",
                            **({"time_ranges": _history(timeline, window_s)} if window_s else {})),

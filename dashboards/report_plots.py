@@ -205,16 +205,22 @@ def cpu_per_role(s: Series, subtitle: str | None = None):
         return _finish(_empty(fig, ax, "*/health samples"), "CPU use per role", subtitle)
     for r in roles:
         h = s[f"{r}/health"]
-        ax.plot(h["_rx"], 100.0 * h["cpu"], lw=1.6, marker=".", ms=4,
-                label=f"{r} (mean {100.0 * float(np.mean(h['cpu'])):.1f} %)")
+        (ln,) = ax.plot(h["_rx"], 100.0 * h["cpu"], lw=1.6, marker=".", ms=4,
+                        label=f"{r} (mean {100.0 * float(np.mean(h['cpu'])):.1f} %)")
+        if "proc_cpu" in h and len(h["proc_cpu"]):
+            # the process's CPU (every thread: Zenoh's, the clock's spin), what Eq. (10) leaves out
+            ax.plot(h["_rx"], 100.0 * h["proc_cpu"], lw=1.0, ls="--", color=ln.get_color(),
+                    label=f"{r} process (mean {100.0 * float(np.mean(h['proc_cpu'])):.1f} %)")
     ax.set_xlabel("time since the start of the recording [s]")
     ax.set_ylabel("CPU use [%]")
-    top = max(float(np.max(100.0 * s[f"{r}/health"]["cpu"])) for r in roles)
+    top = max(float(np.max(100.0 * np.maximum(s[f"{r}/health"]["cpu"], s[f"{r}/health"].get("proc_cpu", 0.0))))
+              for r in roles)
     ax.set_ylim(0, max(10.0, 1.45 * top))          # head room for the legend
     ax.grid(True, alpha=0.4)
     ax.legend(loc="upper center", fontsize=9, ncol=3, framealpha=0.9)
-    return _finish(fig, "CPU use per role, Eq. (10): TET / T_TS", subtitle or
-                   "loop roles: task execution time / sampling period; recorder: process CPU time / wall time")
+    return _finish(fig, "CPU use per role, Eq. (10): TET / T_TS (dashed: the whole process)", subtitle or
+                   "full: task execution time / sampling period (event-driven roles: busy share of wall time; "
+                   "recorder: process CPU); dashed: process CPU time of every thread / wall time; window means")
 
 
 FIGURES = {

@@ -288,10 +288,12 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
     rc = None
     h = node.health
     while not stopper.stop:
+        h.begin()                         # TET: taking (decoding) the states too, not the wait
         got = states.drain()
         if not got:
             s = states.get(timeout=0.05)
             got = [s] if s is not None else []
+            h.begin()
         now = time.monotonic()
         for role, alive, _ in presence.poll():
             if role != "controller_proxy":
@@ -309,7 +311,6 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
             held = [c for c in scenario.commands if c.t <= t_now][-1:]
             for c in held + [c for c in scenario.commands if c.t > t_now]:
                 pub.put(c.setpoints.as_command(), c.t)
-        h.begin()
         for s in got:
             if last is not None and s["k"] <= last["k"]:
                 # a new simulator process counts from k = 0 again: a run of its own, once its

@@ -701,7 +701,15 @@ class Supervisor:
               f"clock {rep['clock']}", file=out)
         for r, e in rep["roles"].items():
             h = e["health"]
-            tet = f"TET p99 {h['tet_p99'] * 1e3:.3f} ms, overruns {h['overruns']}" if h else "no health"
+            if h:
+                # Eq. (10) (in lockstep: of the real-time budget, not the machine's load) and the
+                # process's own CPU, which counts its other threads too
+                eq10 = "budget" if rep["clock"] == "lockstep" else "CPU"
+                tet = (f"TET p99 {h['tet_p99'] * 1e3:.3f} ms (run max {h.get('tet_max_run', 0.0) * 1e3:.2f}), "
+                       f"overruns {h['overruns']}, {eq10} {100 * h['cpu']:.1f} %, "
+                       f"process {100 * h.get('proc_cpu', 0.0):.1f} %")
+            else:
+                tet = "no health"
             state = "alive" if e["alive"] else "DEAD" if e["died"] else "down"   # down: stopped before it was up
             n_in, n_out = ("-" if e[k] is None else e[k] for k in ("samples_in", "samples_out"))
             print(f"  {r:17s} {state:5s}  in {n_in}  out {n_out}  {tet}", file=out)

@@ -646,10 +646,13 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
     t_child = time.monotonic() + CHILD_CHECK
     pending: list[tuple[str, dict]] = []   # simulator samples not yet routed (their step's clock not seen)
     while not stopper.stop:
+        t_begin = time.perf_counter()       # TET: the whole iteration, less its waits
         clocks = clock_sub.drain_items()
         if not clocks:
             it = clock_sub.get_item(timeout=0.01)
             clocks = [it] if it is not None else []
+            t_begin = time.perf_counter()   # (the wait for a clock is not work)
+        proxy.last_wait = 0.0
         tick = clocks[-1].sample if clocks else None
         if clocks:
             proxy.new_run_at(float(clocks[0].sample["t"]))   # before this run's samples are routed
@@ -688,8 +691,6 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
         asked = tick is not None                # a step the controller owes an answer
         if tick is not None:
             k, t = int(tick["k"]), float(tick["t"])
-            t_begin = time.perf_counter()
-            proxy.last_wait = 0.0
             if answered is not None and answered["k"] == k:
                 pub.put(answered, t)            # the simulator re-sent a step it had an answer for
                 asked = False                   # (nothing asked of the controller: no silence of its)
@@ -701,7 +702,9 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
                     pub.put(c, t)
                     answered = c
                     quiet.answered()
-            # TET of the step: the proxy's own work, not the wait for the controller's answer
+            # TET of the step: the proxy's own work from the clock's arrival (taking the simulator's
+            # samples, encoding and sending them, the operator's commands, the tick and the answer),
+            # not the wait for the controller's answer
             tet = time.perf_counter() - t_begin - proxy.last_wait
             h.record(tet)
         else:
@@ -732,6 +735,6 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
                 return EXIT_STAND_IN
         if n % 50 == 0:
             presence.poll()
-            if h.publish_if_due(proxy.t or 0.0, d.health_interval):
-                node.set_config({**base_cfg, **ledger.config(), "wire": dict(proxy.counters)})
+        if h.publish_if_due(proxy.t or 0.0, d.health_interval):     # (cheap: a clock read when not due)
+            node.set_config({**base_cfg, **ledger.config(), "wire": dict(proxy.counters)})
     return 0

@@ -23,40 +23,16 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import tomllib
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
-# Pirajuba's numbers, used when the simulator's vehicle loader is not
-# importable (an interface computer with only this package).  They mirror
-# services/simulator/vehicles/pirajuba.toml (the same table and key names).
-PIRAJUBA_GEOMETRY: dict[str, dict[str, Any]] = {
-    "hull": {
-        "nose_length": 0.30,     # m, a
-        "mid_length": 0.86,      # m, b
-        "tail_length": 0.66,     # m, c
-        "diameter": 0.234,       # m, d (paper)
-        "nose_index": 2.0,       # n
-        "tail_angle_deg": 25.0,  # theta, half-angle at the tail tip
-        "nose_offset": 0.0,      # m cut off the nose
-        "tail_offset": 0.04,     # m cut off the tail (propeller hub): L = a + b + c - offsets = 1.78 m
-    },
-    "fins": {
-        "count": 4,
-        "layout": "+",           # '+' (top, starboard, bottom, port) or 'x'
-        "span": 0.115,           # m, exposed, from the hull surface to the tip
-        "root_chord": 0.12,      # m
-        "tip_chord": 0.088,      # m
-        "sweep_deg": 0.0,        # leading-edge sweep
-        "x_le": 1.62,            # m, root leading edge aft of the nose
-        "thickness_ratio": 0.12,
-    },
-    "propeller": {
-        "diameter": 0.16,        # m
-        "x": 1.78,               # m, disc plane aft of the nose
-    },
-}
+# The default vehicle's file (a vehicle is data: read from its TOML, never copied here),
+# for an interface computer without services.simulator's loader.
+DEFAULT_VEHICLE_FILE = Path(__file__).resolve().parents[1] / "simulator" / "vehicles" / "pirajuba.toml"
 
 
 class GeometryError(ValueError):
@@ -218,9 +194,12 @@ def geometry_from(vehicle: Any = None) -> Geometry:
         try:
             from services.simulator.vehicle import VehicleError, load_vehicle
         except ImportError:
-            if vehicle is not None:
-                raise GeometryError(f"{vehicle}: cannot load a vehicle file without services.simulator") from None
-            return _from_tables(*_tables_of(PIRAJUBA_GEOMETRY))
+            path = DEFAULT_VEHICLE_FILE if vehicle is None else Path(vehicle)
+            try:
+                vehicle = tomllib.loads(path.read_text())
+            except (OSError, tomllib.TOMLDecodeError) as e:
+                raise GeometryError(f"{path}: cannot read the vehicle file ({e})") from None
+            return geometry_from(vehicle)
         try:
             vehicle = load_vehicle(vehicle)
         except VehicleError as e:

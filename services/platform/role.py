@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
                                       "remote": list(link.link.udp.remote) if link.link.udp.remote else None}})
         node.announce()      # alive once subscribed (and linked)
         h = node.health
-        h.period = every
+        h.period = 0.0     # event-driven (once per state received): cpu is the loop's busy share of wall time
         last_t = None
         next_pub = 0.0
         fx = 0.0
@@ -131,10 +131,12 @@ def main(argv: list[str] | None = None) -> int:
         odd = Throttled(log)
         t_cfg = 0.0
         while not stopper.stop:
+            t_begin = time.perf_counter()          # TET: taking (decoding) the states too, not the wait
             items = sub.drain()
             if not items:
                 s = sub.get(timeout=0.05)
                 items = [s] if s is not None else []
+                t_begin = time.perf_counter()
             lat = imu.latest() if imu is not None else None
             if lat is not None:
                 fx = lat["ax"]
@@ -149,7 +151,6 @@ def main(argv: list[str] | None = None) -> int:
                                      "link_counters": dict(link.link.counters)})
             if not items:
                 continue
-            h.begin()
             for s in items:
                 t = s["t"]
                 if last_t is not None and t < last_t - 1e-9:
@@ -174,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
                     if link is not None:
                         link.exchange(pose, t)
                     next_pub = t + every
-            h.end()
+            h.record(time.perf_counter() - t_begin)
     return 0
 
 

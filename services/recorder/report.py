@@ -130,6 +130,8 @@ def make_report(path: str | Path, out: str | Path, dpi: int = 120) -> dict:
             "rpm": _rng(60.0 * st["prop_rps"]),
         }
     summary["cpu_pct"] = {k.split("/")[0]: {"mean": float(100 * np.mean(v["cpu"])), "max": float(100 * np.max(v["cpu"])),
+                                            "process_mean": (float(100 * np.mean(v["proc_cpu"]))
+                                                             if "proc_cpu" in v else None),
                                             "samples": int(len(v["cpu"]))}
                           for k, v in series.items() if k.endswith("/health") and len(v.get("cpu", []))}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))

@@ -277,6 +277,7 @@ def run(args, d, zopts, log) -> int:
     poll = args.rx == "poll"
     tets: deque[float] = deque(maxlen=2000)   # drain durations: the TET of the poll loop
     cpu0, wall0, rx0 = time.process_time(), time.monotonic(), 0
+    tet_max_run = [0.0]
 
     def publish_health(now: float) -> None:
         nonlocal cpu0, wall0, rx0
@@ -286,11 +287,13 @@ def run(args, d, zopts, log) -> int:
         cpu = (cpu1 - cpu0) / dt
         tt = np.fromiter(tets, float) if tets else np.zeros(1)
         tets.clear()
+        tet_max_run[0] = max(tet_max_run[0], float(tt.max()))
         p50, p99 = (float(v) for v in np.percentile(tt, [50, 99]))
         try:
             hpub.put({"period": args.drain_interval if poll else health_iv,
                       "tet_p50": p50, "tet_p99": p99, "tet_max": float(tt.max()),
-                      "cpu": cpu, "cpu_max": cpu, "overruns": 0, "steps": snap["chunks"],  # cpu: process CPU / wall
+                      "cpu": cpu, "cpu_max": cpu, "proc_cpu": cpu, "tet_max_run": tet_max_run[0],
+                      "overruns": 0, "steps": snap["chunks"],  # cpu: process CPU / wall
                       "rate_in": (snap["received"] - rx0) / dt, "rate_out": 0.0,
                       "samples_in": snap["received"], "samples_out": hpub.sent,
                       "gaps": min(snap["gaps"], INT_MAX), "rejected": min(snap["invalid"], INT_MAX)},

@@ -4,6 +4,12 @@ TET, the task execution time of one loop iteration, and CPU use as in the
 paper's Eq. (10): CPU(t) = 1 - (T_TS - T_TET(t)) / T_TS = T_TET(t) / T_TS
 (the printed equation misplaces a parenthesis; this is its evident meaning),
 with T_TS the sampling period.
+
+Eq. (10) counts the loop's own step, in wall time.  What the process does
+besides (Zenoh's threads, the clock's sleep-and-spin, logging) is not in it:
+``proc_cpu`` (process CPU time / wall time, every thread) gives that figure
+beside it.  In lockstep T_TS is the simulated step: ``cpu`` is then the share
+of a real-time budget the step would use, not the machine's load.
 """
 from __future__ import annotations
 
@@ -46,6 +52,13 @@ class HealthMeter:
         self._rate_in = 0.0
         self._rate_out = 0.0
         self._last_t = 0.0
+        # the process's CPU time and the loop's busy time, per wall second, over the same
+        # window as the rates (history entries: wall, process CPU, busy total)
+        self._busy = 0.0
+        self._cpu_hist: deque[tuple[float, float, float]] = deque(maxlen=4096)
+        self._proc_cpu = 0.0
+        self._busy_frac = 0.0
+        self.tet_max_run = 0.0
 
     # -- per iteration -----------------------------------------------------
     def begin(self) -> None:
@@ -64,6 +77,9 @@ class HealthMeter:
         """One iteration of TET `tet`; an overrun if flagged or TET > period."""
         with self._lock:
             self._tets.append(float(tet))
+            self._busy += tet
+            if tet > self.tet_max_run:
+                self.tet_max_run = float(tet)
             self.steps += 1
             if overrun or (self.period > 0 and tet > self.period):
                 self.overruns += 1
@@ -96,13 +112,17 @@ class HealthMeter:
         else:
             p50, p99 = (float(v) for v in np.percentile(tets, [50, 99]))
             tmax = float(tets.max())
-            cpu = cpu_use(float(tets.mean()), period)
-            cpu_max = cpu_use(tmax, period)
+            if period > 0:
+                cpu = cpu_use(float(tets.mean()), period)
+                cpu_max = cpu_use(tmax, period)
+            else:           # an event-driven loop (no period): its busy share of wall time
+                cpu = cpu_max = self._busy_frac
         # counters of 64 bits at most (the topic's int): a count past it must not stop the health
         s_in, s_out, gaps, rej = (min(c, INT_MAX) for c in self._counts())
         return {
             "period": period, "tet_p50": p50, "tet_p99": p99, "tet_max": tmax,
-            "cpu": cpu, "cpu_max": cpu_max, "overruns": overruns, "steps": steps,
+            "cpu": cpu, "cpu_max": cpu_max, "proc_cpu": self._proc_cpu, "tet_max_run": self.tet_max_run,
+            "overruns": overruns, "steps": steps,
             "rate_in": self._rate_in, "rate_out": self._rate_out,
             "samples_in": s_in, "samples_out": s_out, "gaps": gaps, "rejected": rej,
         }
@@ -124,6 +144,18 @@ class HealthMeter:
                 self._rate_in = (s_in - in0) / dt
                 self._rate_out = (s_out - out0) / dt
         hist.append((now, s_in, s_out))
+        # the same window for the process's CPU and the loop's busy time
+        ch = self._cpu_hist
+        pc, busy = time.process_time(), self._busy
+        while len(ch) >= 2 and now - ch[1][0] >= w:
+            ch.popleft()
+        if ch:
+            t0, pc0, busy0 = ch[0]
+            dt = now - t0
+            if dt > 0:
+                self._proc_cpu = (pc - pc0) / dt
+                self._busy_frac = (busy - busy0) / dt
+        ch.append((now, pc, busy))
 
     def publish_if_due(self, t: float, interval: float = 1.0) -> bool:
         """Publish the HEALTH topic if `interval` wall seconds passed since the last one."""

@@ -466,10 +466,17 @@ def _run_realtime(node, sim, publish, cmd_sub, k_end, d, dt, cmd_timeout, low_la
     episodes: collections.deque = collections.deque(maxlen=FAILSAFE_KEEP)   # {engaged, released} times, s
     fs_count = 0
     k = 0
+    behind = 0              # deadlines the clock skipped after overruns: sim time lags wall time by behind*dt
     try:
-        for _ in clock.steps():
+        for kc in clock.steps():
             if stopper.stop:
                 break
+            if kc - k > behind:
+                behind = kc - k
+                log.warning(f"simulation time is now {behind * dt * 1e3:.0f} ms behind wall time (step {k}: an "
+                            f"overrun missed {behind} deadline{'s' if behind > 1 else ''} in all, skipped, "
+                            "not caught up)")
+                node.set_config({**node.config, "behind_s": behind * dt})
             items = cmd_sub.drain()
             now = time.monotonic()
             for c in items:
@@ -511,6 +518,9 @@ def _run_realtime(node, sim, publish, cmd_sub, k_end, d, dt, cmd_timeout, low_la
             if k_end is not None and k >= k_end:
                 break
     finally:
+        finish = getattr(clock, "finish", None)
+        if finish is not None:
+            finish()          # the last step's TET (a break leaves clock.steps() before it does)
         clock.close()
     return 0
 

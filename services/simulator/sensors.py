@@ -201,7 +201,9 @@ class Sensor:
         self.period = 1.0 / self.rate
         self.latency = table.num("latency_s", self.DEFAULT_LATENCY, lo=0.0, hi=10.0)
         self.rng = rng_for(seed, self.name)
-        self.r_b = geometry.body_point(table.vec("position_m", 3, self.DEFAULT_POSITION))
+        # a sensor whose position the vehicle file does not give sits at the centre of
+        # buoyancy (the body origin): no vehicle's numbers stand in for it
+        self.r_b = geometry.body_point(table.vec("position_m", 3, geometry.cb_from_nose()))
         o = table.vec("orientation_deg", 3, self.DEFAULT_ORIENTATION) * DEG
         self.r_bs = rot_from_euler(*o)  # sensor axes -> body axes
         self.r_sb = self.r_bs.T
@@ -210,7 +212,6 @@ class Sensor:
 
     DEFAULT_RATE = 10.0
     DEFAULT_LATENCY = 0.0
-    DEFAULT_POSITION = (0.89, 0.0, 0.0)
     DEFAULT_ORIENTATION = (0.0, 0.0, 0.0)
 
     def due(self, t: float) -> bool:
@@ -255,7 +256,6 @@ class Imu(Sensor):
     name, topic = "imu", topics.IMU
     DEFAULT_RATE = 100.0
     DEFAULT_LATENCY = 0.005
-    DEFAULT_POSITION = (0.75, 0.0, 0.0)
 
     def __init__(self, table, seed, geometry):
         super().__init__(table, seed, geometry)
@@ -361,7 +361,6 @@ class Gps(Sensor):
     name, topic = "gps", topics.GPS
     DEFAULT_RATE = 1.0
     DEFAULT_LATENCY = 0.1
-    DEFAULT_POSITION = (0.6, 0.0, -0.2)
 
     def __init__(self, table, seed, geometry):
         super().__init__(table, seed, geometry)
@@ -428,7 +427,6 @@ class Dvl(Sensor):
     name, topic = "dvl", topics.DVL
     DEFAULT_RATE = 5.0
     DEFAULT_LATENCY = 0.05
-    DEFAULT_POSITION = (0.45, 0.0, 0.08)
 
     def __init__(self, table, seed, geometry):
         super().__init__(table, seed, geometry)
@@ -489,7 +487,6 @@ class Depth(Sensor):
     name, topic = "depth", topics.DEPTH
     DEFAULT_RATE = 10.0
     DEFAULT_LATENCY = 0.002
-    DEFAULT_POSITION = (1.2, 0.0, 0.0)
 
     def __init__(self, table, seed, geometry):
         super().__init__(table, seed, geometry)
@@ -587,19 +584,25 @@ class Geometry:
     (origin at the centre of buoyancy, x forward), as the vehicle model does."""
 
     def __init__(self, vehicle):
-        self.x_cb, self.z_cb, self.fins = 0.89, 0.0, None  # no vehicle: a 1.78 m hull's middle
+        # no vehicle (a sensor tested alone): positions are then body-axis points already
+        self.x_cb, self.y_cb, self.z_cb, self.fins = 0.0, 0.0, 0.0, None
         if vehicle is not None and hasattr(vehicle, "hull"):
             self.fins = getattr(vehicle, "fins", None)
             cb = getattr(getattr(vehicle, "buoyancy", None), "cb", None)
             if cb is not None:
-                self.x_cb, self.z_cb = float(cb[0]), float(cb[2])
+                self.x_cb, self.y_cb, self.z_cb = float(cb[0]), float(cb[1]), float(cb[2])
             else:
                 from .geometry import hull_properties
 
                 self.x_cb = float(hull_properties(vehicle.hull).x_cb)
 
+    def cb_from_nose(self) -> tuple[float, float, float]:
+        """The centre of buoyancy as a vehicle-file position (from the nose)."""
+        return (self.x_cb, self.y_cb, self.z_cb)
+
     def body_point(self, p):
-        return np.array([self.x_cb - p[0], p[1], p[2] - self.z_cb])
+        # as coefficients.body: x forward from the CB, y and z from the CB's
+        return np.array([self.x_cb - p[0], p[1] - self.y_cb, p[2] - self.z_cb])
 
 
 def _sensor_tables(vehicle, scenario) -> dict:

@@ -275,3 +275,18 @@ def test_a_scenario_run_says_how_long_the_failsafe_held(spawn, mesh, tmp_path):
     line = next((ln for ln in base.log().splitlines() if "the failsafe was engaged for" in ln), "")
     assert f"the failsafe was engaged for {r['failsafe_s']:.2f} s of the run" in line, base.log()[-2000:]
     assert sim.poll() is None or sim.returncode == 0
+
+
+def test_a_stalled_simulator_says_how_far_behind_wall_time_it_fell(realtime_loop):
+    """An overrun's missed deadlines are skipped, not caught up: simulation time then lags
+    wall time for good, which only a count of one overrun said."""
+    L = realtime_loop
+    os.killpg(L["sim"].pid, signal.SIGSTOP)
+    time.sleep(0.3)
+    os.killpg(L["sim"].pid, signal.SIGCONT)
+    assert wait_until(lambda: "behind wall time" in L["sim"].log(), 10), L["sim"].log()[-2000:]
+    line = next(ln for ln in L["sim"].log().splitlines() if "behind wall time" in ln)
+    ms = float(re.search(r"simulation time is now (\d+) ms behind wall time", line).group(1))
+    assert 200 <= ms <= 2000, line
+    cfg = L["node"].query_config("simulator")
+    assert cfg["behind_s"] >= 0.2, cfg

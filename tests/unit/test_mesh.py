@@ -4,7 +4,6 @@ The Myring radius is computed here again from Myring (1976) directly, so a
 slip in the mesh's profile shows up as a mismatch."""
 from __future__ import annotations
 
-import copy
 import math
 import tomllib
 
@@ -133,8 +132,15 @@ def test_fin_deflection_axis_matches_the_model(parts):
         assert x_dir @ n == pytest.approx(math.sin(d), abs=1e-12)
 
 
+def _pirajuba_tables() -> dict:
+    """The shipped vehicle's TOML as a dict (the mesh reads the vehicle's data, not a copy)."""
+    from services.simulator.vehicle import DEFAULT_VEHICLE
+
+    return tomllib.loads(DEFAULT_VEHICLE.read_text())
+
+
 def test_x_layout_turns_the_fins_by_45_degrees():
-    raw = copy.deepcopy(M.PIRAJUBA_GEOMETRY)
+    raw = _pirajuba_tables()
     raw["fins"]["layout"] = "x"
     g = M.geometry_from(raw)
     f1 = M.fin_meshes(g)[0].body_vertices()
@@ -155,6 +161,7 @@ def test_geometry_from_the_toml_dict_equals_the_loaded_vehicle():
 
     raw = tomllib.loads(DEFAULT_VEHICLE.read_text())
     assert M.geometry_from(raw) == M.geometry_from(None)
+    assert M.DEFAULT_VEHICLE_FILE == DEFAULT_VEHICLE.resolve()     # the fallback reads that same file
 
 
 @pytest.mark.parametrize("table,key,value,needle", [
@@ -167,7 +174,7 @@ def test_geometry_from_the_toml_dict_equals_the_loaded_vehicle():
     ("propeller", "diameter", float("nan"), "[propeller] diameter"),
 ])
 def test_bad_geometry_names_the_field(table, key, value, needle):
-    raw = copy.deepcopy(M.PIRAJUBA_GEOMETRY)
+    raw = _pirajuba_tables()
     raw[table][key] = value
     with pytest.raises(M.GeometryError) as e:
         M.geometry_from(raw)
@@ -175,7 +182,7 @@ def test_bad_geometry_names_the_field(table, key, value, needle):
 
 
 def test_missing_table_is_an_error():
-    raw = copy.deepcopy(M.PIRAJUBA_GEOMETRY)
+    raw = _pirajuba_tables()
     del raw["fins"]
     with pytest.raises(M.GeometryError, match=r"\[fins\]"):
         M.geometry_from(raw)

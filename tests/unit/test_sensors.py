@@ -416,9 +416,13 @@ def test_pirajuba_sensor_snippet_loads_and_matches_code_defaults(vehicle):
     path = Path(sim.__file__).with_name("vehicles") / "pirajuba.toml"
     data = tomllib.loads(path.read_text())
     envm = Environment.from_config({"seabed_depth_m": 30.0}, 0)
-    a = run(SensorSuite({"sensors": data["sensors"]}, {}, 9), envm, [state(z=0.05)] * 3000, 0.002)
+    # positions are the vehicle's alone (no code default stands in: a sensor the file does not
+    # place sits at the centre of buoyancy); every other key states the code's default
+    tables = {k: {kk: vv for kk, vv in v.items() if kk != "position_m"} if isinstance(v, dict) else v
+              for k, v in data["sensors"].items()}
+    a = run(SensorSuite({"sensors": tables}, {}, 9), envm, [state(z=0.05)] * 3000, 0.002)
     b = run(SensorSuite(None, {}, 9), envm, [state(z=0.05)] * 3000, 0.002)
-    assert a == b  # the snippet states the code's defaults
+    assert a == b
 
 
 def test_quantize_helper():
@@ -463,3 +467,20 @@ def test_any_state_gives_declared_finite_samples(z, phi, theta, psi, u, v, w, p,
             assert all(math.isfinite(x) for x in f.values() if isinstance(x, float)), (suffix, f)
             n += 1
     assert n >= 6
+
+
+def test_a_sensor_the_vehicle_file_does_not_place_sits_at_the_centre_of_buoyancy():
+    """Positions fell back to Pirajuba's (IMU 0.75 m aft of the nose, ...) for any vehicle;
+    and a CB off the centre line was dropped from y (the model's coefficients keep it)."""
+    from types import SimpleNamespace
+
+    from services.simulator.sensors import Geometry
+    from services.simulator.vehicle import load_vehicle
+
+    v = load_vehicle(None)
+    g = Geometry(SimpleNamespace(hull=v.hull, fins=v.fins, buoyancy=SimpleNamespace(cb=(0.9, 0.01, 0.02))))
+    assert g.body_point(g.cb_from_nose()) == pytest.approx([0.0, 0.0, 0.0])
+    assert g.body_point((0.8, 0.01, 0.12)) == pytest.approx([0.1, 0.0, 0.1])       # 0.1 m forward, 0.1 m down
+    suite = SensorSuite(v, {"sensors": {"imu": {"position_m": None}}} if False else {}, 0)
+    imu = next(s for s in suite.sensors if s.name == "imu")
+    assert imu.r_b == pytest.approx(Geometry(v).body_point((0.75, 0.0, 0.0)))    # Pirajuba's file places it
