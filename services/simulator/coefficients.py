@@ -180,6 +180,20 @@ def fin_lift_coefficient(alpha, cla, aspect_ratio, a_stall):
     return np.sign(a) * np.where(aa <= a_stall, lin, post)
 
 
+def fin_drag_coefficient(alpha, cl, cd0, oswald, aspect_ratio, a_stall):
+    """Fin drag coefficient (along the flow) against its effective angle (rad).
+
+    Below stall: profile plus induced drag, CD = CD0 + CL^2 / (pi e A).  Beyond
+    stall the fin is a flat plate at incidence, whose normal force CN90 sin a has
+    the drag component CN90 sin^2 a (Hoerner 1965): CD = CD0 + max(CL^2 / (pi e A),
+    CN90 sin^2 a).  Without it the post-stall lift's fall took the whole normal force
+    with it (0.02 instead of ~1.2 at 90 deg: a fin in cross flow held nothing)."""
+    a = np.abs(np.asarray(alpha, dtype=float))
+    induced = np.asarray(cl, dtype=float) ** 2 / (math.pi * oswald * aspect_ratio)
+    plate = FLAT_PLATE_CN * np.sin(a) ** 2
+    return cd0 + np.where(a <= a_stall, induced, np.maximum(induced, plate))
+
+
 def added_mass_matrix(am: dict) -> np.ndarray:
     """Eq. (2)'s right matrix A_ij (positive definite) from SNAME derivatives."""
     return -np.array([
@@ -205,12 +219,13 @@ class Derived:
     m: float
     r_g: np.ndarray  # CG in body axes
     r_b: np.ndarray  # CB in body axes (zeros by construction)
-    inertia: np.ndarray  # 3x3 about the origin? no: about the CG
+    inertia: np.ndarray  # 3x3, about the CG (moved to the body origin by parallel axes in m_rb)
     added_mass: dict
     m_rb: np.ndarray  # 6x6 rigid body mass at the origin (Eq. 2, left matrix)
     m_a: np.ndarray  # 6x6 added mass, positive definite (Eq. 2, right matrix)
     xuu_coef: float  # X = -rho * xuu_coef * u|u|  (hull friction and form)
-    stations: np.ndarray  # (n, 5): x, radius, crossflow coef 1/2 eta Cdc 2R w, volume weight pi R^2 w, w
+    stations: np.ndarray  # (n, 6): x, radius, crossflow coef 1/2 eta Cdc 2R w, volume weight pi R^2 w, w,
+    #                       buoyancy arm x (about the stated CB)
     base_area: float
     x_base: float
     fins: np.ndarray  # (nf, k) see FIN_* indices in model.py
@@ -262,7 +277,9 @@ def estimate(v: Vehicle, rho: float | None = None, speed: float = 1.0) -> Derive
     I_cg = np.array(v.mass.inertia, float)
     I_o = I_cg + m * (np.dot(r_g, r_g) * np.eye(3) - np.outer(r_g, r_g))
 
-    # --- Eq. (2): rigid-body generalized mass at the origin
+    # --- Eq. (2): rigid-body generalized mass at the origin.  (The printed matrix has two
+    # typos this does not copy: its element (6,6) reads I_Y for I_Z, and the acceleration
+    # vector lacks w_dot; the full tensor I_o stands for its inertia block.)
     xg, yg, zg = r_g
     m_rb = np.array([
         [m, 0, 0, 0, m * zg, -m * yg],
@@ -325,7 +342,13 @@ def estimate(v: Vehicle, rho: float | None = None, speed: float = 1.0) -> Derive
     # --- body cross-flow (Jorgensen's viscous term, per station)
     eta = v.hydro.crossflow_eta if v.hydro.crossflow_eta is not None else jorgensen_eta(L / d)
     cdc = v.hydro.crossflow_cd
-    stations = np.column_stack([xs, R, 0.5 * eta * cdc * 2 * R * ws, np.pi * R**2 * ws * (vol / hp.volume), ws])
+    vw = np.pi * R**2 * ws * (vol / hp.volume)
+    # the stations' buoyancy acts about the stated centre of buoyancy (the body origin): their
+    # volume centroid is the hull's own, which a [buoyancy] cb may put elsewhere, so each
+    # station's buoyancy arm is shifted by the difference (else a step in the pitch moment where
+    # the sum over stations takes over from the closed form, near the surface)
+    x_buoy = xs - float(np.sum(xs * vw) / np.sum(vw))
+    stations = np.column_stack([xs, R, 0.5 * eta * cdc * 2 * R * ws, vw, ws, x_buoy])
 
     # --- fin table
     from .model import FIN_NCOL, fin_row

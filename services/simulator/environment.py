@@ -5,7 +5,11 @@
 acceleration at the vehicle (current + wave orbital motion), the density and g
 into the model's ``env`` array (layout in docs/CONTRACTS.md); ``water(depth)``
 gives the water's properties; ``surface_elevation(t, north, east)`` is the free
-surface seam for the vehicle model and the GPS antenna.
+surface's height: the GPS antenna's (wave-washed fixes) uses it.  The vehicle
+model's buoyancy and fin immersion use the mean level (z = 0), and the wave's
+orbital velocity and acceleration are taken at the centre of buoyancy only (no
+moment from their gradient along the hull): waves move and push the vehicle as a
+whole, they do not yet rock its buoyancy.
 
 Sources:
 - Water: TEOS-10 through ``gsw`` (IOC, SCOR and IAPSO 2010): absolute salinity

@@ -163,7 +163,7 @@ def hydrostatic_efforts(zpos, R, P, st, rho, g, shallow, frac):
         Nz -= xb * (B * gy) - yb * (B * gx)
     else:
         for i in range(n):
-            xs = st[i, 0]
+            xs = st[i, 5]                # the station's arm about the CB (coefficients: x_buoy)
             f = frac[W_FRAC + i]
             if f <= 0.0:
                 continue
@@ -238,6 +238,19 @@ def fin_lift_coefficient_nb(a, cla, ae, a_st):
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
+def fin_drag_coefficient_nb(a, cl, cd0, osw, ae, a_st):
+    """Numba twin of ``coefficients.fin_drag_coefficient``: profile + induced drag, and
+    beyond stall at least the flat plate's CN90 sin^2 a (its normal force's drag part)."""
+    cd = cl * cl / (math.pi * osw * ae)
+    aa = abs(a)
+    if aa > a_st:
+        plate = FLAT_PLATE_CN * math.sin(aa) * math.sin(aa)
+        if plate > cd:
+            cd = plate
+    return cd0 + cd
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def fin_immersed_fraction(z0, dzds, r_root, r_tip):
     """Immersed fraction of a fin's span.  A point at radius s along the span is at
     depth z0 + dzds * s (z0: depth of the fin's station on the hull axis; dzds:
@@ -261,7 +274,8 @@ def fin_efforts(ur, vr, wr, p, q, r, zpos, R, x, F, nfin, rho):
     a_in = atan(v_n / u).  Slender-body theory gives different interference for
     incidence, K = K_W(B) + K_B(W), and for deflection, k = k_W(B) + k_B(W); the
     fin's lift is K * C_L(a_eq) with the equivalent angle a_eq = (k/K) delta - a_in
-    (stall on a_eq); lift normal to the local flow, profile and induced drag along it.
+    (stall on a_eq); lift normal to the local flow, profile and induced drag along it (past
+    stall at least the flat plate's CN90 sin^2 a_eq: coefficients.fin_drag_coefficient).
     In reversed flow (u < 0: going astern) the fin is the mirror image in x of a fin
     at -delta in forward flow: a_eq = -(k/K) delta - a_in, the normal force keeps its
     sign, the axial one changes it; lift still does no work and drag only takes it,
@@ -289,7 +303,7 @@ def fin_efforts(ur, vr, wr, p, q, r, zpos, R, x, F, nfin, rho):
         dk = F[i, FKD] * x[I_FIN + i]
         a_eff = sgn * dk - a_in
         cl = fin_lift_coefficient_nb(a_eff, F[i, FCLA], F[i, FAE], F[i, FAST])
-        cd = F[i, FCD0] + cl * cl / (math.pi * F[i, FOSW] * F[i, FAE])
+        cd = fin_drag_coefficient_nb(a_eff, cl, F[i, FCD0], F[i, FOSW], F[i, FAE], F[i, FAST])
         qS = 0.5 * rho * V2 * F[i, FAREA] * imm
         Lf = F[i, FK] * qS * cl
         Df = qS * cd

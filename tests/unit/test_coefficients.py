@@ -127,6 +127,29 @@ def test_fin_lift_stalls():
     assert C.stall_angle(2.0, 1e6) > C.stall_angle(2.0, 1e5)
 
 
+def test_a_fin_past_stall_keeps_the_flat_plates_normal_force():
+    """Past stall the lift falls toward CN90 sin a cos a; without the matching drag the fin's
+    normal force fell with it (0.02 at 90 deg instead of ~1.2: a fin in cross flow held
+    nothing, the vehicle drifting in a current or starting from rest had no fin damping)."""
+    from services.simulator.model import fin_drag_coefficient_nb
+
+    cla, A, cd0, e = 2.7, 2.2, 0.015, 0.9
+    a_st = C.stall_angle(A, 1e5)
+    a = np.radians(np.linspace(0.5, 89.5, 179))
+    cl = C.fin_lift_coefficient(a, cla, A, a_st)
+    cd = C.fin_drag_coefficient(a, cl, cd0, e, A, a_st)
+    cn = cl * np.cos(a) + cd * np.sin(a)                      # normal to the fin's plane
+    assert cn[-1] == pytest.approx(C.FLAT_PLATE_CN + cd0, rel=0.01)   # broadside: a flat plate
+    post = a > a_st + math.radians(10)
+    assert np.all(cn[post] >= 0.9 * C.FLAT_PLATE_CN * np.sin(a[post]))
+    below = a <= a_st                                          # below stall: profile + induced, as before
+    assert cd[below] == pytest.approx(cd0 + cl[below] ** 2 / (math.pi * e * A))
+    for ai in (0.1, a_st + 0.01, 1.2, -1.0):                  # the model's compiled twin agrees
+        cli = float(C.fin_lift_coefficient(ai, cla, A, a_st))
+        assert fin_drag_coefficient_nb(ai, cli, cd0, e, A, a_st) == pytest.approx(
+            float(C.fin_drag_coefficient(ai, cli, cd0, e, A, a_st)), rel=1e-12)
+
+
 @pytest.fixture(scope="module")
 def pirajuba():
     return VehicleModel(load_vehicle())
@@ -171,3 +194,31 @@ def test_coefficients_cli_json():
               "Muw", "Nuv", "Yur", "Zuq", "Muq", "Nur", "Yuudr", "Zuuds", "Muuds", "Nuudr", "Kpp"):
         assert isinstance(co[k], float) and math.isfinite(co[k]), k
     assert rep["fins"]["K"] > 1.0
+
+
+def test_buoyancy_has_no_step_where_the_station_sum_takes_over_near_the_surface(tmp_path):
+    """With [buoyancy] cb away from the hull's centroid, deep down buoyancy acted at the CB
+    and, within the stations' reach of the surface, at the hull's centroid: a pitch-moment
+    step of ~11 N m at 1 m depth for a CB 17 mm aft."""
+    import re as _re
+
+    from services.simulator import model as M
+    from services.simulator.geometry import hull_properties
+    from services.simulator.vehicle import DEFAULT_VEHICLE, load_vehicle
+
+    base = load_vehicle(None)
+    x_c = float(hull_properties(base.hull).x_cb)
+    text = DEFAULT_VEHICLE.read_text()
+    text, n = _re.subn(r"(?m)^\[buoyancy\]\n", f"[buoyancy]\ncb = [{x_c + 0.017}, 0.0, 0.0]\n", text)
+    assert n == 1
+    f = tmp_path / "aft_cb.toml"
+    f.write_text(text)
+    mod = M.VehicleModel(load_vehicle(f))
+    P, st, rho = mod.P, mod.st, mod.d.rho
+    R = np.array([1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0])
+    reach = P[M.P_REACH]
+    ones = np.ones(M.W_FRAC + st.shape[0])
+    deep = M.hydrostatic_efforts(reach + 0.01, R, P, st, rho, 9.81, False, ones)
+    shallow = M.hydrostatic_efforts(reach - 0.01, R, P, st, rho, 9.81, True, ones)   # every station immersed
+    assert shallow[4] == pytest.approx(deep[4], abs=0.05), (shallow[4], deep[4])     # M, N m
+    assert shallow[2] == pytest.approx(deep[2], rel=1e-6)
