@@ -4,7 +4,8 @@
 * :func:`heading_rudder` - heading (full line) with the rudder (dashed), Fig. 5;
 * :func:`depth_elevator` - depth (down positive, drawn downwards) with the elevator;
 * :func:`speed_rpm` - speed through the water and propeller rpm;
-* :func:`cpu_per_role` - CPU use of every role over time, Eq. (10) (Fig. 7).
+* :func:`cpu_per_role` - CPU use of every role over time, Eq. (10) (Fig. 7);
+* :func:`tet_per_role` - task execution time of every role over time.
 
 Each takes the series of a run (``dict`` topic suffix -> ``dict`` field ->
 numpy array, plus ``_rx``: receive time in s since the first sample, and
@@ -223,10 +224,35 @@ def cpu_per_role(s: Series, subtitle: str | None = None):
                    "recorder: process CPU); dashed: process CPU time of every thread / wall time; window means")
 
 
+def tet_per_role(s: Series, subtitle: str | None = None):
+    """Task execution time per role over the run (paper §5.3): p99 (full) and max (dotted)
+    of each health window, in ms, log scale, against each role's period (dashed)."""
+    fig, ax = plt.subplots(figsize=FIGSIZE)
+    roles = sorted(k.split("/")[0] for k, v in s.items() if k.endswith("/health") and len(v.get("tet_p99", [])))
+    if not roles:
+        return _finish(_empty(fig, ax, "*/health samples"), "Task execution time per role", subtitle)
+    for r in roles:
+        h = s[f"{r}/health"]
+        p99 = np.maximum(1e3 * h["tet_p99"], 1e-4)
+        (ln,) = ax.plot(h["_rx"], p99, lw=1.6, label=f"{r} p99 (run max {1e3 * float(np.max(h['tet_max'])):.2f} ms)")
+        ax.plot(h["_rx"], np.maximum(1e3 * h["tet_max"], 1e-4), lw=0.9, ls=":", color=ln.get_color())
+        per = float(np.median(h["period"])) if len(h.get("period", [])) else 0.0
+        if per > 0:
+            ax.axhline(1e3 * per, lw=0.8, ls="--", color=ln.get_color(), alpha=0.6)
+    ax.set_yscale("log")
+    ax.set_xlabel("time since the start of the recording [s]")
+    ax.set_ylabel("TET [ms]")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="upper center", fontsize=8, ncol=2, framealpha=0.9)
+    return _finish(fig, "Task execution time per role (full: p99, dotted: max, dashed: period)", subtitle or
+                   "each point: one health window (the last 1000 iterations)")
+
+
 FIGURES = {
     "trajectory": trajectory,
     "heading_rudder": heading_rudder,
     "depth_elevator": depth_elevator,
     "speed_rpm": speed_rpm,
     "cpu": cpu_per_role,
+    "tet": tet_per_role,
 }

@@ -42,7 +42,7 @@ from services.base.common import (PresenceLog, Stopper, add_common_args, load_co
                                   setup_logging, zenoh_options)
 from services.base.deploy import HIL_ROLES
 from services.base.scenario import (MODE_KEYS, CriteriaEvaluator, Envelope, ScenarioError, check_mode,
-                                    load_scenario, parse_scenario, setpoint)
+                                    load_scenario, parse_scenario, scenario_digest, setpoint)
 from services.base import faultcmd
 from services.base.faultcmd import parse_fault_words
 from services.controller_proxy.operator import refusal_of
@@ -249,6 +249,12 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
         return EXIT_NOT_UP
     if "simulator" in wait_roles:
         sim_cfg = node.query_config("simulator", timeout=2.0) or {}
+        theirs, ours = sim_cfg.get("scenario_sha256"), scenario_digest(scenario.path)
+        if theirs and ours and theirs != ours:
+            log.error(f"the simulator runs another scenario file ({sim_cfg.get('scenario')}) than this base's "
+                      f"({scenario.path}): its initial state, environment and end would not be this one's; "
+                      "give both the same file")
+            return EXIT_REFUSED
         if sim_cfg.get("run") == "running":
             log.error("the simulator is already running, so this scenario would not start at t = 0: start "
                       f"it as `hil run simulator --scenario {scenario.path or 'FILE'} --wait-operator`, "

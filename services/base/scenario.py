@@ -543,3 +543,16 @@ class CriteriaEvaluator:
                     r.samples, r.worst, r.passed = 1, v, c.holds(v)
             out.append(r.as_dict())
         return out
+
+
+def scenario_digest(path: str | None) -> str | None:
+    """SHA-256 of a scenario file's bytes (None without a file): the simulator and the base,
+    on two machines, can tell whether they were given the same scenario."""
+    import hashlib
+
+    if not path:
+        return None
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None

@@ -576,6 +576,36 @@ class Silence:
             self.log.info(f"{self.who} answers again, after {time.monotonic() - self.t_first:.1f} s")
         self.warned = False
         self.n = 0
+class Chatter:
+    """One warning a while when the controller sends more than one actuator command per
+    control cycle (each is published and taken by the simulator: a controller looping on
+    its own clock ran the vehicle on 20 commands a step, unsaid)."""
+
+    EVERY = 10.0               # s between warnings
+
+    def __init__(self, log_):
+        self.log = log_
+        self.n = 0             # answers to the current tick
+        self.extra = 0         # answers beyond one per tick since the last warning
+        self.ticks = 0
+        self.t_said = -1e9
+
+    def tick(self) -> None:
+        if self.n > 1:
+            self.extra += self.n - 1
+        self.n = 0
+        self.ticks += 1
+        now = time.monotonic()
+        if self.extra and now - self.t_said >= self.EVERY:
+            self.log.warning(f"the controller sent {self.extra} actuator commands beyond one per control cycle "
+                             f"over the last {self.ticks} cycles: each is published and applied; it should answer "
+                             "each act_status once")
+            self.t_said, self.extra, self.ticks = now, 0, 0
+
+    def answer(self) -> None:
+        self.n += 1
+
+
 CHILD_CHECK = 0.1          # s between looks at the stand-in controller process
 STOP_GRACE = 0.3           # s to wait for the role's own stop signal once the stand-in is gone
 EXIT_STAND_IN = 3          # the role's exit status when its stand-in controller died under it
@@ -640,6 +670,7 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
     h.period = 1.0 / d.rate
     ledger = OperatorLedger()              # operator commands taken / refused, in the config for the base
     quiet = Silence(log_, "the controller", "clock samples meanwhile")   # says when it stops answering
+    chatter = Chatter(log_)                 # says when it answers a control cycle more than once
     answered: dict | None = None       # the last command published, for a re-sent step
     rejected_seen = 0
     n = 0
@@ -697,11 +728,13 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
             elif proxy.k == k and time.perf_counter() - proxy.t_tick < retick_after:
                 pass                            # re-sent step, its answer is on its way: one control cycle per step
             else:
+                chatter.tick()
                 proxy.step(k, t)
                 for c in proxy.wait(answer_wait):
                     pub.put(c, t)
                     answered = c
                     quiet.answered()
+                    chatter.answer()
             # TET of the step: the proxy's own work from the clock's arrival (taking the simulator's
             # samples, encoding and sending them, the operator's commands, the tick and the answer),
             # not the wait for the controller's answer
@@ -712,6 +745,7 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
                 pub.put(c, proxy.t or 0.0)
                 answered = c
                 quiet.answered()
+                chatter.answer()
         if asked:
             quiet.ticked()
         rj = proxy.counters.rejected

@@ -1,7 +1,7 @@
 """``hil report FILE.mcap --out DIR``: PNG figures of a recorded run.
 
 Writes ``trajectory.png``, ``heading_rudder.png``, ``depth_elevator.png``,
-``speed_rpm.png`` and ``cpu.png`` (figures of ``dashboards/report_plots.py``)
+``speed_rpm.png``, ``cpu.png`` and ``tet.png`` (figures of ``dashboards/report_plots.py``)
 and ``summary.json`` (what was plotted: sample counts and ranges, so a reader
 or a test can check the pictures against the numbers).
 """
@@ -112,7 +112,7 @@ def make_report(path: str | Path, out: str | Path, dpi: int = 120) -> dict:
         sub += f"  ·  {md['started_utc']}"
     files = {}
     for name, fn in rp.FIGURES.items():
-        fig = fn(series, None if name == "cpu" else sub)
+        fig = fn(series, None if name in ("cpu", "tet") else sub)
         p = out / f"{name}.png"
         fig.savefig(p, dpi=dpi)
         rp.plt.close(fig)

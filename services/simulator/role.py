@@ -45,6 +45,7 @@ import numpy as np
 from protocols import topics
 from services.base.common import (PresenceLog, Stopper, Throttled, add_common_args, load_config,
                                   setup_logging, zenoh_options)
+from services.base.scenario import scenario_digest
 
 ROLE = "simulator"
 FAILSAFE_KEEP = 20      # failsafe episodes listed in the config (the newest)
@@ -269,6 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = {"clock": mode, "rate": rate, "dt": dt, "duration": duration, "k_end": k_end, "vehicle": sim.vehicle.name,
            "command_timeout": cmd_timeout, "failsafe": {"fins": d.failsafe_fins, "propeller": d.failsafe_propeller},
            "scenario": getattr(scenario, "path", None),
+           "scenario_sha256": scenario_digest(getattr(scenario, "path", None)),
            # "waiting" for the operator's plan (--wait-operator), else "running": the base checks it
            "run": "waiting" if args.wait_operator else "running"}
     try:

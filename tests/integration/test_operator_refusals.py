@@ -238,3 +238,19 @@ def test_a_controller_proxy_restarted_mid_run_gets_the_plan_again(spawn, mesh, t
         assert "the controller_proxy is back" in base.log()
     finally:
         node.close()
+
+
+def test_a_base_given_another_scenario_than_the_simulators_is_refused(spawn, mesh, tmp_path):
+    """Simulator and base on two machines, each given a scenario file: the base judged its
+    25 s criteria at the simulator's 15 s end, and passed."""
+    from tests.integration.conftest import SHORT_DIVE
+
+    a, b = tmp_path / "a.toml", tmp_path / "b.toml"
+    a.write_text(SHORT_DIVE.format(duration=15.0))
+    b.write_text(SHORT_DIVE.format(duration=25.0))
+    m = mesh(["simulator", "controller_proxy", "base"])
+    spawn(role_argv("simulator", "--clock", "lockstep", "--scenario", a, "--wait-operator"), env=m.env("simulator"))
+    spawn(role_argv("controller_proxy", "--clock", "lockstep"), env=m.env("controller_proxy"))
+    base = spawn(role_argv("base", "--scenario", b, "--no-status", "--alive-timeout", "60"), env=m.env("base"))
+    assert base.wait(timeout=90) == 2, base.log()[-3000:]
+    assert f"the simulator runs another scenario file ({a}) than this base's ({b})" in base.log(), base.log()[-2000:]

@@ -454,7 +454,7 @@ def test_report_pngs_exist_and_show_the_run(tmp_path):
     p = tmp_path / "run.mcap"
     make_run(p, n=3000)
     s = make_report(p, tmp_path / "rep")
-    assert set(s["figures"]) == {"trajectory", "heading_rudder", "depth_elevator", "speed_rpm", "cpu"}
+    assert set(s["figures"]) == {"trajectory", "heading_rudder", "depth_elevator", "speed_rpm", "cpu", "tet"}
     for name, f in s["figures"].items():
         img = mpimg.imread(f)
         assert img.shape[0] > 400 and img.shape[1] > 600, name

@@ -256,3 +256,24 @@ def test_datagrams_to_an_endpoint_that_only_sends_are_counted_not_ignored(rig):
     time.sleep(0.05)
     px.poll()
     assert px.counters["send_only"] == 3 * len(send_only)
+
+
+def test_a_controller_answering_a_cycle_many_times_is_said(caplog):
+    import logging
+
+    from services.controller_proxy.wire_proxy import Chatter
+
+    log_ = logging.getLogger("hil.test.chatter")
+    c = Chatter(log_)
+    with caplog.at_level(logging.WARNING, logger="hil.test.chatter"):
+        for _ in range(5):                  # one answer a cycle: nothing to say
+            c.tick()
+            c.answer()
+        c.tick()
+        assert caplog.records == []
+        for _ in range(3):                  # 20 answers a cycle
+            for _ in range(20):
+                c.answer()
+            c.tick()
+        (r,) = caplog.records               # once (then at most every EVERY s)
+        assert "the controller sent 19 actuator commands beyond one per control cycle" in r.getMessage()
