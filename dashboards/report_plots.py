@@ -199,9 +199,14 @@ def speed_rpm(s: Series, subtitle: str | None = None):
     return _finish(fig, "Speed and propeller rpm (dashed: command)", subtitle)
 
 
+def _health_roles(s: Series, field: str) -> list[str]:
+    """The roles whose health samples (with ``field``) the recording holds."""
+    return sorted(k.split("/")[0] for k, v in s.items() if k.endswith("/health") and len(v.get(field, [])))
+
+
 def cpu_per_role(s: Series, subtitle: str | None = None):
     fig, ax = plt.subplots(figsize=FIGSIZE)
-    roles = sorted(k.split("/")[0] for k, v in s.items() if k.endswith("/health") and len(v.get("cpu", [])))
+    roles = _health_roles(s, "cpu")
     if not roles:
         return _finish(_empty(fig, ax, "*/health samples"), "CPU use per role", subtitle)
     for r in roles:
@@ -228,7 +233,7 @@ def tet_per_role(s: Series, subtitle: str | None = None):
     """Task execution time per role over the run (paper §5.3): p99 (full) and max (dotted)
     of each health window, in ms, log scale, against each role's period (dashed)."""
     fig, ax = plt.subplots(figsize=FIGSIZE)
-    roles = sorted(k.split("/")[0] for k, v in s.items() if k.endswith("/health") and len(v.get("tet_p99", [])))
+    roles = _health_roles(s, "tet_p99")
     if not roles:
         return _finish(_empty(fig, ax, "*/health samples"), "Task execution time per role", subtitle)
     for r in roles:

@@ -247,8 +247,10 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
         missing = sorted(set(wait_roles) - node.alive())
         log.error(f"roles not up within {alive_timeout:g} s: {', '.join(missing)}")
         return EXIT_NOT_UP
+    sim_run = None                    # the simulator run the plan is for (its config's run_id)
     if "simulator" in wait_roles:
         sim_cfg = node.query_config("simulator", timeout=2.0) or {}
+        sim_run = sim_cfg.get("run_id")
         theirs, ours = sim_cfg.get("scenario_sha256"), scenario_digest(scenario.path)
         if theirs and ours and theirs != ours:
             log.error(f"the simulator runs another scenario file ({sim_cfg.get('scenario')}) than this base's "
@@ -271,7 +273,8 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
             log.error("the controller_proxy did not acknowledge the scenario's commands "
                       f"within {alive_timeout:g} s (its config queryable reports operator_commands)")
             return EXIT_NOT_UP
-    node.set_config({**node.config, "plan": "delivered"})
+    # for that simulator run only: one restarted under this base waits for a base of its own
+    node.set_config({**node.config, "plan": "delivered", "plan_for": sim_run})
     log.info("plan delivered: the run starts")
     ev = CriteriaEvaluator(scenario)
     t_end = scenario.duration - 1e-6
@@ -302,6 +305,10 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
             h.begin()
         now = time.monotonic()
         for role, alive, _ in presence.poll():
+            if role == "simulator" and alive and sim_run is not None and restarted is None:
+                again = (node.query_config("simulator", timeout=1.0) or {}).get("run_id")
+                if again is not None and again != sim_run:       # a new simulator process, not the one judged
+                    restarted = (last["t"] if last else 0.0, 0.0)
             if role != "controller_proxy":
                 continue
             if not alive:

@@ -495,6 +495,7 @@ class Supervisor:
                         self.procs[r].died = True
                         log.error(f"role {r} exited (code {self.procs[r].popen.returncode}) before coming up:\n"
                                   + self.log_tail(r))
+                        self._recording_hint(r)
                     rc = EXIT_DIED
                     break
                 if set(roles) <= up:
@@ -525,9 +526,7 @@ class Supervisor:
                         p.died = True
                         p.exit_code = p.popen.returncode
                         log.error(f"role {p.role} died (exit code {p.exit_code}):\n" + self.log_tail(p.role))
-                        if p.role == "recorder" and self.record:
-                            log.error(f"its recording in {self.record} may be unfinished (no footer): "
-                                      "`hil recording recover FILE` keeps its complete chunks")
+                        self._recording_hint(p.role)
                     rc = EXIT_DIED
                     break
                 self.stop_event.wait(0.05)
@@ -646,6 +645,12 @@ class Supervisor:
     def _drain_health(self, hsub) -> None:
         for item in hsub.drain_items():
             self._on_health(item)
+
+    def _recording_hint(self, role: str) -> None:
+        """After the recorder died: its file may lack its footer; how to make it valid."""
+        if role == "recorder" and self.record:
+            log.error(f"its recording in {self.record} may be unfinished (no footer): "
+                      "`hil recording recover FILE` keeps its complete chunks")
 
     def report(self, result: dict | None, alive_end: set, rc: int, wall: float) -> dict:
         roles = {}

@@ -48,14 +48,13 @@ class HealthMeter:
         # publish soon after another (an end-of-run or closing sample) still covers a
         # full window instead of the few ms since the previous publish
         self.rate_window = 1.0
-        self._rate_hist: deque[tuple[float, int, int]] = deque(maxlen=4096)
+        self._rate_hist: deque[tuple] = deque(maxlen=4096)   # (wall, in, out, process CPU, busy)
         self._rate_in = 0.0
         self._rate_out = 0.0
         self._last_t = 0.0
         # the process's CPU time and the loop's busy time, per wall second, over the same
-        # window as the rates (history entries: wall, process CPU, busy total)
+        # window as the rates
         self._busy = 0.0
-        self._cpu_hist: deque[tuple[float, float, float]] = deque(maxlen=4096)
         self._proc_cpu = 0.0
         self._busy_frac = 0.0
         self.tet_max_run = 0.0
@@ -132,30 +131,20 @@ class HealthMeter:
         counts since the newest publish at least `rate_window` s ago, or since the
         first publish if the meter has not been publishing that long."""
         s_in, s_out, _, _ = self._counts()
+        # one history of the running totals: samples in, out, the process's CPU time, the loop's busy time
+        totals = (s_in, s_out, time.process_time(), self._busy)
         hist = self._rate_hist
         w = self.rate_window
         # drop references a newer one makes unnecessary (hist[1] already a full window old)
         while len(hist) >= 2 and now - hist[1][0] >= w:
             hist.popleft()
         if hist:
-            t0, in0, out0 = hist[0]
+            t0, *before = hist[0]
             dt = now - t0
             if dt > 0:
-                self._rate_in = (s_in - in0) / dt
-                self._rate_out = (s_out - out0) / dt
-        hist.append((now, s_in, s_out))
-        # the same window for the process's CPU and the loop's busy time
-        ch = self._cpu_hist
-        pc, busy = time.process_time(), self._busy
-        while len(ch) >= 2 and now - ch[1][0] >= w:
-            ch.popleft()
-        if ch:
-            t0, pc0, busy0 = ch[0]
-            dt = now - t0
-            if dt > 0:
-                self._proc_cpu = (pc - pc0) / dt
-                self._busy_frac = (busy - busy0) / dt
-        ch.append((now, pc, busy))
+                self._rate_in, self._rate_out, self._proc_cpu, self._busy_frac = (
+                    (a - b) / dt for a, b in zip(totals, before))
+        hist.append((now, *totals))
 
     def publish_if_due(self, t: float, interval: float = 1.0) -> bool:
         """Publish the HEALTH topic if `interval` wall seconds passed since the last one."""

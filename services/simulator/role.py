@@ -39,6 +39,7 @@ import collections
 import math
 import sys
 import time
+import uuid
 
 import numpy as np
 
@@ -271,6 +272,7 @@ def main(argv: list[str] | None = None) -> int:
            "command_timeout": cmd_timeout, "failsafe": {"fins": d.failsafe_fins, "propeller": d.failsafe_propeller},
            "scenario": getattr(scenario, "path", None),
            "scenario_sha256": scenario_digest(getattr(scenario, "path", None)),
+           "run_id": uuid.uuid4().hex,      # this process's run: the base's plan names the run it is for
            # "waiting" for the operator's plan (--wait-operator), else "running": the base checks it
            "run": "waiting" if args.wait_operator else "running"}
     try:
@@ -339,13 +341,19 @@ def main(argv: list[str] | None = None) -> int:
             last_pub = last_q = last_note = 0.0
             t_wait = time.monotonic()
             operator_ready = not args.wait_operator
+            stale_said = False
             while not stopper.stop:
                 presence.poll()
                 now = time.monotonic()
                 if not operator_ready and now - last_q > 0.05 and "base" in node.alive():
                     last_q = now
                     bc = node.query_config("base", timeout=0.5) or {}
-                    operator_ready = bc.get("plan") == "delivered"
+                    # delivered for this run (a plan for an earlier simulator process is not this one's)
+                    operator_ready = bc.get("plan") == "delivered" and bc.get("plan_for") in (None, cfg["run_id"])
+                    if bc.get("plan") == "delivered" and not operator_ready and not stale_said:
+                        stale_said = True
+                        log.warning("the base delivered its plan to an earlier simulator run, not to this one: "
+                                    "waiting for a base started for this run")
                 ready = operator_ready and (mode != "lockstep" or "controller_proxy" in node.alive())
                 if ready:
                     break

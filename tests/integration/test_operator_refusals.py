@@ -254,3 +254,28 @@ def test_a_base_given_another_scenario_than_the_simulators_is_refused(spawn, mes
     base = spawn(role_argv("base", "--scenario", b, "--no-status", "--alive-timeout", "60"), env=m.env("base"))
     assert base.wait(timeout=90) == 2, base.log()[-3000:]
     assert f"the simulator runs another scenario file ({a}) than this base's ({b})" in base.log(), base.log()[-2000:]
+
+
+def test_a_simulator_restarted_mid_run_neither_takes_the_old_plan_nor_goes_unnoticed(spawn, mesh, tmp_path):
+    """The restarted simulator took the base's 'plan delivered' of the run before and ran
+    unsupervised from t = 0; the base, seeing it hold at k = 0, said 'the simulator is silent'."""
+    import signal
+
+    from tests.integration.conftest import SHORT_DIVE
+
+    sc = tmp_path / "a.toml"
+    sc.write_text(SHORT_DIVE.format(duration=30.0))
+    m = mesh(["simulator", "controller_proxy", "base"])
+    sim_args = role_argv("simulator", "--clock", "realtime", "--scenario", sc, "--wait-operator")
+    sim = spawn(sim_args, env=m.env("simulator"))
+    spawn(role_argv("controller_proxy"), env=m.env("controller_proxy"))
+    base = spawn(role_argv("base", "--scenario", sc, "--no-status", "--alive-timeout", "60"), env=m.env("base"))
+    assert wait_until(lambda: "plan delivered" in base.log(), 60), base.log()[-2000:]
+    time.sleep(1.0)
+    spawn.kill(sim, signal.SIGKILL)
+    sim.wait(timeout=10)
+    again = spawn(sim_args, env=m.env("simulator"))
+    assert base.wait(timeout=60) == 3, base.log()[-3000:]
+    assert "the simulator restarted during the run" in base.log(), base.log()[-2000:]
+    assert wait_until(lambda: "delivered its plan to an earlier simulator run" in again.log(), 20), again.log()[-2000:]
+    assert not [ln for ln in again.log().splitlines() if ln.endswith(" started")], again.log()[-2000:]  # it holds

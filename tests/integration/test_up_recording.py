@@ -105,8 +105,8 @@ def test_a_recorder_killed_mid_run_is_named_with_how_to_recover_its_file(tmp_pat
                           "--record", "rec", "--run-dir", "rd"], cwd=str(tmp_path), env=user_env(tmp_path),
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
-        assert wait_until(lambda: any((tmp_path / "rec").glob("*.mcap")) if (tmp_path / "rec").exists() else False,
-                          90), "no recording began"
+        base_log = tmp_path / "rd" / "base.log"                  # the run is under way
+        assert wait_until(lambda: base_log.exists() and "plan delivered" in base_log.read_text(), 90), "no run"
         (rec,) = [e[0] for e in descendants(p.pid) if "services.recorder" in e[5] and e[4] != "Z"]
         os.kill(rec, signal.SIGKILL)
         _, err = p.communicate(timeout=60)
