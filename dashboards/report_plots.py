@@ -239,9 +239,11 @@ def tet_per_role(s: Series, subtitle: str | None = None):
     for r in roles:
         h = s[f"{r}/health"]
         p99 = np.maximum(1e3 * h["tet_p99"], 1e-4)
-        (ln,) = ax.plot(h["_rx"], p99, lw=1.6, label=f"{r} p99 (run max {1e3 * float(np.max(h['tet_max'])):.2f} ms)")
+        worst = float(np.max(h["tet_max_run"] if "tet_max_run" in h else h["tet_max"]))   # the run's, not a window's
+        (ln,) = ax.plot(h["_rx"], p99, lw=1.6, label=f"{r} p99 (run max {1e3 * worst:.2f} ms)")
         ax.plot(h["_rx"], np.maximum(1e3 * h["tet_max"], 1e-4), lw=0.9, ls=":", color=ln.get_color())
-        per = float(np.median(h["period"])) if len(h.get("period", [])) else 0.0
+        # (the recorder's period is its drain interval or health interval: no deadline of a step)
+        per = float(np.median(h["period"])) if len(h.get("period", [])) and r != "recorder" else 0.0
         if per > 0:
             ax.axhline(1e3 * per, lw=0.8, ls="--", color=ln.get_color(), alpha=0.6)
     ax.set_yscale("log")

@@ -149,9 +149,10 @@ def health_topic(role: str) -> Topic:
         F("cpu", "", "CPU use, Eq. (10): TET/T_TS, mean over the window (period 0: the loop's busy "
                      "share of wall time)"),
         F("cpu_max", "", "CPU use, max over the window"),
+        # (optional: health recorded, or published by a role, before they were declared stays readable)
         F("proc_cpu", "", "the process's CPU time (every thread: Zenoh's, the clock's spin) / wall time, "
-                          "over the last health interval; what Eq. (10) leaves out shows here"),
-        F("tet_max_run", "s", "the largest TET of the whole run (tet_max: of the window)"),
+                          "over the last health interval; what Eq. (10) leaves out shows here", optional=True),
+        F("tet_max_run", "s", "the largest TET of the whole run (tet_max: of the window)", optional=True),
         I("overruns", "", "steps whose deadline was missed, cumulative"),
         I("steps", "", "loop iterations, cumulative"),
         F("rate_in", "1/s", "samples received per second"),

@@ -139,8 +139,17 @@ def mesh():
     return make
 
 
-def _tree(root: int) -> set[int]:
-    """The pids of every live descendant of ``root`` (from /proc)."""
+def _start_time(pid: int) -> int | None:
+    """A process's start time (clock ticks since boot, /proc/PID/stat field 22), or None."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return int(fh.read().rsplit(")", 1)[1].split()[19])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _tree(root: int) -> dict[int, int]:
+    """Every live descendant of ``root`` (from /proc): pid -> its start time."""
     parents: dict[int, list[int]] = {}
     for d in os.listdir("/proc"):
         if d.isdigit():
@@ -150,10 +159,12 @@ def _tree(root: int) -> set[int]:
             except (OSError, ValueError, IndexError):
                 continue                                # gone meanwhile
             parents.setdefault(ppid, []).append(int(d))
-    out, todo = set(), [root]
+    out, todo = {}, [root]
     while todo:
         for kid in parents.get(todo.pop(), ()):
-            out.add(kid)
+            st = _start_time(kid)
+            if st is not None:
+                out[kid] = st
             todo.append(kid)
     return out
 
@@ -161,7 +172,8 @@ def _tree(root: int) -> set[int]:
 def end_tree(p: subprocess.Popen, grace: float = 10.0) -> None:
     """End a process that starts others (hil up and its roles, a role and its stand-in):
     SIGTERM (it stops its own), ``grace`` s, then SIGKILL to it and to whatever of its
-    tree is left; nothing depends on the product's own clean-up working."""
+    tree is left; nothing depends on the product's own clean-up working.  A pid is
+    killed only if it is still the process seen (same start time: never a reused pid)."""
     if p.poll() is not None:
         return
     tree = _tree(p.pid)
@@ -169,8 +181,10 @@ def end_tree(p: subprocess.Popen, grace: float = 10.0) -> None:
     try:
         p.wait(timeout=grace)
     except subprocess.TimeoutExpired:
-        tree |= _tree(p.pid)
-    for pid in tree:
+        tree.update(_tree(p.pid))
+    for pid, started in tree.items():
+        if _start_time(pid) != started:
+            continue                                    # gone (or another process by now)
         try:
             os.kill(pid, signal.SIGKILL)
         except (ProcessLookupError, PermissionError):
@@ -189,7 +203,10 @@ def run(argv, timeout: float, **kw) -> subprocess.CompletedProcess:
         out, err = p.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         end_tree(p)
-        out, err = p.communicate()
+        try:
+            out, err = p.communicate(timeout=5)
+        except subprocess.TimeoutExpired:              # a grandchild outside the tree holds the pipe
+            out, err = "", ""
         raise AssertionError(f"{' '.join(map(str, argv))} did not end within {timeout} s:\n{(err or '')[-3000:]}")
     finally:
         if p.poll() is None:

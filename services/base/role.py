@@ -294,6 +294,7 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
     new_run_t = (0.0, 0.0)
     proxy_lost = False                # the controller_proxy went away during the run
     failsafe_s = 0.0                  # sim time with the simulator's failsafe engaged
+    recheck_run, last_recheck = False, 0.0   # the simulator came (back) up: ask its run_id
     rc = None
     h = node.health
     while not stopper.stop:
@@ -305,10 +306,8 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
             h.begin()
         now = time.monotonic()
         for role, alive, _ in presence.poll():
-            if role == "simulator" and alive and sim_run is not None and restarted is None:
-                again = (node.query_config("simulator", timeout=1.0) or {}).get("run_id")
-                if again is not None and again != sim_run:       # a new simulator process, not the one judged
-                    restarted = (last["t"] if last else 0.0, 0.0)
+            if role == "simulator" and alive and sim_run is not None:
+                recheck_run = True            # a simulator (again): which run is it?
             if role != "controller_proxy":
                 continue
             if not alive:
@@ -318,6 +317,14 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
                 resend_until = now + 2.0      # a restarted proxy holds none of the plan
                 log.warning("the controller_proxy is back: the command in force and the ones to come "
                             "are sent to it again")
+        if recheck_run and restarted is None and now - last_recheck >= 0.2:
+            # asked until it answers (a process just up may not serve its config yet)
+            last_recheck = now
+            again = (node.query_config("simulator", timeout=0.2) or {}).get("run_id")
+            if again is not None:
+                recheck_run = False
+                if again != sim_run:          # a new simulator process, not the run being judged
+                    restarted = (last["t"] if last else 0.0, 0.0)
         if now < resend_until and now - last_resend >= 0.5:
             last_resend = now
             t_now = last["t"] if last else 0.0

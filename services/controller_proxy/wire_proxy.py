@@ -586,14 +586,17 @@ class Chatter:
     def __init__(self, log_):
         self.log = log_
         self.n = 0             # answers to the current tick
+        self.prev = 1          # answers to the tick before
         self.extra = 0         # answers beyond one per tick since the last warning
         self.ticks = 0
         self.t_said = -1e9
 
     def tick(self) -> None:
-        if self.n > 1:
-            self.extra += self.n - 1
-        self.n = 0
+        # (an answer late for the tick before, one that got none, is that tick's, not an extra)
+        late = 1 if self.prev == 0 else 0
+        if self.n > 1 + late:
+            self.extra += self.n - 1 - late
+        self.prev, self.n = self.n, 0
         self.ticks += 1
         now = time.monotonic()
         if self.extra and now - self.t_said >= self.EVERY:

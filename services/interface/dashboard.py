@@ -456,7 +456,8 @@ def _health(d: Dashboard, s: dict, t: float, role: str) -> None:
     d.scalar(f"{bp.TET}/{role}/p99", t, s["tet_p99"] * 1e3)
     d.scalar(f"{bp.TET}/{role}/max", t, s["tet_max"] * 1e3)
     d.scalar(f"{bp.CPU}/{role}", t, s["cpu"] * 100.0)
-    d.scalar(f"{bp.CPU}/{role}_process", t, s["proc_cpu"] * 100.0)     # every thread of the process
+    if s.get("proc_cpu") is not None and s["proc_cpu"] == s["proc_cpu"]:     # (absent in older samples)
+        d.scalar(f"{bp.CPU}/{role}_process", t, s["proc_cpu"] * 100.0)     # every thread of the process
     d.scalar(f"{bp.OVERRUNS}/{role}", t, float(s["overruns"]))
 
 

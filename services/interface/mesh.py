@@ -30,8 +30,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-# The default vehicle's file (a vehicle is data: read from its TOML, never copied here),
-# for an interface computer without services.simulator's loader.
+# The default vehicle's file (a vehicle is data: read from its TOML, never copied here), read
+# directly when the simulator's loader cannot be imported (the repository installs whole, so
+# the file is there with it).
 DEFAULT_VEHICLE_FILE = Path(__file__).resolve().parents[1] / "simulator" / "vehicles" / "pirajuba.toml"
 
 

@@ -178,9 +178,18 @@ def run(args, d, zopts, log) -> int:
 
     vehicle = d.vehicle
     out = Path(args.out) if args.out else default_out(args.dir or "recordings", vehicle)
-    if args.out and out.exists() and not getattr(args, "overwrite", False):
-        log.error(f"--out {out}: exists already; nothing recorded (--overwrite replaces it, or name another file)")
-        return EXIT_CONFIG
+    if args.out:
+        from .reading import recording_files
+        # the file, and the parts of an earlier rotated series of it (STEM.001.mcap, ...), which
+        # report, export and info would read as this recording's continuation
+        old = [p for p in recording_files(out) if p.exists()]
+        if old and not getattr(args, "overwrite", False):
+            log.error(f"--out {out}: {', '.join(map(str, old[:3]))}{' ...' if len(old) > 3 else ''} exist already; "
+                      "nothing recorded (--overwrite replaces them, or name another file)")
+            return EXIT_CONFIG
+        for p in old:
+            if p != out:
+                p.unlink()              # --overwrite: no part of the earlier series is left to mix in
     vfile = args.vehicle_file or d.vehicle_file or default_vehicle_file()
     vtoml = None
     if vfile:

@@ -477,16 +477,20 @@ def _run_realtime(node, sim, publish, cmd_sub, k_end, d, dt, cmd_timeout, low_la
     fs_count = 0
     k = 0
     behind = 0              # deadlines the clock skipped after overruns: sim time lags wall time by behind*dt
+    t_behind = -1e9
     try:
         for kc in clock.steps():
             if stopper.stop:
                 break
             if kc - k > behind:
                 behind = kc - k
-                log.warning(f"simulation time is now {behind * dt * 1e3:.0f} ms behind wall time (step {k}: an "
-                            f"overrun missed {behind} deadline{'s' if behind > 1 else ''} in all, skipped, "
-                            "not caught up)")
-                node.set_config({**node.config, "behind_s": behind * dt})
+                now_b = time.monotonic()
+                if now_b - t_behind >= 1.0:          # at most once a second: the loop is late already
+                    t_behind = now_b
+                    log.warning(f"simulation time is now {behind * dt * 1e3:.0f} ms behind wall time (step {k}: "
+                                f"overruns missed {behind} deadline{'s' if behind > 1 else ''} in all, skipped, "
+                                "not caught up)")
+                    node.set_config({**node.config, "behind_s": behind * dt})
             items = cmd_sub.drain()
             now = time.monotonic()
             for c in items:

@@ -16,10 +16,12 @@ position and orientation.  Each draws from its own ``numpy.random.Generator``
 gives another realisation, and enabling one sensor never changes another's noise.
 
 Parameters: ``vehicle.raw["sensors"][name]`` (the vehicle file's ``[sensors.NAME]``
-tables), overridden key by key by ``scenario["sensors"][name]``; defaults below
-(Pirajuba, reasoned in ``vehicles/pirajuba.toml``).  Mounting positions are
-given like the rest of the vehicle file: ``position_m = [x from the nose (aft +),
-y starboard, z down from the hull axis]``; orientations as ``orientation_deg = [roll,
+tables), overridden key by key by ``scenario["sensors"][name]``; the noise, rate
+and latency defaults below are Pirajuba's sensors' (reasoned in
+``vehicles/pirajuba.toml``).  Mounting positions are the vehicle's alone, given
+like the rest of the vehicle file: ``position_m = [x from the nose (aft +),
+y starboard, z down from the hull axis]``; a sensor the file does not place sits
+at the centre of buoyancy.  Orientations as ``orientation_deg = [roll,
 pitch, yaw]`` of the sensor axes relative to the body axes (Z-Y-X).
 """
 from __future__ import annotations
@@ -584,7 +586,8 @@ class Geometry:
     (origin at the centre of buoyancy, x forward), as the vehicle model does."""
 
     def __init__(self, vehicle):
-        # no vehicle (a sensor tested alone): positions are then body-axis points already
+        # no vehicle (a sensor tested alone): the CB at the nose, so a position (x aft, y, z)
+        # is the body point (-x, y, z)
         self.x_cb, self.y_cb, self.z_cb, self.fins = 0.0, 0.0, 0.0, None
         if vehicle is not None and hasattr(vehicle, "hull"):
             self.fins = getattr(vehicle, "fins", None)

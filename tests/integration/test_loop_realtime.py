@@ -281,12 +281,16 @@ def test_a_stalled_simulator_says_how_far_behind_wall_time_it_fell(realtime_loop
     """An overrun's missed deadlines are skipped, not caught up: simulation time then lags
     wall time for good, which only a count of one overrun said."""
     L = realtime_loop
+    time.sleep(1.1)                                  # (past the once-a-second limit of an earlier warning)
+    before = len(L["sim"].log())
     os.killpg(L["sim"].pid, signal.SIGSTOP)
     time.sleep(0.3)
     os.killpg(L["sim"].pid, signal.SIGCONT)
-    assert wait_until(lambda: "behind wall time" in L["sim"].log(), 10), L["sim"].log()[-2000:]
-    line = next(ln for ln in L["sim"].log().splitlines() if "behind wall time" in ln)
-    ms = float(re.search(r"simulation time is now (\d+) ms behind wall time", line).group(1))
-    assert 200 <= ms <= 2000, line
+
+    def lag_ms():
+        got = re.findall(r"simulation time is now (\d+) ms behind wall time", L["sim"].log()[before:])
+        return max(map(float, got)) if got else None
+    assert wait_until(lambda: lag_ms() is not None, 10), L["sim"].log()[-2000:]
+    assert 200 <= lag_ms() <= 5000, L["sim"].log()[-2000:]     # ~300 ms, plus whatever was behind before
     cfg = L["node"].query_config("simulator")
     assert cfg["behind_s"] >= 0.2, cfg

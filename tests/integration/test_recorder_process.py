@@ -215,8 +215,18 @@ def test_recorder_rejects_bad_arguments_with_a_clear_message(spawn, tmp_path):
     old.write_bytes(b"an earlier run")
     p = spawn.python(["-m", "services.recorder", "--out", str(old), "--duration", "0.5"])
     assert p.wait(timeout=60) == 2
-    assert f"--out {old}: exists already; nothing recorded (--overwrite replaces it" in p.log()
+    assert f"--out {old}: {old} exist already; nothing recorded (--overwrite replaces them" in p.log()
     assert old.read_bytes() == b"an earlier run"
+    part = tmp_path / "series.001.mcap"              # a part of an earlier rotated series, alone
+    part.write_bytes(b"part of an earlier series")
+    p = spawn.python(["-m", "services.recorder", "--out", str(tmp_path / "series.mcap"), "--duration", "0.5"])
+    assert p.wait(timeout=60) == 2
+    assert f"{part} exist already" in p.log() and part.exists()
+    from tests.conftest import free_port
+    p = spawn.python(["-m", "services.recorder", "--out", str(tmp_path / "series.mcap"), "--duration", "0.5",
+                      "--overwrite", "--listen", f"tcp/127.0.0.1:{free_port()}"])
+    assert p.wait(timeout=60) == 0, p.log()
+    assert not part.exists() and (tmp_path / "series.mcap").exists()    # the new file, alone
     import socket
     with socket.socket() as taken:                   # a listen port another process holds
         taken.bind(("127.0.0.1", 0))

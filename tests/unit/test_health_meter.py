@@ -18,7 +18,9 @@ def test_process_cpu_counts_what_the_loops_tet_leaves_out():
     burns CPU outside it showed nowhere: proc_cpu, over the health window, counts it."""
     h = HealthMeter(period=0.01)
     h._update_rates(time.perf_counter())                   # the window's start (the first publish)
-    t = threading.Thread(target=_burn, args=(0.4,))
+    t0 = time.perf_counter()
+    burnt = []
+    t = threading.Thread(target=lambda: (_burn(0.4), burnt.append(time.thread_time())))
     t.start()
     for _ in range(40):                                     # 40 steps of ~0.1 ms in 0.4 s
         h.begin()
@@ -26,11 +28,13 @@ def test_process_cpu_counts_what_the_loops_tet_leaves_out():
         h.end()
         time.sleep(0.0099)
     t.join()
-    h._update_rates(time.perf_counter())
+    now = time.perf_counter()
+    h._update_rates(now)
     s = h.snapshot()
     assert s["cpu"] < 0.1                                   # the loop: ~1 % of its period
-    assert s["proc_cpu"] > 0.5, s                            # the process: the other thread's ~100 %
-    assert s["proc_cpu"] > 5 * s["cpu"]
+    # the process: at least what the other thread burnt (whatever share of a CPU it got)
+    assert s["proc_cpu"] * (now - t0) >= 0.9 * burnt[0], (s, burnt)
+    assert s["proc_cpu"] > s["cpu"] + 0.5 * burnt[0] / (now - t0)
 
 
 def test_an_event_driven_loop_reports_its_busy_share_not_zero():

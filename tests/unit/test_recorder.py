@@ -506,6 +506,10 @@ def test_a_report_leaves_gaps_blank_and_says_what_it_could_not_draw(tmp_path):
         del s_old["speed"], s_old["u_r"]
         rec.write(K_STATE, msgpack.packb(s_old), T0_NS + k * 1_000_000)
         rec.write(K_CMD, encode(T.ACTUATOR_CMD, cmd_sample(k)), T0_NS + k * 1_000_000 + 1000)
+        if k % 50 == 0:              # health of before proc_cpu and tet_max_run: still drawn
+            h = health_sample("simulator", k // 50, 0.3)
+            del h["proc_cpu"], h["tet_max_run"]
+            rec.write(T.HEALTH["simulator"].key(V), msgpack.packb(h), T0_NS + k * 1_000_000 + 2000)
     rec.flush()
     cut = tmp_path / "old_cut.mcap"
     cut.write_bytes(old.read_bytes())                         # before close: no footer
@@ -519,6 +523,7 @@ def test_a_report_leaves_gaps_blank_and_says_what_it_could_not_draw(tmp_path):
     summ = json.loads((tmp_path / "rep2" / "summary.json").read_text())
     assert summ["complete"] is False and "simulator/state" not in summ["topics"]
     assert summ["topics"]["controller_proxy/actuators"] == 200
+    assert summ["topics"]["simulator/health"] == 4 and summ["cpu_pct"]["simulator"]["process_mean"] is None
 
 
 def test_info_counts_missing_seq_on_a_topic_without_a_schema(tmp_path):

@@ -270,6 +270,10 @@ def test_a_controller_answering_a_cycle_many_times_is_said(caplog):
             c.tick()
             c.answer()
         c.tick()
+        c.tick()                            # a cycle whose answer came late, in the next one: not an extra
+        c.answer()
+        c.answer()
+        c.tick()
         assert caplog.records == []
         for _ in range(3):                  # 20 answers a cycle
             for _ in range(20):
