@@ -213,13 +213,14 @@ def cpu_per_role(s: Series, subtitle: str | None = None):
         h = s[f"{r}/health"]
         (ln,) = ax.plot(h["_rx"], 100.0 * h["cpu"], lw=1.6, marker=".", ms=4,
                         label=f"{r} (mean {100.0 * float(np.mean(h['cpu'])):.1f} %)")
-        if "proc_cpu" in h and len(h["proc_cpu"]):
+        pc = np.asarray(h.get("proc_cpu", []), float)
+        if pc.size and np.isfinite(pc).any():
             # the process's CPU (every thread: Zenoh's, the clock's spin), what Eq. (10) leaves out
-            ax.plot(h["_rx"], 100.0 * h["proc_cpu"], lw=1.0, ls="--", color=ln.get_color(),
-                    label=f"{r} process (mean {100.0 * float(np.mean(h['proc_cpu'])):.1f} %)")
+            ax.plot(h["_rx"], 100.0 * pc, lw=1.0, ls="--", color=ln.get_color(),
+                    label=f"{r} process (mean {100.0 * float(np.nanmean(pc)):.1f} %)")
     ax.set_xlabel("time since the start of the recording [s]")
     ax.set_ylabel("CPU use [%]")
-    top = max(float(np.max(100.0 * np.maximum(s[f"{r}/health"]["cpu"], s[f"{r}/health"].get("proc_cpu", 0.0))))
+    top = max(float(np.nanmax(100.0 * np.fmax(s[f"{r}/health"]["cpu"], s[f"{r}/health"].get("proc_cpu", 0.0))))
               for r in roles)
     ax.set_ylim(0, max(10.0, 1.45 * top))          # head room for the legend
     ax.grid(True, alpha=0.4)

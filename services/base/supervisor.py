@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import re
 import signal
@@ -277,6 +278,11 @@ class _Flag:
 # what the interface says about where its dashboard goes (services/interface/role.py)
 _DASHBOARD_NEWS = ("saving the recording", "streaming to the viewer", "spawned the Rerun viewer",
                    "web viewer:", "connect a viewer with:", "nothing will be shown")
+
+
+def _pct(x) -> str:
+    """A share as a percentage, '-' for none (an optional health field absent, or NaN)."""
+    return f"{100 * x:.1f} %" if isinstance(x, float) and math.isfinite(x) else "-"
 
 
 class Supervisor:
@@ -710,9 +716,11 @@ class Supervisor:
                 # Eq. (10) (in lockstep: of the real-time budget, not the machine's load) and the
                 # process's own CPU, which counts its other threads too
                 eq10 = "budget" if rep["clock"] == "lockstep" else "CPU"
-                tet = (f"TET p99 {h['tet_p99'] * 1e3:.3f} ms (run max {h.get('tet_max_run', 0.0) * 1e3:.2f}), "
+                run_max = h.get("tet_max_run")
+                run_max = f"{run_max * 1e3:.2f}" if isinstance(run_max, float) and math.isfinite(run_max) else "-"
+                tet = (f"TET p99 {h['tet_p99'] * 1e3:.3f} ms (run max {run_max}), "
                        f"overruns {h['overruns']}, {eq10} {100 * h['cpu']:.1f} %, "
-                       f"process {100 * h.get('proc_cpu', 0.0):.1f} %")
+                       f"process {_pct(h.get('proc_cpu'))}")
             else:
                 tet = "no health"
             state = "alive" if e["alive"] else "DEAD" if e["died"] else "down"   # down: stopped before it was up

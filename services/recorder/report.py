@@ -93,6 +93,15 @@ def load_series(path: str | Path, notes: dict | None = None) -> tuple[dict, dict
     return out, md
 
 
+def _nanmean_pct(a) -> float | None:
+    """Mean in %, of the finite values (an optional field may be NaN: 'no value'); None if none."""
+    if a is None:
+        return None
+    a = np.asarray(a, float)
+    a = a[np.isfinite(a)]
+    return float(100 * a.mean()) if a.size else None
+
+
 def _rng(a) -> list[float] | None:
     a = np.asarray(a, float)
     return [float(np.nanmin(a)), float(np.nanmax(a))] if a.size else None
@@ -130,8 +139,7 @@ def make_report(path: str | Path, out: str | Path, dpi: int = 120) -> dict:
             "rpm": _rng(60.0 * st["prop_rps"]),
         }
     summary["cpu_pct"] = {k.split("/")[0]: {"mean": float(100 * np.mean(v["cpu"])), "max": float(100 * np.max(v["cpu"])),
-                                            "process_mean": (float(100 * np.mean(v["proc_cpu"]))
-                                                             if "proc_cpu" in v else None),
+                                            "process_mean": _nanmean_pct(v.get("proc_cpu")),
                                             "samples": int(len(v["cpu"]))}
                           for k, v in series.items() if k.endswith("/health") and len(v.get("cpu", []))}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))

@@ -555,3 +555,20 @@ def test_info_gives_rates_per_second_of_simulation_time_too(tmp_path):
     assert st_["sim_rate_hz"] == pytest.approx(100.0, rel=0.01)
     (line,) = [ln for ln in format_info(d).splitlines() if ln.strip().startswith(K_STATE)]
     assert line.split()[2:4] == ["1000.0", "100.0"], line
+
+
+def test_a_report_of_health_with_no_process_cpu_value_stays_valid_json(tmp_path):
+    """proc_cpu is optional: NaN means 'no value'; the report's mean skips it, not NaN in JSON."""
+    from services.recorder.report import make_report
+
+    p = tmp_path / "nan.mcap"
+    rec = McapRecorder(p, metadata=run_metadata(vehicle=V))
+    for j in range(5):
+        h = health_sample("simulator", j, 0.3)
+        h["proc_cpu"] = float("nan") if j % 2 else 0.4
+        rec.write(T.HEALTH["simulator"].key(V), encode(T.HEALTH["simulator"], h), T0_NS + j * 10**9)
+    rec.close()
+    s = make_report(p, tmp_path / "rep")
+    text = (tmp_path / "rep" / "summary.json").read_text()
+    assert "NaN" not in text
+    assert s["cpu_pct"]["simulator"]["process_mean"] == pytest.approx(40.0)
