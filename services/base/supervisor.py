@@ -318,6 +318,7 @@ class Supervisor:
         self.stop_event = _Flag()      # set by the signal handler: no lock taken there
         self.signal: int | None = None
         self.health: dict[str, dict] = {}
+        self._proc_run: dict[str, list[float]] = {}   # proc_cpu of each health sample during the run
         self._lock = threading.Lock()
         self.events: list[str] = []
         self.configs: dict[str, dict | None] = {}
@@ -416,6 +417,10 @@ class Supervisor:
         role = item.key.split("/")[2]
         with self._lock:
             self.health[role] = dict(item.sample)
+            pc = item.sample.get("proc_cpu")
+            if self.t_end is None and isinstance(pc, float) and math.isfinite(pc):
+                # each sample's window, while the run goes (the last one covers the stop as well)
+                self._proc_run.setdefault(role, []).append(pc)
 
     def _say_where_to_look(self) -> None:
         """Tell the person where the run's logs are and how to reach the dashboard
@@ -675,6 +680,8 @@ class Supervisor:
                 "samples_out": h.get("samples_out"),
                 "rate_in_run": per_s(h.get("samples_in")),     # samples/s from all alive to the end
                 "rate_out_run": per_s(h.get("samples_out")),
+                # the process's CPU over every thread, mean of its health windows during the run
+                "proc_cpu_run": (sum(self._proc_run[r]) / len(self._proc_run[r])) if self._proc_run.get(r) else None,
                 "health": h,
                 "config": self.configs.get(r),
                 "log": str(p.log_path),
@@ -715,12 +722,13 @@ class Supervisor:
             if h:
                 # Eq. (10) (in lockstep: of the real-time budget, not the machine's load) and the
                 # process's own CPU, which counts its other threads too
-                eq10 = "budget" if rep["clock"] == "lockstep" else "CPU"
+                eq10 = ("busy" if not h.get("period") else        # an event-driven loop: its busy share
+                        "budget" if rep["clock"] == "lockstep" else "CPU")
                 run_max = h.get("tet_max_run")
                 run_max = f"{run_max * 1e3:.2f}" if isinstance(run_max, float) and math.isfinite(run_max) else "-"
                 tet = (f"TET p99 {h['tet_p99'] * 1e3:.3f} ms (run max {run_max}), "
                        f"overruns {h['overruns']}, {eq10} {100 * h['cpu']:.1f} %, "
-                       f"process {_pct(h.get('proc_cpu'))}")
+                       f"process {_pct(e.get('proc_cpu_run'))}")
             else:
                 tet = "no health"
             state = "alive" if e["alive"] else "DEAD" if e["died"] else "down"   # down: stopped before it was up
@@ -739,7 +747,6 @@ class Supervisor:
             print(f"  outage: {o['role']} lost during the run, {back}", file=out)
         fs = rep.get("final_state")
         if fs:
-            import math
             print(f"  final: t {fs['t']:.2f} s, depth {fs['z']:.2f} m, heading {round(math.degrees(fs['psi']), 1) % 360:.1f} deg, "
                   f"speed {fs['speed']:.2f} m/s", file=out)
             sim_cfg = (rep["roles"].get("simulator") or {}).get("config") or {}
