@@ -222,12 +222,13 @@ def cpu_per_role(s: Series, subtitle: str | None = None):
     ax.set_ylabel("CPU use [%]")
     top = max(float(np.nanmax(100.0 * np.fmax(s[f"{r}/health"]["cpu"], s[f"{r}/health"].get("proc_cpu", 0.0))))
               for r in roles)
-    ax.set_ylim(0, max(10.0, 1.45 * top))          # head room for the legend
+    ax.set_ylim(0, max(10.0, 1.1 * top))
     ax.grid(True, alpha=0.4)
-    ax.legend(loc="upper center", fontsize=9, ncol=3, framealpha=0.9)
+    # below the axes: two entries a role, twelve for a full run, never over the lines
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), fontsize=8, ncol=3, frameon=False)
     return _finish(fig, "CPU use per role, Eq. (10): TET / T_TS (dashed: the whole process)", subtitle or
-                   "full: task execution time / sampling period (event-driven roles: busy share of wall time; "
-                   "recorder: process CPU); dashed: process CPU time of every thread / wall time; window means")
+                   "full: Eq. (10) (event-driven loops: busy share; recorder: process CPU); "
+                   "dashed: CPU of every thread / wall time")
 
 
 def tet_per_role(s: Series, subtitle: str | None = None):
@@ -239,10 +240,13 @@ def tet_per_role(s: Series, subtitle: str | None = None):
         return _finish(_empty(fig, ax, "*/health samples"), "Task execution time per role", subtitle)
     for r in roles:
         h = s[f"{r}/health"]
-        p99 = np.maximum(1e3 * h["tet_p99"], 1e-4)
+        def ms(a):                   # in ms; a window with no iteration yet (TET 0) is not drawn
+            a = 1e3 * np.asarray(a, float)
+            return np.where(a > 0, a, np.nan)
+        p99 = ms(h["tet_p99"])
         worst = float(np.max(h["tet_max_run"] if "tet_max_run" in h else h["tet_max"]))   # the run's, not a window's
         (ln,) = ax.plot(h["_rx"], p99, lw=1.6, label=f"{r} p99 (run max {1e3 * worst:.2f} ms)")
-        ax.plot(h["_rx"], np.maximum(1e3 * h["tet_max"], 1e-4), lw=0.9, ls=":", color=ln.get_color())
+        ax.plot(h["_rx"], ms(h["tet_max"]), lw=0.9, ls=":", color=ln.get_color())
         # (the recorder's period is its drain interval or health interval: no deadline of a step)
         per = float(np.median(h["period"])) if len(h.get("period", [])) and r != "recorder" else 0.0
         if per > 0:
@@ -251,7 +255,7 @@ def tet_per_role(s: Series, subtitle: str | None = None):
     ax.set_xlabel("time since the start of the recording [s]")
     ax.set_ylabel("TET [ms]")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(loc="upper center", fontsize=8, ncol=2, framealpha=0.9)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), fontsize=8, ncol=3, frameon=False)
     return _finish(fig, "Task execution time per role (full: p99, dotted: max, dashed: period)", subtitle or
                    "each point: one health window (the last 1000 iterations)")
 
