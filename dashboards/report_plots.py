@@ -228,7 +228,7 @@ def cpu_per_role(s: Series, subtitle: str | None = None):
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), fontsize=8, ncol=3, frameon=False)
     return _finish(fig, "CPU use per role, Eq. (10): TET / T_TS (dashed: the whole process)", subtitle or
                    "full: Eq. (10) (event-driven loops: busy share; recorder: process CPU); "
-                   "dashed: CPU of every thread / wall time")
+                   "dashed: every thread's CPU")
 
 
 def tet_per_role(s: Series, subtitle: str | None = None):
