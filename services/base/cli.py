@@ -60,7 +60,7 @@ def check_controller_proxy(d, sc=None, where: str | None = None) -> str | None:
     each of its timed commands, which the proxy would otherwise refuse in the run."""
     from protocols.wire import ProfileError, load_profile
     from services.controller_proxy.reference import Gains
-    from services.controller_proxy.wire_proxy import command_fault, command_message, wire_config
+    from services.controller_proxy.wire_proxy import check_messages, command_fault, command_message, wire_config
 
     cfg = d.role("controller_proxy")
     transport = cfg.get("transport", "bus")
@@ -80,6 +80,10 @@ def check_controller_proxy(d, sc=None, where: str | None = None) -> str | None:
         prof = load_profile(w.get("profile", "pirajuba"), overrides=w.get("endpoints"))
     except (ValueError, ProfileError) as e:
         return f"{d.path}: controller_proxy.wire: {e}"
+    try:
+        check_messages(prof, w, str(d.path))
+    except ValueError as e:
+        return str(e)
     from services.controller_proxy.wire_io import AllowList, address_error
     for name, e in prof.endpoints.items():
         try:

@@ -142,7 +142,9 @@ def zenoh_options(args, d: Deploy, role: str):
             return lab
         if role == "recorder":   # (on no host: it visits the lab, as the tools do with --lab)
             from services.runtime.session import host_options
-            return host_options(d.hosts, role, visitor=True)
+            opts = host_options(d.hosts, role, visitor=True)
+            print(f"hil: {role} connects to the roles of {d.path}: {', '.join(opts.connect)}", file=sys.stderr)
+            return opts
         raise ValueError(f"{d.path}: hosts: no host runs {role} (it would listen on this machine's "
                          "well-known ports, where no role of the lab looks for it); add it to a host's roles, "
                          "or give --listen/--connect")

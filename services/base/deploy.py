@@ -190,6 +190,12 @@ def parse_deploy(data: dict, source: str = "<config>") -> Deploy:
             for k in t:
                 if k not in known:
                     raise ConfigError(f"{w}{role}.{k}: unknown key; expected one of {', '.join(known)}")
+            for k in ("args", "headless_args"):
+                v = t.get(k, [])
+                if not isinstance(v, list) or not all(isinstance(x, (str, int, float)) and not isinstance(x, bool)
+                                                      for x in v):
+                    raise ConfigError(f"{w}{role}.{k} = {v!r}: expected a list of arguments, "
+                                      'e.g. ["--rate", "50"]')
 
     _profiles_beside(d, source)
 
@@ -246,6 +252,9 @@ def _check_hosts(d: Deploy, w: str) -> None:
                                   "a role runs on one host")
             where[role] = host
             at = (entry["address"], base + i)
+            if base + i > 65535:
+                raise ConfigError(f"{w}hosts.{host}.port = {base}: its {i + 1}th role, {role}, would listen on "
+                                  f"port {base + i}, past 65535 (a host's roles take port, port + 1, ...)")
             if at in listen:
                 other, r2 = listen[at]
                 raise ConfigError(f"{w}hosts.{host}: {role} would listen on {at[0]}:{at[1]}, where hosts.{other}'s "
@@ -260,6 +269,8 @@ def load_deploy(path: str | Path | None = None) -> Deploy:
         text = p.read_text()
     except OSError as e:
         raise ConfigError(f"{p}: cannot read config file ({e.strerror or e})") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{p}: not a text file in UTF-8 ({e.reason} at byte {e.start})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

@@ -280,6 +280,11 @@ _DASHBOARD_NEWS = ("saving the recording", "streaming to the viewer", "spawned t
                    "web viewer:", "connect a viewer with:", "nothing will be shown")
 
 
+# a process's CPU share can reach its threads' count of cores, never more: a figure past
+# this is a forged or broken sample, not taken into the run's mean
+_PROC_CPU_MAX = 2.0 * (os.cpu_count() or 1)
+
+
 def _pct(x) -> str:
     """A share as a percentage, '-' for none (an optional health field absent, or NaN)."""
     return f"{100 * x:.1f} %" if isinstance(x, float) and math.isfinite(x) else "-"
@@ -418,7 +423,7 @@ class Supervisor:
         with self._lock:
             self.health[role] = dict(item.sample)
             pc = item.sample.get("proc_cpu")
-            if self.t_end is None and isinstance(pc, float) and math.isfinite(pc):
+            if self.t_end is None and isinstance(pc, float) and 0.0 <= pc <= _PROC_CPU_MAX:
                 # each sample's window, while the run goes (the last one covers the stop as well)
                 self._proc_run.setdefault(role, []).append(pc)
 

@@ -432,6 +432,17 @@ PLATFORM_SENSORS = tuple(sorted(t.suffix.rsplit("/", 1)[-1] for t in topics.REGI
                                 if t.role == "platform" and t.suffix.startswith("platform/sensors/")))
 
 
+def check_messages(prof, w: dict, where: str) -> None:
+    """The tick and command messages [controller_proxy.wire] names are ones the profile's
+    endpoints send (a wrong one left the operator's commands unsent, unsaid)."""
+    sent = sorted({mn for e in prof.endpoints.values() for mn in e.send})
+    for key, default in (("tick_message", "act_status"), ("command_message", "cmd")):
+        name = w.get(key, default)
+        if name not in sent:
+            raise ValueError(f"{where}: controller_proxy.wire.{key} = {name!r}: no endpoint of profile "
+                             f"{prof.name!r} sends it; expected one of {', '.join(sent)}")
+
+
 def wire_config(rc_cfg: dict, where: str) -> dict:
     """Check ``[controller_proxy.wire]``; raise ValueError naming the key."""
     w = rc_cfg.get("wire", {})
@@ -449,6 +460,20 @@ def wire_config(rc_cfg: dict, where: str) -> dict:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= hi:
                 raise ValueError(f"{where}: controller_proxy.wire.{key} = {v!r}: expected a number of seconds "
                                  f"in [0, {hi:g}]")
+    if "profile" in w and not (isinstance(w["profile"], str) and w["profile"]):
+        raise ValueError(f"{where}: controller_proxy.wire.profile = {w['profile']!r}: expected a profile name "
+                         "or a path")
+    eps = w.get("endpoints", {})
+    if not isinstance(eps, dict) or any(not isinstance(v, dict) for v in eps.values()):
+        raise ValueError(f"{where}: controller_proxy.wire.endpoints = {eps!r}: expected tables "
+                         "[controller_proxy.wire.endpoints.NAME] with local, remote, allow")
+    for key in ("tick_message", "command_message"):
+        if key in w and not (isinstance(w[key], str) and w[key]):
+            raise ValueError(f"{where}: controller_proxy.wire.{key} = {w[key]!r}: expected a message name of the profile")
+    pl = w.get("pty_links", {})
+    if not isinstance(pl, dict) or any(not isinstance(v, str) for v in pl.values()):
+        raise ValueError(f"{where}: controller_proxy.wire.pty_links = {pl!r}: expected a table endpoint = "
+                         "\"/path/of/a/link\"")
     src = w.get("sources", {})
     if not isinstance(src, dict) or any(v not in ("simulator", "platform") for v in src.values()):
         raise ValueError(f"{where}: controller_proxy.wire.sources = {src!r}: expected a table "
@@ -477,8 +502,9 @@ def run_wire(args, d, log_, rc_cfg: dict) -> int:
         return 2
     try:
         prof = load_profile(w.get("profile", "pirajuba"), overrides=w.get("endpoints"))
+        check_messages(prof, w, str(d.path))
     except (ValueError, ProfileError) as e:      # as hil up's check says it: the file and the table
-        log_.error(f"{d.path}: controller_proxy.wire: {e}")
+        log_.error(f"{d.path}: controller_proxy.wire: {e}" if "controller_proxy.wire" not in str(e) else str(e))
         return 2
     stand_in = w.get("controller", "stand_in") == "stand_in"
     if not stand_in:
@@ -577,36 +603,34 @@ class Silence:
         self.warned = False
         self.n = 0
 class Chatter:
-    """One warning a while when the controller sends more than one actuator command per
-    control cycle (each is published and taken by the simulator: a controller looping on
-    its own clock ran the vehicle on 20 commands a step, unsaid)."""
+    """One warning a while when the controller sends more actuator commands than it gets
+    control cycles (each is published and taken by the simulator: a controller looping on
+    its own clock ran the vehicle on 20 commands a step, unsaid).  Counted over a window,
+    not cycle by cycle: an answer late for its cycle lands in the next one and is no extra."""
 
     EVERY = 10.0               # s between warnings
+    SLACK = 2                  # answers beyond the cycles that a window forgives (late ones at its edges)
 
     def __init__(self, log_):
         self.log = log_
-        self.n = 0             # answers to the current tick
-        self.prev = 1          # answers to the tick before
-        self.extra = 0         # answers beyond one per tick since the last warning
         self.ticks = 0
+        self.answers = 0
+        self.t0 = time.monotonic()     # the window's start
         self.t_said = -1e9
 
     def tick(self) -> None:
-        # (an answer late for the tick before, one that got none, is that tick's, not an extra)
-        late = 1 if self.prev == 0 else 0
-        if self.n > 1 + late:
-            self.extra += self.n - 1 - late
-        self.prev, self.n = self.n, 0
         self.ticks += 1
         now = time.monotonic()
-        if self.extra and now - self.t_said >= self.EVERY:
-            self.log.warning(f"the controller sent {self.extra} actuator commands beyond one per control cycle "
-                             f"over the last {self.ticks} cycles: each is published and applied; it should answer "
-                             "each act_status once")
-            self.t_said, self.extra, self.ticks = now, 0, 0
+        if self.answers - self.ticks > max(self.SLACK, 0.1 * self.ticks) and now - self.t_said >= self.EVERY:
+            self.log.warning(f"the controller sent {self.answers} actuator commands for {self.ticks} control "
+                             "cycles: each is published and applied; it should answer each act_status once")
+            self.t_said = now
+        elif now - self.t0 < self.EVERY:
+            return
+        self.t0, self.ticks, self.answers = now, 0, 0
 
     def answer(self) -> None:
-        self.n += 1
+        self.answers += 1
 
 
 CHILD_CHECK = 0.1          # s between looks at the stand-in controller process

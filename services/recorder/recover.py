@@ -110,7 +110,12 @@ def recover(path: str | Path, out: str | Path | None = None) -> RecoverReport:
         tmp.unlink(missing_ok=True)
         raise
     if in_place:
-        os.replace(src, src.with_name(src.name + ".unfinished"))
+        # the original kept beside; never over an earlier one's (FILE.unfinished, .unfinished.2, ...)
+        keep, i = src.with_name(src.name + ".unfinished"), 1
+        while keep.exists():
+            i += 1
+            keep = src.with_name(f"{src.name}.unfinished.{i}")
+        os.replace(src, keep)
     os.replace(tmp, final)
     times = [m.log_time for m in res.messages]
     return RecoverReport(str(src), str(final), res.complete, n, res.chunks, res.bad_chunks,

@@ -61,6 +61,9 @@ def _matcher(only: Iterable[str] | None, vehicle: str) -> Callable[[str], bool]:
     return match
 
 
+PRESENCE_LOOK = 1.0   # s for the liveliness of roles whose topics a replay puts
+
+
 def selected_key(topic: str, encoding: str, match: Callable[[str], bool], replace: set[str],
                  include_recorder: bool = False) -> bool:
     """Whether samples of this recorded channel go back on the bus."""
@@ -134,6 +137,8 @@ def add_replay_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loop", action="store_true", help="start again at the end")
     p.add_argument("--only", nargs="+", metavar="KEY", default=None,
                    help="replay only keys matching these key expressions (suffixes allowed: simulator/sensors/**)")
+    p.add_argument("--beside-live", action="store_true",
+                   help="replay a role's topics even while that role is alive on the bus (both then publish them)")
     p.add_argument("--replace", nargs="+", metavar="ROLE", default=[],
                    help="keep the recorded output of these roles off the bus (a live role replaces it)")
     p.add_argument("--vehicle-name", default=None, help="vehicle prefix for --only suffixes (default: the recording's)")
@@ -241,6 +246,17 @@ def cmd_replay(args) -> int:
                   f"{args.wait_timeout} s", file=sys.stderr)
             return 1
         keys = replay_keys(files, only=args.only, replace=args.replace, vehicle=vehicle)
+        # a role alive on this bus whose topics the replay would put: two sources of one topic
+        # (a hil up run's base took a replayed state for the live one and judged its criteria on it)
+        owners = sorted({k.split("/")[2] for k in keys if k.count("/") >= 3} - {"recorder"})
+        node.wait_for(owners, PRESENCE_LOOK)                    # (their tokens, if they are up)
+        live = [r for r in owners if r in node.alive()]
+        if live and not args.beside_live:
+            print(f"hil replay: {', '.join(live)} {'is' if len(live) == 1 else 'are'} alive on this bus and the "
+                  f"recording holds {'its' if len(live) == 1 else 'their'} topics: two sources would mix on them. "
+                  f"Replay into a bus without {'it' if len(live) == 1 else 'them'}, keep them off with --replace "
+                  f"{' '.join(live)} or --only, or give --beside-live", file=sys.stderr)
+            return 2
         for k in keys:
             put_pub(k)
         stop.wait(args.settle)

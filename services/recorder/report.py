@@ -15,6 +15,9 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
+from protocols.schema import SampleError
+from services.runtime.codec import validate
+
 from .reading import Recording, recording_files
 from .scan import NotMcap
 
@@ -36,6 +39,8 @@ def load_series(path: str | Path, notes: dict | None = None) -> tuple[dict, dict
     files = recording_files(path)
     md = Recording(files[0]).metadata().get("hil", {})
     other: dict[str, list[str]] = {}
+    refused: dict[str, int] = {}       # samples the declaration refuses (forged, broken), by topic
+    types: dict = {}
     complete = True
     for f in files:
         rec = Recording(f)
@@ -52,18 +57,28 @@ def load_series(path: str | Path, notes: dict | None = None) -> tuple[dict, dict
             if t0 is None:
                 t0 = m.log_time
             suffix = m.topic.split("/", 2)[2]
+            if suffix in other:
+                continue
+            tp = types.get(suffix)
+            if tp is None:
+                tp = types[suffix] = topics.REGISTRY.for_key(m.topic) or False
             c = cols.get(suffix)
             if c is None:
-                if suffix in other:
-                    continue
-                tp = topics.REGISTRY.for_key(m.topic)
                 lacks = [fd.name for fd in tp.fields if not fd.optional and fd.name not in s] if tp else []
                 if lacks:
                     other[suffix] = lacks
                     continue
+            if tp:
+                try:
+                    s = validate(tp, s)         # the declaration's kinds: a forged sample is not drawn
+                except SampleError:
+                    refused[suffix] = refused.get(suffix, 0) + 1
+                    continue
+            if c is None:
                 c = cols[suffix] = {k: [] for k in s}
                 c["_rx"] = []
             if set(s) | {"_rx"} != set(c):
+                refused[suffix] = refused.get(suffix, 0) + 1
                 continue        # a sample with other fields than the first: not mixed into the columns
             for k, v in s.items():
                 c[k].append(v)
@@ -89,7 +104,7 @@ def load_series(path: str | Path, notes: dict | None = None) -> tuple[dict, dict
         d["_gaps"] = after
         out[suffix] = d
     if notes is not None:
-        notes.update(gaps=gaps, other_format=other, complete=complete)
+        notes.update(gaps=gaps, other_format=other, complete=complete, refused=refused)
     return out, md
 
 
@@ -129,7 +144,8 @@ def make_report(path: str | Path, out: str | Path, dpi: int = 120) -> dict:
     st = series.get("simulator/state", {})
     summary = {"file": str(path), "figures": files, "metadata": {k: v for k, v in md.items() if k != "config"},
                "topics": {k: int(len(v["_rx"])) for k, v in series.items()},
-               "complete": notes["complete"], "gaps": notes["gaps"], "other_format": notes["other_format"]}
+               "complete": notes["complete"], "gaps": notes["gaps"], "other_format": notes["other_format"],
+               "refused": notes["refused"]}
     if st:
         summary["state"] = {
             "samples": int(len(st["t"])), "t": _rng(st["t"]),
@@ -157,6 +173,9 @@ def report_notes(summary: dict) -> list[str]:
         spans = ", ".join(f"t={a:.2f}-{b:.2f} s" for a, b in g["spans_t"][:3])
         more = f" and {len(g['spans_t']) - 3} more" if len(g["spans_t"]) > 3 else ""
         out.append(f"{k}: {g['missing']} samples missing by seq ({spans}{more}): left blank in the figures")
+    for k, n in summary.get("refused", {}).items():
+        out.append(f"{k}: {n} samples its declaration refuses (forged or broken), or with other fields than "
+                   "the first: not drawn")
     for k, lacks in summary.get("other_format", {}).items():
         out.append(f"{k}: its samples lack {', '.join(lacks[:6])}{' ...' if len(lacks) > 6 else ''} "
                    "(a recording of another format): not drawn")

@@ -178,18 +178,20 @@ def run(args, d, zopts, log) -> int:
 
     vehicle = d.vehicle
     out = Path(args.out) if args.out else default_out(args.dir or "recordings", vehicle)
+    stale: list[Path] = []          # parts of an earlier series of --out, removed once recording begins
     if args.out:
-        from .reading import recording_files
+        if out.is_dir():
+            log.error(f"--out {out}: is a folder; --out names the file (--dir DIR writes a new file in it)")
+            return EXIT_CONFIG
         # the file, and the parts of an earlier rotated series of it (STEM.001.mcap, ...), which
         # report, export and info would read as this recording's continuation
-        old = [p for p in recording_files(out) if p.exists()]
+        stem = out.name[:-5] if out.name.endswith(".mcap") else out.name
+        old = ([out] if out.exists() else []) + sorted(out.parent.glob(f"{stem}.[0-9][0-9][0-9].mcap"))
         if old and not getattr(args, "overwrite", False):
             log.error(f"--out {out}: {', '.join(map(str, old[:3]))}{' ...' if len(old) > 3 else ''} exist already; "
                       "nothing recorded (--overwrite replaces them, or name another file)")
             return EXIT_CONFIG
-        for p in old:
-            if p != out:
-                p.unlink()              # --overwrite: no part of the earlier series is left to mix in
+        stale = [p for p in old if p != out]
     vfile = args.vehicle_file or d.vehicle_file or default_vehicle_file()
     vtoml = None
     if vfile:
@@ -221,6 +223,8 @@ def run(args, d, zopts, log) -> int:
     except (OSError, ValueError) as e:
         log.error(f"cannot write {out}: {e}")
         return EXIT_CONFIG
+    for p in stale:                     # --overwrite, every check passed and the new file open:
+        p.unlink(missing_ok=True)       # no part of the earlier series is left to mix in
     counter = _Counter(args.count_file)
     stopper = Stopper()
     key = args.key or f"hil/{vehicle}/**"

@@ -683,6 +683,7 @@ class Node:
         self._presence_cbs: list[Callable[[str, bool], Any]] = []
         self._alive: set[str] = set()
         self._alive_cv = threading.Condition()
+        self._odd_said: dict[str, float] = {}     # role -> when its odd config was last said
         self._closed = False
         self.health = HealthMeter(window=health_window, node=self)
         _install_exit_hook()
@@ -816,11 +817,22 @@ class Node:
             if ok is None:
                 continue
             try:
-                return json.loads(ok.payload.to_bytes())
+                cfg = json.loads(ok.payload.to_bytes())
             except ValueError as e:
-                log.warning("config of %s is not JSON: %s", role, e)
+                self._odd_config(role, f"is not JSON: {e}")
                 return None
+            if not isinstance(cfg, dict):        # a config is an object: anything else is not one
+                self._odd_config(role, f"is a JSON {type(cfg).__name__}, expected an object")
+                return None
+            return cfg
         return None
+
+    def _odd_config(self, role: str, what: str) -> None:
+        """A peer's config that is not one: said at most once a second a role (asked every 50 ms)."""
+        now = time.monotonic()
+        if now - self._odd_said.get(role, -1e9) >= 1.0:
+            self._odd_said[role] = now
+            log.warning("config of %s %s: taken as no config", role, what)
 
     # -- lifetime ------------------------------------------------------------
     def close(self) -> None:

@@ -216,7 +216,9 @@ def open_session(opts: ZenohOptions | Any):
         return z.open(cfg)
     except Exception as e:
         where = getattr(opts, "listen", None)
-        raise ZenohConfigError(f"cannot open zenoh session (listen {where}): {e}") from None
+        hint = (" (that address is not one of this machine's: is this the host a deploy file's [hosts] "
+                "names for this role?)" if "Cannot assign requested address" in str(e) else "")
+        raise ZenohConfigError(f"cannot open zenoh session (listen {where}): {e}{hint}") from None
 
 
 # --- local wiring ----------------------------------------------------------
@@ -373,12 +375,16 @@ def lab_visitor_options(path: str, role: str) -> ZenohOptions:
         data = tomllib.loads(Path(path).read_text())
     except OSError as e:
         raise ZenohConfigError(f"--lab {path}: cannot read it ({e.strerror or e})") from None
+    except UnicodeDecodeError as e:
+        raise ZenohConfigError(f"--lab {path}: not a text file in UTF-8 ({e.reason} at byte {e.start})") from None
     except tomllib.TOMLDecodeError as e:
         raise ZenohConfigError(f"--lab {path}: not valid TOML ({e})") from None
     try:
-        return host_options(data.get("hosts"), role, visitor=True)
+        opts = host_options(data.get("hosts"), role, visitor=True)
     except ZenohConfigError as e:
         raise ZenohConfigError(f"--lab {path}: {e}") from None
+    print(f"hil: {role} connects to the roles of {path}: {', '.join(opts.connect)}", file=sys.stderr)
+    return opts
 
 
 def host_options(hosts: dict, role: str, listen_any: bool = True, visitor: bool = False) -> ZenohOptions:

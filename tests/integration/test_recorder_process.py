@@ -361,3 +361,26 @@ def test_a_second_recorder_records_beside_the_first_without_a_health_of_its_own(
     ch = {c["topic"]: c for c in info(b)["channels"]}["hil/pirajuba/recorder/health"]
     assert ch["count"] >= 5 and ch["gaps"] == 0 and ch["resets"] == 0, ch     # the first one's health only
     assert info(a)["gaps"] == 0
+
+
+def test_replay_refuses_to_put_a_live_roles_topics(spawn, mesh, tmp_path):
+    """Replayed into a hil up run, a recording's simulator/state mixed with the live one's and
+    the run's base judged its criteria on the replayed states."""
+    from protocols import topics as T
+    from protocols.schema import encode
+    from services.recorder.writer import McapRecorder, run_metadata
+    from services.runtime.node import Node
+    from services.runtime.probe import blank
+
+    f = tmp_path / "r.mcap"
+    rec = McapRecorder(f, metadata=run_metadata(vehicle=V))
+    for k in range(20):
+        rec.write(T.STATE.key(V), encode(T.STATE, {**blank(T.STATE), "t": 0.01 * k, "seq": k}), 10**18 + k * 10**7)
+    rec.close()
+    m = mesh(["simulator", "replay"])
+    with Node("simulator", vehicle=V, zenoh=m.options("simulator")):
+        rp = spawn.python(["-m", "services.cli", "replay", str(f), *m.args("replay")])
+        assert rp.wait(timeout=60) == 2, rp.log()
+        assert "hil replay: simulator is alive on this bus and the recording holds its topics" in rp.log()
+        ok = spawn.python(["-m", "services.cli", "replay", str(f), "--beside-live", *m.args("replay")])
+        assert ok.wait(timeout=60) == 0, ok.log()

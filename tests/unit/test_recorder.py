@@ -270,6 +270,15 @@ def test_recover_onto_its_own_input_keeps_it_when_the_write_fails(tmp_path):
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "cut.mcap.unfinished").read_bytes() == data[: len(data) * 3 // 4]
     assert Recording(cut).complete
+    # again in place (--force): the first original stays, this one beside it
+    first = (tmp_path / "cut.mcap.unfinished").read_bytes()
+    now = cut.read_bytes()
+    r = subprocess.run([sys.executable, "-m", "services.cli", "recording", "recover", str(cut), "--force"],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "cut.mcap.unfinished").read_bytes() == first
+    assert (tmp_path / "cut.mcap.unfinished.2").read_bytes() == now
+    (tmp_path / "cut.mcap.unfinished.2").unlink()
     # and another existing file is not overwritten
     other = tmp_path / "other.mcap"
     other.write_bytes(b"keep me")
@@ -572,3 +581,24 @@ def test_a_report_of_health_with_no_process_cpu_value_stays_valid_json(tmp_path)
     text = (tmp_path / "rep" / "summary.json").read_text()
     assert "NaN" not in text
     assert s["cpu_pct"]["simulator"]["process_mean"] == pytest.approx(40.0)
+
+
+def test_a_forged_sample_in_a_recording_is_not_drawn_nor_fatal(tmp_path):
+    """The recorder keeps what the roles refuse: a state with an extra field first made the
+    report draw one sample of 200; a health with proc_cpu 'abc' ended it with a ValueError."""
+    from services.recorder.report import make_report, report_notes
+
+    p = tmp_path / "forged.mcap"
+    rec = McapRecorder(p, metadata=run_metadata(vehicle=V))
+    rec.write(K_STATE, msgpack.packb({**state_sample(0), "extra": 1}), T0_NS)
+    for k in range(1, 200):
+        rec.write(K_STATE, encode(T.STATE, state_sample(k)), T0_NS + k * 1_000_000)
+    h = health_sample("simulator", 0, 0.3)
+    rec.write(T.HEALTH["simulator"].key(V), msgpack.packb({**h, "proc_cpu": "abc"}), T0_NS + 5)
+    rec.write(T.HEALTH["simulator"].key(V), encode(T.HEALTH["simulator"], health_sample("simulator", 1, 0.3)),
+              T0_NS + 10**9)
+    rec.close()
+    s = make_report(p, tmp_path / "rep")
+    assert s["topics"]["simulator/state"] == 199 and s["topics"]["simulator/health"] == 1
+    assert s["refused"] == {"simulator/state": 1, "simulator/health": 1}
+    assert any("simulator/state: 1 samples its declaration refuses" in x for x in report_notes(s))

@@ -157,6 +157,10 @@ def test_shipped_deploy_configs_load():
     ("[platform]\nlnk = {}", r"platform\.lnk: unknown key; expected one of limits, washout, rate, link"),
     ("[simulator]\nclock = 'lockstep'", r"simulator\.clock: unknown key; expected one of args, headless_args"),
     ("[interface]\narg = []", r"interface\.arg: unknown key"),
+    ("[simulator]\nargs = 5", r"simulator\.args = 5: expected a list of arguments"),
+    ("[interface]\nargs = '--web'", r"interface\.args = '--web': expected a list of arguments"),
+    ("[hosts.a]\naddress = 'h1'\nport = 65535\nroles = ['simulator', 'controller_proxy']",
+     r"hosts\.a\.port = 65535: its 2th role, controller_proxy, would listen on port 65536"),
     # lab manifests: a role on two hosts (the later won), two hosts on one port
     ("[hosts.a]\naddress = 'h1'\nroles = ['platform']\n[hosts.b]\naddress = 'h2'\nroles = ['platform']",
      r"hosts\.b\.roles: platform is on hosts\.a too"),
@@ -169,6 +173,13 @@ def test_shipped_deploy_configs_load():
 def test_bad_deploy_configs_name_the_key(text, match):
     with pytest.raises(ConfigError, match=match):
         parse_deploy(doc(text), "cfg.toml")
+
+
+def test_a_deploy_file_not_in_utf8_is_named(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(ConfigError, match=r"c\.toml: not a text file in UTF-8"):
+        load_deploy(f)
 
 
 def test_the_interface_keys_a_deploy_file_takes_are_those_it_reads():

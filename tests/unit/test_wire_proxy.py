@@ -112,6 +112,17 @@ def test_wire_config_is_checked():
         wire_config({"wire": {"sources": {"gps": "platform"}}}, "x.toml")
     with pytest.raises(ValueError, match=r"sources\.imuu: unknown sensor; expected one of analog, compass"):
         wire_config({"wire": {"sources": {"imuu": "simulator"}}}, "x.toml")
+    # the types of the other keys (a list for a message name left the commands unsent, unsaid)
+    for bad, key in (({"command_message": ["cmd"]}, "command_message"), ({"tick_message": 5}, "tick_message"),
+                     ({"pty_links": "yes"}, "pty_links"), ({"profile": 3}, "profile"), ({"endpoints": "lab"}, "endpoints"),
+                     ({"endpoints": {"gps": "127.0.0.1:1"}}, "endpoints")):
+        with pytest.raises(ValueError, match=rf"controller_proxy\.wire\.{key} = "):
+            wire_config({"wire": bad}, "x.toml")
+    from protocols.wire import load_profile
+    from services.controller_proxy.wire_proxy import check_messages
+    check_messages(load_profile("pirajuba"), {}, "x.toml")
+    with pytest.raises(ValueError, match=r"command_message = 'nosuch': no endpoint of profile 'pirajuba' sends it"):
+        check_messages(load_profile("pirajuba"), {"command_message": "nosuch"}, "x.toml")
 
 
 # -- operator commands the base link cannot carry --------------------------------
@@ -258,7 +269,7 @@ def test_datagrams_to_an_endpoint_that_only_sends_are_counted_not_ignored(rig):
     assert px.counters["send_only"] == 3 * len(send_only)
 
 
-def test_a_controller_answering_a_cycle_many_times_is_said(caplog):
+def test_a_controller_answering_a_cycle_many_times_is_said(caplog, monkeypatch):
     import logging
 
     from services.controller_proxy.wire_proxy import Chatter
@@ -266,18 +277,18 @@ def test_a_controller_answering_a_cycle_many_times_is_said(caplog):
     log_ = logging.getLogger("hil.test.chatter")
     c = Chatter(log_)
     with caplog.at_level(logging.WARNING, logger="hil.test.chatter"):
-        for _ in range(5):                  # one answer a cycle: nothing to say
+        for i in range(200):                # one answer a cycle, some of them a cycle late
             c.tick()
-            c.answer()
-        c.tick()
-        c.tick()                            # a cycle whose answer came late, in the next one: not an extra
-        c.answer()
-        c.answer()
+            if i % 7 != 3:
+                c.answer()
+            if i % 7 == 4:
+                c.answer()                  # the late one, in the next cycle
+        c.t0 -= Chatter.EVERY               # the window closes
         c.tick()
         assert caplog.records == []
-        for _ in range(3):                  # 20 answers a cycle
+        for _ in range(10):                 # 20 answers a cycle
             for _ in range(20):
                 c.answer()
             c.tick()
-        (r,) = caplog.records               # once (then at most every EVERY s)
-        assert "the controller sent 19 actuator commands beyond one per control cycle" in r.getMessage()
+        (r,) = caplog.records               # once, early (not a window later)
+        assert "actuator commands for" in r.getMessage() and "control cycles" in r.getMessage()
