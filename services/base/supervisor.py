@@ -739,13 +739,15 @@ class Supervisor:
             state = "alive" if e["alive"] else "DEAD" if e["died"] else "down"   # down: stopped before it was up
             n_in, n_out = ("-" if e[k] is None else e[k] for k in ("samples_in", "samples_out"))
             print(f"  {r:17s} {state:5s}  in {n_in}  out {n_out}  {tet}", file=out)
-        for what, key, where in (("missed by seq", "samples_missed", "samples lost on the bus"),
-                                 ("rejected", "samples_rejected", "malformed or out of range")):
+        for what, key, where in (
+                ("missed by seq", "samples_missed", "samples lost on the bus, counted by each role's subscribers: "
+                                                    "the report's roles.ROLE.health.gaps"),
+                ("rejected", "samples_rejected", "malformed or out of range: the role's log names each")):
             by = rep.get(key) or {}
             if by:
                 each = ", ".join(f"{r} {n}" for r, n in sorted(by.items()))
-                print(f"  data: {sum(by.values())} samples {what} ({each}; {where}: see the role's log"
-                      + (", and `hil recording info` of the recording" if "recorder" in by else "") + ")",
+                print(f"  data: {sum(by.values())} samples {what} ({each}; {where}"
+                      + ("; the recording's own: `hil recording info`" if "recorder" in by else "") + ")",
                       file=out)
         for o in rep.get("outages") or []:
             back = f"back after {o['back'] - o['lost']:.1f} s" if o.get("back") else "not back"
