@@ -139,34 +139,54 @@ def mesh():
     return make
 
 
-def _start_time(pid: int) -> int | None:
-    """A process's start time (clock ticks since boot, /proc/PID/stat field 22), or None."""
+def _stat(pid) -> list[str] | None:
+    """/proc/PID/stat's fields after the command name (state first), or None once it is gone."""
     try:
         with open(f"/proc/{pid}/stat") as fh:
-            return int(fh.read().rsplit(")", 1)[1].split()[19])
-    except (OSError, ValueError, IndexError):
+            return fh.read().rsplit(")", 1)[1].split()
+    except OSError:
         return None
 
 
-def _tree(root: int) -> dict[int, int]:
-    """Every live descendant of ``root`` (from /proc): pid -> its start time."""
-    parents: dict[int, list[int]] = {}
+def _start_time(pid: int) -> int | None:
+    """A process's start time (clock ticks since boot, /proc/PID/stat field 22), or None."""
+    f = _stat(pid)
+    return int(f[19]) if f else None
+
+
+def procs() -> list[tuple[int, int, int, int, str, str, int]]:
+    """(pid, ppid, pgid, sid, state, cmdline, start time) of every process, from /proc."""
+    out = []
     for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                with open(f"/proc/{d}/stat") as fh:
-                    ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
-            except (OSError, ValueError, IndexError):
-                continue                                # gone meanwhile
-            parents.setdefault(ppid, []).append(int(d))
-    out, todo = {}, [root]
-    while todo:
-        for kid in parents.get(todo.pop(), ()):
-            st = _start_time(kid)
-            if st is not None:
-                out[kid] = st
-            todo.append(kid)
+        if not d.isdigit():
+            continue
+        f = _stat(d)
+        try:
+            with open(f"/proc/{d}/cmdline", "rb") as fh:
+                cmd = fh.read().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue                                   # gone meanwhile
+        if f:
+            out.append((int(d), int(f[1]), int(f[2]), int(f[3]), f[0], cmd, int(f[19])))
     return out
+
+
+def descendants(root: int) -> list[tuple[int, int, int, int, str, str, int]]:
+    """The procs() entries of every descendant of ``root``."""
+    ps = procs()
+    kids, todo = [], [root]
+    while todo:
+        parent = todo.pop()
+        for e in ps:
+            if e[1] == parent:
+                kids.append(e)
+                todo.append(e[0])
+    return kids
+
+
+def _tree(root: int) -> dict[int, int]:
+    """Every live descendant of ``root``: pid -> its start time."""
+    return {e[0]: e[6] for e in descendants(root)}
 
 
 def end_tree(p: subprocess.Popen, grace: float = 10.0) -> None:

@@ -225,10 +225,7 @@ def _profiles_beside(d: Deploy, source: str) -> None:
 
     if not Path(source).exists():
         return
-    tables = [d.roles.get("controller_proxy", {}).get("wire")]
-    link = d.roles.get("platform", {}).get("link")
-    tables.append(link)
-    for t in tables:
+    for t in (d.roles.get("controller_proxy", {}).get("wire"), d.roles.get("platform", {}).get("link")):
         prof = t.get("profile") if isinstance(t, dict) else None
         if not isinstance(prof, str) or not prof or Path(prof).is_absolute():
             continue

@@ -185,8 +185,8 @@ def run(args, d, zopts, log) -> int:
             return EXIT_CONFIG
         # the file, and the parts of an earlier rotated series of it (STEM.001.mcap, ...), which
         # report, export and info would read as this recording's continuation
-        stem = out.name[:-5] if out.name.endswith(".mcap") else out.name
-        old = ([out] if out.exists() else []) + sorted(out.parent.glob(f"{stem}.[0-9][0-9][0-9].mcap"))
+        from .reading import recording_files
+        old = [p for p in recording_files(out) if p.exists()]
         if old and not getattr(args, "overwrite", False):
             log.error(f"--out {out}: {', '.join(map(str, old[:3]))}{' ...' if len(old) > 3 else ''} exist already; "
                       "nothing recorded (--overwrite replaces them, or name another file)")

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import wait_until  # noqa: F401  (re-exported for the tests)
+from tests.conftest import descendants, procs, wait_until  # noqa: F401  (re-exported for the tests)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -86,37 +86,8 @@ def role_argv(role: str, *args) -> list[str]:
     return [sys.executable, "-m", f"services.{role}", *[str(a) for a in args]]
 
 
-# --- process trees, for the orphan checks --------------------------------------
-def procs() -> list[tuple[int, int, int, int, str, str]]:
-    """(pid, ppid, pgid, sid, state, cmdline) of every process, from /proc."""
-    out = []
-    for d in os.listdir("/proc"):
-        if not d.isdigit():
-            continue
-        try:
-            with open(f"/proc/{d}/stat") as fh:
-                f = fh.read().rsplit(")", 1)[1].split()
-            with open(f"/proc/{d}/cmdline", "rb") as fh:
-                cmd = fh.read().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue                                   # gone meanwhile
-        out.append((int(d), int(f[1]), int(f[2]), int(f[3]), f[0], cmd))
-    return out
-
-
-def descendants(root: int) -> list[tuple[int, int, int, int, str, str]]:
-    ps = procs()
-    kids, todo = [], [root]
-    while todo:
-        parent = todo.pop()
-        for e in ps:
-            if e[1] == parent:
-                kids.append(e)
-                todo.append(e[0])
-    return kids
-
-
+# --- process trees, for the orphan checks (procs, descendants: tests/conftest.py) ----------
 def left_in(ids: set[int]) -> list[tuple[int, str]]:
     """Live (not zombie) processes whose session or process group is one of ``ids``."""
-    return [(pid, cmd) for pid, _, pgid, sid, state, cmd in procs()
+    return [(pid, cmd) for pid, _, pgid, sid, state, cmd, _ in procs()
             if (sid in ids or pgid in ids) and state != "Z" and pid != os.getpid()]

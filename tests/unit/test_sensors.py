@@ -481,6 +481,6 @@ def test_a_sensor_the_vehicle_file_does_not_place_sits_at_the_centre_of_buoyancy
     g = Geometry(SimpleNamespace(hull=v.hull, fins=v.fins, buoyancy=SimpleNamespace(cb=(0.9, 0.01, 0.02))))
     assert g.body_point(g.cb_from_nose()) == pytest.approx([0.0, 0.0, 0.0])
     assert g.body_point((0.8, 0.01, 0.12)) == pytest.approx([0.1, 0.0, 0.1])       # 0.1 m forward, 0.1 m down
-    suite = SensorSuite(v, {"sensors": {"imu": {"position_m": None}}} if False else {}, 0)
+    suite = SensorSuite(v, {}, 0)
     imu = next(s for s in suite.sensors if s.name == "imu")
     assert imu.r_b == pytest.approx(Geometry(v).body_point((0.75, 0.0, 0.0)))    # Pirajuba's file places it
