@@ -7,7 +7,10 @@
 ``TARGET``/``KIND`` as in a scenario's ``[[faults]]`` (services/simulator/faults.py):
 ``fault imu bias field=gz value=0.01 duration=10``, ``fault gps dropout``,
 ``fault rudder jam angle=5``, ``fault prop power_loss``, ``clear all``.  ``at`` is the
-simulation time to start (absent: now), ``duration`` how long (absent: until cleared),
+simulation time to start (absent: now; already past: now too, and the simulator's word
+says so: ``from t=10.02 s (asked for t=2, already past)``, the end staying ``at`` +
+``duration``), ``duration`` how long (absent: until cleared; past the run's end: the
+simulator's word says it is cut short),
 ``angle`` a jam's held angle in degrees (``value`` in radians otherwise).  A start at or
 past the end of the simulator's run (its config's ``k_end``/``duration``: the scenario's
 duration or ``--duration``) is refused, as is any fault once the run has ended; a run with

@@ -275,6 +275,17 @@ class Scenario:
     criteria: list[Criterion] = field(default_factory=list)
     raw: dict = field(default_factory=dict, repr=False)   # the whole document ([sensors], [faults] ...)
 
+    def latest_time(self) -> float:
+        """The latest simulation time (s) the scenario names: its last command, criterion
+        window start (``after``) or fault start; a run must last at least this long."""
+        ts = [c.t for c in self.commands] + [c.after for c in self.criteria if c.after is not None]
+        faults = self.raw.get("faults")
+        for f in faults if isinstance(faults, list) else []:
+            t = f.get("t_s") if isinstance(f, dict) else None
+            if isinstance(t, (int, float)) and not isinstance(t, bool):
+                ts.append(float(t))
+        return max(ts, default=0.0)
+
     def setpoints_at(self, t: float) -> Setpoints:
         """The operator's set-points in force at simulation time t."""
         sp = Setpoints()

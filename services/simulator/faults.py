@@ -11,7 +11,8 @@ delta_a / prop_rps, :meth:`FaultInjector.transform_fins` for individual fins).
 A ``[[faults]]`` table / bus command (a dict)::
 
     [[faults]]
-    t_s = 30.0            # start (simulation time, s); a bus command without t_s starts now
+    t_s = 30.0            # start (simulation time, s); a bus command without t_s starts now, and one
+                          # whose t_s has passed starts now too (its end stays t_s + duration_s)
     duration_s = 10.0     # absent: until cleared
     target = "imu"        # imu | compass | gps | dvl | depth | analog | leak
                           # rudder | elevator | aileron | prop | fin_1 .. fin_4
@@ -61,13 +62,19 @@ class Fault:
     duration: float = math.inf
     field: str | None = None
     value: float | None = None
+    # a bus command whose asked start t_start had passed when it came: the simulation time it
+    # was applied, from which it acts (its end stays t_start + duration, as asked)
+    applied_at: float | None = None
     # run-time memory (held angle, frozen sample)
     held: Any = dc_field(default=None, repr=False, compare=False)
 
     def active(self, t: float) -> bool:
         return self.t_start <= t < self.t_start + self.duration
 
-    def describe(self) -> str:
+    def describe(self, run_end: float | None = None) -> str:
+        """What the fault does and when it truly acts: from its start, or, when the asked start
+        had passed, from the time it was applied (``from t=10.02 s (asked for t=2, already
+        past)``); with ``run_end`` (the run's end, s), an end past it is said to be cut short."""
         s = f"{self.kind} on {self.target}"
         if self.field:
             s += f".{self.field}"
@@ -75,8 +82,21 @@ class Fault:
             s += " (every float field)"
         if self.value is not None:
             s += f" value={self.value:g}"
-        end = "" if math.isinf(self.duration) else f" for {self.duration:g} s"
-        return f"{s} from t={self.t_start:g} s{end}"
+        late = self.applied_at is not None and self.applied_at > self.t_start
+        start = self.applied_at if late else self.t_start
+        s += f" from t={start:g} s"
+        if late:
+            s += f" (asked for t={self.t_start:g}, already past)"
+        if math.isinf(self.duration):
+            return s
+        end = self.t_start + self.duration
+        cut = run_end is not None and math.isfinite(run_end) and end > run_end + 1e-9
+        s += f" for {(end - start if late else self.duration):g} s"
+        if late or cut:
+            s += f", ends at t={end:g} s"
+        if cut:
+            s += f", cut short by the run's end at t={run_end:g} s"
+        return s
 
 
 def _num(where, d, key, default, lo=None):
@@ -150,7 +170,8 @@ def parse_fault(d: Mapping[str, Any], where: str = "faults", t_now: float | None
             raise FaultError(f"{where}: a jam of {target} at {shown}")
     if t_now is not None and t0 + dur <= t_now:
         raise FaultError(f"{where}: it would end at t = {t0 + dur:g} s, before now (t = {t_now:g} s)")
-    return Fault(target, kind, t0, dur, fld, value)
+    late = float(t_now) if t_now is not None and t0 < t_now else None    # acts from now, not from t0
+    return Fault(target, kind, t0, dur, fld, value, applied_at=late)
 
 
 class FaultInjector:

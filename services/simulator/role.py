@@ -33,9 +33,12 @@ simulation time, lockstep runs repeat bit for bit, and no run (interactive
 ones too) starts with the simulator stepping before the controller answers.
 A fault command (``base/fault``) starting at or past the run's end
 (``--duration`` or the scenario's) is refused with the reason, as is every
-fault command once the run has ended.  A vehicle file (the scenario's or the
-deploy file's) whose name is not the key prefix (the deploy file's ``vehicle``,
-or --vehicle-name) is said in a warning: the run's samples are filed under the prefix.
+fault command once the run has ended; one applied is said as it truly acts: from the
+time it was applied when its start ``at=T`` had passed, and cut short when it would end
+after the run.  A vehicle file (the scenario's or the deploy file's) whose name is not
+the key prefix (the deploy file's ``vehicle``, or --vehicle-name when it names another:
+hil up passes the deploy file's own) is said in a warning: the run's samples are filed
+under the prefix.
 
 Nothing but decoding and queueing happens in Zenoh's callbacks.
 """
@@ -53,7 +56,7 @@ import numpy as np
 from protocols import topics
 from services.base.common import (PresenceLog, Stopper, Throttled, add_common_args, load_config,
                                   setup_logging, zenoh_options)
-from services.base.faultcmd import past_end
+from services.base.faultcmd import past_end, run_end
 from services.base.scenario import scenario_digest
 
 ROLE = "simulator"
@@ -200,6 +203,27 @@ class FaultLog:
         self.last.append(entry)
 
 
+def fault_reply(applied, command: dict, cfg: dict | None) -> str:
+    """The simulator's word on a fault command it applied (its log line, the ``fault`` of its
+    fault_log entry, which ``hil fault`` and the operator print): the Fault as it truly acts,
+    from the time it was applied when its asked start had passed, and cut short by the end of
+    the run (`cfg`: the simulator's config, faultcmd.run_end) when it would end after it."""
+    if applied is None:
+        return f"cleared {command.get('target', 'all')}"
+    return applied.describe(run_end=run_end(cfg))
+
+
+def prefix_source(d, vehicle_name: str | None) -> str:
+    """Where the bus's key prefix ``d.vehicle`` came from, for the vehicle-prefix warning:
+    --vehicle-name when it named a prefix of its own (a lab machine's ``hil run simulator
+    --vehicle-name X``), else the deploy file's ``vehicle``, also when --vehicle-name only
+    repeats it (as hil up passes the deploy file's vehicle to every role)."""
+    from services.base.deploy import Deploy
+
+    own = d.raw.get("vehicle", Deploy.vehicle)
+    return "--vehicle-name" if vehicle_name and vehicle_name != own else f"{d.path}: vehicle"
+
+
 def _finite_command(c: dict) -> str | None:
     for n in ("delta_r", "delta_e", "delta_a", "prop_rps"):
         if not math.isfinite(c[n]):
@@ -279,8 +303,7 @@ def main(argv: list[str] | None = None) -> int:
     if (sc_vehicle or d.vehicle_file) and sim.vehicle.name != d.vehicle:
         from services.base.deploy import vehicle_prefix_note
         what = f"{scenario.path}: vehicle = {str(sc_vehicle)!r}" if sc_vehicle else f"{d.path}: vehicle_file"
-        source = "--vehicle-name" if args.vehicle_name else f"{d.path}: vehicle"
-        log.warning(vehicle_prefix_note(d, sim.vehicle.name, what, source))
+        log.warning(vehicle_prefix_note(d, sim.vehicle.name, what, prefix_source(d, args.vehicle_name)))
 
     from services.runtime.node import Node
     stopper = Stopper()
@@ -332,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
                     refused(f"t={t:.2f} s: fault command refused: {e}")
                     entry.update(result="refused", why=str(e))
                 else:
-                    what = applied.describe() if applied is not None else f"cleared {f.get('target', 'all')}"
+                    what = fault_reply(applied, f, node.config)
                     log.info(f"t={t:.2f} s: fault command applied: {what}")
                     entry.update(result="applied", fault=what)
                 fault_log.add(entry)

@@ -53,7 +53,8 @@ def test_inputs_that_cannot_work_are_refused_before_any_role_starts(tmp_path, ca
     args = ["up", "--headless"]
     if case == "duration":        # the shipped scenario's criteria start at t = 55 s
         args += ["--duration", "30"]
-        want = "with --duration 30: criteria[1].after = 55: after the end of the run (duration = 30 s)"
+        want = ("with --duration 30: criteria[1].after = 55: after the end of the run (duration = 30 s); "
+                "this scenario needs --duration 55 or more (or no --duration: its own is 70 s)")
     elif case == "placeholder":
         (work / "c.toml").write_text(cfg.replace('"{run_dir}/interface.rrd"', '"{rundir}/i.rrd"'))
         args += ["--config", "c.toml"]

@@ -498,3 +498,15 @@ def test_a_fault_after_the_end_of_the_run_is_refused():
     with pytest.raises(ScenarioError, match=r"x\.toml: faults\[1\]\.t_s = 100: after the end of the run \(duration = 40 s\)"):
         parse_scenario(doc("duration = 40\n[[faults]]\nt_s = 5\ntarget = 'gps'\nkind = 'dropout'\n"
                            "[[faults]]\nt_s = 100\ntarget = 'gps'\nkind = 'dropout'\n"), "x.toml")
+
+
+def test_latest_time_is_the_last_command_criterion_window_or_fault_start():
+    from services.base.scenario import parse_scenario
+    sc = parse_scenario({"duration": 100.0,
+                         "commands": [{"t": 0.0, "mode": "auto", "depth": 2.0}, {"t": 40.0, "depth": 3.0}],
+                         "criteria": [{"quantity": "depth", "after": 60.0, "below": 5.0}],
+                         "faults": [{"t_s": 75.0, "target": "gps", "kind": "dropout"}]}, "test")
+    assert sc.latest_time() == 75.0
+    sc = parse_scenario({"duration": 100.0, "commands": [{"t": 0.0, "mode": "auto", "depth": 2.0},
+                                                         {"t": 40.0, "depth": 3.0}]}, "test")
+    assert sc.latest_time() == 40.0
