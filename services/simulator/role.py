@@ -224,6 +224,17 @@ def prefix_source(d, vehicle_name: str | None) -> str:
     return "--vehicle-name" if vehicle_name and vehicle_name != own else f"{d.path}: vehicle"
 
 
+def vehicle_source(scenario_path, sc_vehicle, vehicle_file_arg: str | None, d) -> str:
+    """Where the vehicle file came from, for the vehicle-prefix warning: the scenario's
+    ``vehicle``, else --vehicle-file (hil up passes only a scenario's own that way), else the
+    deploy file's ``vehicle_file``."""
+    if sc_vehicle:
+        return f"{scenario_path}: vehicle = {str(sc_vehicle)!r}"
+    if vehicle_file_arg:
+        return f"--vehicle-file {vehicle_file_arg}"
+    return f"{d.path}: vehicle_file"
+
+
 def _finite_command(c: dict) -> str | None:
     for n in ("delta_r", "delta_e", "delta_a", "prop_rps"):
         if not math.isfinite(c[n]):
@@ -302,7 +313,7 @@ def main(argv: list[str] | None = None) -> int:
     sc_vehicle = getattr(scenario, "vehicle", None)
     if (sc_vehicle or d.vehicle_file) and sim.vehicle.name != d.vehicle:
         from services.base.deploy import vehicle_prefix_note
-        what = f"{scenario.path}: vehicle = {str(sc_vehicle)!r}" if sc_vehicle else f"{d.path}: vehicle_file"
+        what = vehicle_source(getattr(scenario, "path", None), sc_vehicle, args.vehicle_file, d)
         log.warning(vehicle_prefix_note(d, sim.vehicle.name, what, prefix_source(d, args.vehicle_name)))
 
     from services.runtime.node import Node

@@ -157,3 +157,13 @@ def test_a_past_start_and_a_cut_short_end_are_said_by_hil_fault_and_the_operator
     finally:
         node.close()
         spawn.kill(sim)
+
+
+def test_the_prefix_warning_names_where_the_vehicle_file_came_from(tmp_path):
+    """A lab machine's own --vehicle-file is named as such (before: '<deploy>: vehicle_file')."""
+    from services.simulator.role import vehicle_source
+    d, args, cfg = _loaded(tmp_path, 'vehicle = "pirajuba"', "--vehicle-file", "remus.toml")
+    assert vehicle_source(None, None, args.vehicle_file, d) == "--vehicle-file remus.toml"
+    assert vehicle_source("dive.toml", "remus.toml", args.vehicle_file, d) == "dive.toml: vehicle = 'remus.toml'"
+    d, args, cfg = _loaded(tmp_path, 'vehicle = "pirajuba"')
+    assert vehicle_source(None, None, args.vehicle_file, d) == f"{cfg}: vehicle_file"
