@@ -224,6 +224,16 @@ def prefix_source(d, vehicle_name: str | None) -> str:
     return "--vehicle-name" if vehicle_name and vehicle_name != own else f"{d.path}: vehicle"
 
 
+def cut_short_notes(faults, cfg: dict | None) -> list[str]:
+    """A line for each of the scenario's faults (``[[faults]]``, in order) that the run's end
+    (`cfg`: the simulator's config, faultcmd.run_end) cuts short; none in a run with no set end."""
+    end = run_end(cfg)
+    if end is None:
+        return []
+    return [f"scenario faults[{i}]: {f.describe(run_end=end)}" for i, f in enumerate(faults)
+            if math.isfinite(f.duration) and f.t_start + f.duration > end + 1e-9]
+
+
 def vehicle_source(scenario_path, sc_vehicle, vehicle_file_arg: str | None, d) -> str:
     """Where the vehicle file came from, for the vehicle-prefix warning: the scenario's
     ``vehicle``, else --vehicle-file (hil up passes only a scenario's own that way), else the
@@ -325,6 +335,8 @@ def main(argv: list[str] | None = None) -> int:
            "run_id": uuid.uuid4().hex,      # this process's run: the base's plan names the run it is for
            # "waiting" for the operator's plan (--wait-operator), else "running": the base checks it
            "run": "waiting" if args.wait_operator else "running"}
+    for note in cut_short_notes(sim.suite.faults.faults, cfg):
+        log.info(note)
     try:
         node = Node(role=ROLE, vehicle=d.vehicle, zenoh=zenoh_options(args, d, ROLE), config=cfg, announce="later")
     except Exception as e:

@@ -167,3 +167,15 @@ def test_the_prefix_warning_names_where_the_vehicle_file_came_from(tmp_path):
     assert vehicle_source("dive.toml", "remus.toml", args.vehicle_file, d) == "dive.toml: vehicle = 'remus.toml'"
     d, args, cfg = _loaded(tmp_path, 'vehicle = "pirajuba"')
     assert vehicle_source(None, None, args.vehicle_file, d) == f"{cfg}: vehicle_file"
+
+
+def test_a_scenario_fault_the_runs_end_cuts_short_is_said():
+    from services.simulator.faults import FaultInjector
+    from services.simulator.role import cut_short_notes
+    fi = FaultInjector.from_config([{"t_s": 1.0, "duration_s": 10.0, "target": "gps", "kind": "dropout"},
+                                    {"t_s": 1.0, "duration_s": 1.0, "target": "dvl", "kind": "dropout"},
+                                    {"t_s": 2.0, "target": "depth", "kind": "stick"}])
+    notes = cut_short_notes(fi.faults, {"k_end": 300, "dt": 0.01})
+    assert notes == ["scenario faults[0]: dropout on gps from t=1 s for 10 s, ends at t=11 s, "
+                     "cut short by the run's end at t=3 s"]
+    assert cut_short_notes(fi.faults, {"duration": None}) == []      # no set end: nothing to say
