@@ -199,6 +199,7 @@ def cmd_fault(args) -> int:
         if why is not None:        # the run's end, from the simulator's config: refused, nothing sent
             print(f"hil fault: {why}: nothing sent", file=sys.stderr)
             return 2
+        node.settle_links()      # linked to the tools beside the run (a hil record) before the one put
         pub = node.publisher(topics.FAULT, block=True)
         end = time.monotonic() + args.timeout
         while not pub.matching and time.monotonic() < end:

@@ -260,6 +260,7 @@ def cmd_replay(args) -> int:
         for k in keys:
             put_pub(k)
         stop.wait(args.settle)
+        node.settle_links()      # linked to the tools beside the run (a hil record) before the first put
         unmatched = wait_matched(pubs, args.match_timeout, stop)
         if unmatched and not stop.is_set():
             print(f"hil replay: no subscriber for {len(unmatched)} of {len(keys)} keys "

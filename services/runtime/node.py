@@ -848,6 +848,26 @@ class Node:
         with self._alive_cv:
             return self._alive_cv.wait_for(lambda: want <= self._alive, timeout)
 
+    def settle_links(self, quiet: float = 0.15, limit: float = 1.5) -> int:
+        """Wait until this session's set of peers has not changed for ``quiet`` s (at most
+        ``limit`` s) and return how many it has.  A tool beside a run links to the other
+        tools there (hil record, hil topic echo) by gossip, a moment after it joined: no
+        peer relays between two others.  One that puts once (hil fault) or from its start
+        (hil replay) waits for those links first, so that they see what it puts."""
+        info = self.session.info
+        pc = time.monotonic
+        end = pc() + limit
+        last = set(map(str, info.peers_zid()))
+        since = pc()
+        while pc() < end:
+            time.sleep(0.02)
+            now = set(map(str, info.peers_zid()))
+            if now != last:
+                last, since = now, pc()
+            elif pc() - since >= quiet:
+                break
+        return len(last)
+
     def wait_gone(self, roles: Iterable[str], timeout: float) -> bool:
         """Wait until none of `roles` is alive."""
         want = set(roles)

@@ -109,9 +109,10 @@ class ZenohOptions:
 
 
 def default_options(role: str) -> ZenohOptions:
-    """The well-known local wiring: role r listens on 7447+index(r), connects to all other roles."""
+    """The well-known local wiring: role r listens on 7447+index(r), connects to all other roles;
+    a tool listens on a port of its own (TOOL_LISTEN_LOCAL: the other tools link to it)."""
     mine = role_port(role)
-    listen = [f"tcp/127.0.0.1:{mine}"] if mine is not None else []
+    listen = [f"tcp/127.0.0.1:{mine}"] if mine is not None else [TOOL_LISTEN_LOCAL]
     connect = [f"tcp/127.0.0.1:{role_port(r)}" for r in ROLES if r != role]
     return ZenohOptions(listen=listen, connect=connect)
 
@@ -207,6 +208,15 @@ def build_config(opts: ZenohOptions | Any):
         put(k, v)
     return cfg
 
+
+# TOOL_LISTEN: a tool (hil topic, record, replay, fault) joining a run listens on a port the
+# OS picks: the roles' gossip tells the other tools there its address, and they link to it.
+# A Zenoh peer does not relay samples between two other peers, so without it a tool never
+# sees what another tool puts (a fault sent with hil fault was missing from a hil record
+# beside the run, and from hil topic echo).  Beside a local hil up run on loopback; visiting
+# a lab, on every interface (the lab's roles and tools are on other machines).
+TOOL_LISTEN_LOCAL = "tcp/127.0.0.1:0"
+TOOL_LISTEN_ANY = "tcp/0.0.0.0:0"
 
 # errno 99 (EADDRNOTAVAIL) on a listen or bind address: the usual cause, said once for every check
 NOT_HERE_HINT = ("that address is not one of this machine's: is this the host a deploy file's [hosts] "
@@ -356,8 +366,8 @@ def options_from_args(args: argparse.Namespace, role: str, attach: bool = False,
         if attach and not os.environ.get(ENV_OPTIONS) and not os.environ.get(ENV_CONFIG):
             from .runs import attach_endpoints
             eps = attach_endpoints(role)
-            if eps:
-                return ZenohOptions(connect=eps)
+            if eps:      # it listens too, on a port of its own: see TOOL_LISTEN
+                return ZenohOptions(connect=eps, listen=[TOOL_LISTEN_LOCAL])
             opts = resolve_options(None, role)
             tool = tool or (role.rsplit('-', 1)[0] if role[-1:].isdigit() else role)
             print(f"hil {tool}: no hil up run on this machine: "
@@ -419,8 +429,8 @@ def host_options(hosts: dict, role: str, listen_any: bool = True, visitor: bool 
                 raise ZenohConfigError(f"{where}.roles: role {r!r} is on two hosts")
             eps[r] = (addr, port + i)
     if role not in eps:
-        if visitor:
-            return ZenohOptions(listen=[], connect=[f"tcp/{a}:{p}" for a, p in eps.values()])
+        if visitor:      # it listens too, on a port of its own: see TOOL_LISTEN
+            return ZenohOptions(listen=[TOOL_LISTEN_ANY], connect=[f"tcp/{a}:{p}" for a, p in eps.values()])
         raise ZenohConfigError(f"hosts: role {role!r} is on no host (roles: {sorted(eps)})")
     addr, port = eps[role]
     listen = [f"tcp/{'0.0.0.0' if listen_any else addr}:{port}"]

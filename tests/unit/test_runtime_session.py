@@ -26,7 +26,7 @@ def test_well_known_ports():
     assert o.listen == ["tcp/127.0.0.1:7448"]
     assert "tcp/127.0.0.1:7447" in o.connect and "tcp/127.0.0.1:7448" not in o.connect
     tool = S.default_options("echo-123")
-    assert tool.listen == [] and len(tool.connect) == 6
+    assert tool.listen == [S.TOOL_LISTEN_LOCAL] and len(tool.connect) == 6   # the other tools link to it
 
 
 @pytest.mark.parametrize("d, words", [
