@@ -241,16 +241,9 @@ def cmd_up(args) -> int:
         else:
             sc = load_scenario(args.scenario, vehicle_file=d.vehicle_file)   # the field, not a child
         where = args.scenario or ("the interactive run" if args.interactive else "the default scenario")
-        if args.duration is not None:   # its commands and criteria must fit the shorter (or longer) run
-            try:
-                parse_scenario({**sc.raw, "duration": args.duration}, f"{where} with --duration {args.duration:g}",
-                               d.vehicle_file)
-            except ScenarioError as e:
-                need = sc.latest_time()
-                if args.duration < need:   # what would fit: say it
-                    raise ScenarioError(f"{e}; this scenario needs --duration {need:g} or more "
-                                        f"(or no --duration: its own is {sc.duration:g} s)") from None
-                raise
+        if args.duration is not None:   # its commands, criteria and faults must fit the shorter run;
+            # too short: every refusal says the --duration it needs (Scenario.with_duration)
+            sc.with_duration(args.duration, f"{where} with --duration {args.duration:g}", d.vehicle_file)
         bad = check_run_inputs(d, sc, where)
         if bad is None:     # every address the roles bind here is this machine's, before any starts
             bad = check_local_addresses(d, [r for r in d.start if r in HIL_ROLES])

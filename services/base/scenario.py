@@ -8,8 +8,9 @@ A scenario is a TOML file::
 
     [initial]                  # initial state of the vehicle (bounds: Envelope.initial, from the vehicle)
     depth = 0.0                # m, [0, 99], above the seabed
-    heading_deg = 0.0          # wrapped to [-180, 180)
-    speed = 0.0                # m/s, surge, [-1, 3]
+    heading_deg = 0.0          # deg, [-360, 360], wrapped to [-180, 180)
+    speed = 0.0                # m/s, surge, [-1, 3]   (a key left out is 0: at rest, at the surface,
+                               # heading north, at the origin)
     north = 0.0                # m, [-10000, 10000]
     east = 0.0                 # m, [-10000, 10000]
 
@@ -24,6 +25,8 @@ A scenario is a TOML file::
     depth = 5.0                # m      (bounds: Envelope.setpoints; the operator's typed
     speed = 1.0                # m/s     commands in the base role obey the same, via setpoint())
     # manual: delta_r_deg, delta_e_deg, prop_rps
+    # the first command in a mode gives every set-point of that mode (MODE_KEYS) that no
+    # earlier command set: one left out is refused, never taken as 0
 
     [[criteria]]               # pass criteria
     quantity = "depth"         # see QUANTITIES
@@ -72,6 +75,8 @@ QUANTITIES = {
 # transducer's full scale (11 bar absolute) is ~99.5 m of sea water, the fins stop at 30 deg.
 OFFSET_MAX = 10e3       # m: the GPS's flat-earth lat/lon (the origin's radii of curvature) is
                         # off by a few metres, its own noise, this far from the origin
+HEADING_MAX_DEG = 360.0     # deg: a heading typed as one turn either way at most (wrapped inside);
+                            # 1e300 or 720 is a slip, not a heading
 
 
 @dataclass(frozen=True)
@@ -87,13 +92,18 @@ class Bound:
                                 f"({self.why})")
 
 
+HEADING = Bound(-HEADING_MAX_DEG, HEADING_MAX_DEG, "deg",
+                "a heading: at most one turn either way")
+
+
 @dataclass(frozen=True)
 class Envelope:
     """What one vehicle can do, from its TOML: speeds at full power ahead and astern
     (its model run to steady state), the depth sensor's full scale, the fins' stop
     and the motor's top speed.  ``initial`` and ``setpoints`` are the bounds of a
     scenario's ``[initial]`` keys and of every set-point, timed or typed (a key
-    bound to None: any finite number, an angle wrapped to [-180, 180) deg)."""
+    bound to None: any finite number); a heading within +-HEADING_MAX_DEG, wrapped to
+    [-180, 180) deg."""
     vehicle: str
     speed_ahead: float      # m/s
     speed_astern: float     # m/s (a magnitude)
@@ -152,7 +162,7 @@ class Envelope:
         trim = f"; it is {self.trim.split(':')[0]}" if self.trim else ""
         return {
             "depth": self._depth,
-            "heading_deg": None,
+            "heading_deg": HEADING,
             "speed": Bound(-self.speed_astern, self.speed_ahead, "m/s", why + f", {self.speed_astern:g} astern{trim}"),
             "north": Bound(-OFFSET_MAX, OFFSET_MAX, "m", "the local frame's flat-earth reach"),
             "east": Bound(-OFFSET_MAX, OFFSET_MAX, "m", "the local frame's flat-earth reach"),
@@ -163,7 +173,7 @@ class Envelope:
         why = f"{Path(self.vehicle).stem}'s envelope: {self.speed_ahead:g} m/s at full power ahead"
         fins = Bound(-self.fin_max_deg, self.fin_max_deg, "deg", "the fins' mechanical stop")
         return {
-            "heading_deg": None,
+            "heading_deg": HEADING,
             "depth": self._depth,
             # the auto loops steer with the fins, which act the other way round astern
             "speed": Bound(0.0, self.speed_ahead, "m/s", why + "; auto steers ahead only"
@@ -286,6 +296,20 @@ class Scenario:
                 ts.append(float(t))
         return max(ts, default=0.0)
 
+    def with_duration(self, duration: float, where: str, vehicle_file: str | None = None) -> "Scenario":
+        """This scenario checked for a run of `duration` s instead of its own (``--duration``),
+        as its file with that duration would be (`where` names it in errors).  A duration too
+        short for a time the scenario names (latest_time) is refused with the duration it
+        needs, whichever of its commands, criteria or faults is the first found past the end."""
+        need = self.latest_time()
+        try:
+            return parse_scenario({**self.raw, "duration": duration}, where, vehicle_file)
+        except ScenarioError as e:
+            if duration < need:
+                raise ScenarioError(f"{e}; this scenario needs --duration {need:g} or more "
+                                    f"(or no --duration: its own is {self.duration:g} s)") from None
+            raise
+
     def setpoints_at(self, t: float) -> Setpoints:
         """The operator's set-points in force at simulation time t."""
         sp = Setpoints()
@@ -325,6 +349,12 @@ def _bounded(bounds: Mapping[str, Bound | None], key: str, v: Any, where: str,
         raise ScenarioError(f"{where} = {x:g}: at or below the seabed (environment.seabed_depth_m = "
                             f"{seabed:g}); expected a depth < {seabed:g} m")
     return x
+
+
+def _and(words) -> str:
+    """``a``, ``a and b``, ``a, b and c``."""
+    words = list(words)
+    return words[0] if len(words) == 1 else f"{', '.join(words[:-1])} and {words[-1]}"
 
 
 def check_mode(v: Any, where: str) -> str:
@@ -399,6 +429,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>",
         raise ScenarioError(f"{w}commands = {cmds_raw!r}: expected an array of tables ([[commands]])")
     cmds: list[TimedCommand] = []
     cur = dict(Setpoints().__dict__)         # idle, all set-points 0
+    given: set[str] = set()      # the set-point keys some command has set (each in a mode that uses it)
     last_t = -math.inf
     for i, c in enumerate(cmds_raw):
         cw = f"{w}commands[{i}]"
@@ -428,6 +459,15 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>",
             raise ScenarioError(f"{cw}: {', '.join(f'{k} = {c[k]!r}' for k in unused)}: no effect in mode "
                                 f"{cur['mode']!r}" + ("" if "mode" in c else " (the mode in force: give mode = ...)")
                                 + f", which uses {uses}")
+        given.update(k for k in c if k in setpoint_bounds)
+        # the first command in a mode gives each set-point of it that no earlier command set:
+        # a set-point left out would be Setpoints' 0 (a dive asking for speed 0 never dives)
+        missing = [k for k in MODE_KEYS[cur["mode"]] if k not in given]
+        if missing:
+            one = len(missing) == 1
+            raise ScenarioError(f"{cw}: mode {cur['mode']!r} uses {_and(MODE_KEYS[cur['mode']])}; "
+                                f"{_and(missing)} {'is' if one else 'are'} not given "
+                                f"(no earlier command set {'it' if one else 'them'})")
         cmds.append(TimedCommand(t, Setpoints(**cur)))
     for i, f in enumerate(data.get("faults", []) if isinstance(data.get("faults"), list) else []):
         ts = f.get("t_s") if isinstance(f, dict) else None

@@ -254,6 +254,23 @@ class Inputs:
 
 
 # -- the role ------------------------------------------------------------------------------
+def drawing_line(vehicle: str, st: dict, pose_every: int, plot_every: int, save: str | None = None,
+                 live: bool = True) -> str:
+    """What the role draws and how often, as it is in its mode: `live` (a viewer), the
+    wall-clock rates at which it sends (every ``pose_every``-th tick of ``st['rate']``, the
+    plots every ``plot_every``-th); only saving to `save` (headless), what the file holds
+    per second of simulation time and how often it is written.  Either way at most
+    ``st['max_rate']`` samples of a topic per second of simulation time are kept (Dashboard;
+    health and operator commands: every one)."""
+    keep = (f"at most {st['max_rate']:g} samples per second of simulation time from each topic "
+            f"(health and operator commands: every one)" if st.get("max_rate") else "every sample")
+    if not live:
+        return (f"saving hil/{vehicle}/... to {save}: {keep}, written to the file every "
+                f"{pose_every / st['rate']:g} s of wall time (no live viewer)")
+    return (f"drawing hil/{vehicle}/... live at {st['rate'] / pose_every:g} Hz (plots {st['rate'] / plot_every:g} Hz) "
+            f"of wall time, {keep}" + (f"; saving the same to {save}" if save else ""))
+
+
 def closing_lines(stats, subs) -> list[str]:
     """The role's closing summary: samples drawn and rejected, counting both the
     samples its bus subscriptions rejected (not their declaration, not msgpack:
@@ -332,8 +349,8 @@ def main(argv: list[str] | None = None) -> int:
         node.announce()      # alive once subscribed
         presence = PresenceLog(node, lg, watch=topics.ROLES)
         node.health.period = period
-        lg.info(f"drawing hil/{d.vehicle}/... at {st['rate'] / pose_every:g} Hz "
-                f"(plots {st['rate'] / plot_every:g} Hz)")
+        lg.info(drawing_line(d.vehicle, st, pose_every, plot_every, save=args.save,
+                             live=not all(isinstance(k, rr.FileSink) for k in sinks)))
         t_start = time.monotonic()
         next_tick = time.perf_counter()
         tick = 0

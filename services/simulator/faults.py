@@ -19,7 +19,8 @@ A ``[[faults]]`` table / bus command (a dict)::
     kind = "bias"         # sensors: stick | dropout | bias | noisy ; actuators: jam | power_loss ; leak: leak
     field = "gz"          # bias / noisy: one field of the sensor's topic (absent: every float field)
     value = 0.01          # bias: offset, noisy: extra standard deviation, in the field's SI unit;
-                          # jam: angle (rad) to hold; absent: hold the angle at the jam's start
+                          # jam: angle (rad) to hold, prop: speed (rev/s); absent: hold the angle
+                          # at the jam's start (Fault.describe says a surface's in degrees)
     angle_deg = 5.0       # jam: the held angle in degrees instead of value
 
 A bus command ``{"clear": "imu"}`` (or ``{"clear": "all"}``, or ``{"target": "imu", "kind":
@@ -71,6 +72,21 @@ class Fault:
     def active(self, t: float) -> bool:
         return self.t_start <= t < self.t_start + self.duration
 
+    def value_text(self) -> str:
+        """The fault's value as a person reads it, with its unit: a surface jam's angle in
+        degrees (`` at 10 deg``, as typed with ``angle=``), a propeller jam's speed
+        (`` value=5 1/s``), a bias or noise in the unit of the field's declaration
+        (`` value=0.01 rad/s``; bare when it has none, or for every float field at once)."""
+        v = self.value
+        if v is None:
+            return ""
+        if self.kind == "jam":
+            return f" value={v:g} 1/s" if self.target == "prop" else f" at {math.degrees(v):g} deg"
+        topic = SENSOR_TOPICS.get(self.target)
+        f = topic.by_name.get(self.field) if topic is not None and self.field else None
+        unit = f.unit if f is not None else ""
+        return f" value={v:g}" + (f" {unit}" if unit else "")
+
     def describe(self, run_end: float | None = None) -> str:
         """What the fault does and when it truly acts: from its start, or, when the asked start
         had passed, from the time it was applied (``from t=10.02 s (asked for t=2, already
@@ -81,7 +97,7 @@ class Fault:
         elif self.kind in ("bias", "noisy"):
             s += " (every float field)"
         if self.value is not None:
-            s += f" value={self.value:g}"
+            s += self.value_text()
         late = self.applied_at is not None and self.applied_at > self.t_start
         start = self.applied_at if late else self.t_start
         s += f" from t={start:g} s"

@@ -27,7 +27,7 @@ def test_typed_commands_out_of_range_are_refused_and_not_sent(spawn, mesh):
         assert wait_until(lambda: "base" in node.alive(), 60), base.log()[-3000:]
         time.sleep(0.5)                                   # its publisher matched to our subscriber
         for line in ("manual rudder=500 rps=-900", "auto depth=-50 speed=99 heading=720",
-                     "auto depth=5 speed=1 heading=720"):
+                     "auto depth=5 speed=1 heading=360"):     # (720: beyond one turn, refused)
             base.stdin.write((line + "\n").encode())
             base.stdin.flush()
         got: list[dict] = []
@@ -45,6 +45,7 @@ def test_typed_commands_out_of_range_are_refused_and_not_sent(spawn, mesh):
         assert "rps = -900: must be within [-25, 25] 1/s" in log
         assert "command refused: depth = -50: must be within [0, 99] m" in log
         assert "speed = 99: must be within [0, 3] m/s" in log
+        assert "heading = 720: must be within [-360, 360] deg" in log
         assert math.isfinite(c["t"])
     finally:
         node.close()

@@ -91,7 +91,7 @@ def test_bad_fault_commands_are_refused_whole_and_the_simulator_steps_on(steppin
     # the simulator steps on and still takes a good one
     r = _hil_fault(m, "rudder", "jam", "angle=5", "duration=2")
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "applied: jam on rudder value=0.0872665 from t=" in r.stdout and "for 2 s" in r.stdout, r.stdout
+    assert "applied: jam on rudder at 5 deg from t=" in r.stdout and "for 2 s" in r.stdout, r.stdout
     assert sim.poll() is None
     assert "fault command refused: fault command.target = 'sonar'" in sim.log()
 

@@ -28,11 +28,14 @@ duration = 5
 [[commands]]
 t = 0.0
 mode = "auto"
+heading_deg = 0.0
 depth = 1.0
 speed = 1.0
 [[commands]]
 t = 1.0
 mode = "manual"
+delta_r_deg = 0.0
+delta_e_deg = 0.0
 prop_rps = 12
 """
 
@@ -122,6 +125,8 @@ duration = 5
 [[commands]]
 t = 0.0
 mode = "manual"
+delta_r_deg = 0.0
+delta_e_deg = 0.0
 prop_rps = 5
 """
 PLAN_B = """
@@ -130,6 +135,7 @@ duration = 5
 [[commands]]
 t = 0.0
 mode = "auto"
+heading_deg = 0.0
 depth = 2.0
 speed = 1.0
 """

@@ -97,3 +97,19 @@ def test_explicit_busy_port_is_a_config_error(run):
         rc, msg = run(["--web", "--grpc-port", str(busy)])
     assert rc == role.EXIT_CONFIG
     assert f"gRPC port {busy}: cannot listen" in msg
+
+
+def test_the_drawing_line_says_what_is_true_in_each_mode():
+    """Before, --save alone (hil up --headless) said 'drawing hil/pirajuba/... at 1 Hz (plots 1 Hz)':
+    that is the flush rate; the .rrd holds up to 50 samples per second of simulation time."""
+    st = {"rate": 25.0, "plot_rate": 10.0, "max_rate": 50.0, "window": 0.0}
+    saved = role.drawing_line("pirajuba", st, 25, 25, save="run.rrd", live=False)
+    assert saved == ("saving hil/pirajuba/... to run.rrd: at most 50 samples per second of simulation time "
+                     "from each topic (health and operator commands: every one), written to the file every "
+                     "1 s of wall time (no live viewer)")
+    assert "1 Hz" not in saved
+    live = role.drawing_line("pirajuba", st, 1, 2)
+    assert live == ("drawing hil/pirajuba/... live at 25 Hz (plots 12.5 Hz) of wall time, at most 50 samples "
+                    "per second of simulation time from each topic (health and operator commands: every one)")
+    both = role.drawing_line("pirajuba", dict(st, max_rate=0.0), 1, 2, save="run.rrd")
+    assert both.endswith("of wall time, every sample; saving the same to run.rrd")

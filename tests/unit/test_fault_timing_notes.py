@@ -73,7 +73,7 @@ def test_an_end_past_the_runs_end_is_said_to_be_cut_short():
 def test_a_jam_cut_short_keeps_its_value_in_the_reply():
     fi = FaultInjector(limits={"fin": math.radians(30.0)})
     f = fi.apply({"target": "rudder", "kind": "jam", "angle_deg": 5.0, "duration_s": 25.0}, 10.0)
-    assert fault_reply(f, {}, CFG) == ("jam on rudder value=0.0872665 from t=10 s for 25 s, ends at t=35 s, "
+    assert fault_reply(f, {}, CFG) == ("jam on rudder at 5 deg from t=10 s for 25 s, ends at t=35 s, "
                                        "cut short by the run's end at t=30 s")
 
 

@@ -37,8 +37,8 @@ def test_bias_fault_appears_at_its_time_and_ends(vehicle):
         expect = 0.1 if 2.0 <= a["t"] < 3.5 else 0.0
         assert b["gz"] - a["gz"] == pytest.approx(expect, abs=1e-12), a["t"]
         assert b["gx"] == a["gx"] and b["ax"] == a["ax"]  # only the named field
-    assert [m for _, m in suite.faults.log] == ["on: bias on imu.gz value=0.1 from t=2 s for 1.5 s",
-                                                "off: bias on imu.gz value=0.1 from t=2 s for 1.5 s"]
+    assert [m for _, m in suite.faults.log] == ["on: bias on imu.gz value=0.1 rad/s from t=2 s for 1.5 s",
+                                                "off: bias on imu.gz value=0.1 rad/s from t=2 s for 1.5 s"]
     assert suite.faults.log[0][0] == pytest.approx(2.0)
 
 

@@ -231,7 +231,8 @@ def test_a_role_on_no_host_of_a_lab_manifest_is_an_error_not_the_well_known_port
     with pytest.raises(ValueError, match=r"lab\.toml: hosts: no host runs base"):
         zenoh_options(args, lab, "base")
     rec = zenoh_options(args, lab, "recorder")          # hil record in the lab: it visits every role
-    assert rec.listen == [] and rec.connect == ["tcp/192.168.10.10:7447", "tcp/192.168.10.10:7448"]
+    # it listens on a port of its own too, where the lab's other tools link to it (session.TOOL_LISTEN_ANY)
+    assert rec.listen == ["tcp/0.0.0.0:0"] and rec.connect == ["tcp/192.168.10.10:7447", "tcp/192.168.10.10:7448"]
 
 
 def test_operator_line_sets_points_in_degrees_and_refuses_bad_words():
@@ -300,9 +301,10 @@ def test_initial_state_outside_the_vehicle_envelope_is_refused_with_the_range(ke
 
 
 def test_initial_state_at_the_envelope_edges_is_taken_and_heading_wrapped():
-    sc = parse_scenario(doc("duration = 10\n[initial]\nspeed = 3.0\ndepth = 99\nheading_deg = 450\n"))
+    # (a heading beyond one turn is refused since headings are bounded to +-360 deg: 270, not 450)
+    sc = parse_scenario(doc("duration = 10\n[initial]\nspeed = 3.0\ndepth = 99\nheading_deg = 270\n"))
     assert sc.initial["speed"] == 3.0 and sc.initial["depth"] == 99.0
-    assert sc.initial["heading"] == pytest.approx(math.pi / 2)
+    assert sc.initial["heading"] == pytest.approx(-math.pi / 2)
     assert parse_scenario(doc("duration = 10\n[initial]\nspeed = -1.0\n")).initial["speed"] == -1.0
 
 
@@ -320,7 +322,8 @@ def test_commanded_depth_below_the_seabed_and_a_bad_seabed_are_refused():
     with pytest.raises(ScenarioError, match=r"commands\[1\]\.depth = 25: at or below the seabed "
                                             r"\(environment\.seabed_depth_m = 20\)"):
         parse_scenario(doc("duration = 10\n[environment]\nseabed_depth_m = 20\n"
-                           "[[commands]]\nt = 0\nmode = 'auto'\ndepth = 5\n[[commands]]\nt = 1\ndepth = 25\n"), "x.toml")
+                           "[[commands]]\nt = 0\nmode = 'auto'\ndepth = 5\nheading_deg = 0\nspeed = 1\n"
+                           "[[commands]]\nt = 1\ndepth = 25\n"), "x.toml")
     with pytest.raises(ScenarioError, match=r"environment\.seabed_depth_m = 'deep': expected a finite number"):
         parse_scenario(doc("duration = 10\n[environment]\nseabed_depth_m = 'deep'\n"), "x.toml")
 
@@ -347,12 +350,14 @@ def test_typed_commands_obey_the_scenario_rules_whole_or_not_at_all():
             ("manual rudder=500 rps=-900", [r"rudder = 500: must be within \[-30, 30\] deg",
                                             r"rps = -900: must be within \[-25, 25\] 1/s"]),
             ("auto depth=-50 speed=99 heading=720", [r"depth = -50: must be within \[0, 99\] m",
-                                                     r"speed = 99: must be within \[0, 3\] m/s"])):
+                                                     r"speed = 99: must be within \[0, 3\] m/s",
+                                                     # (a heading beyond one turn is refused, as in a
+                                                     # scenario: before, 720 was wrapped to 0)
+                                                     r"heading = 720: must be within \[-360, 360\] deg"])):
         with pytest.raises(ValueError) as e:
             parse_operator_line(line, sp)
         for part in parts:
             assert re.search(part, str(e.value)), (line, str(e.value))
-        assert "heading" not in str(e.value)       # 720 deg is fine: it is wrapped, as in a scenario
     # the same message as a scenario's timed command with the same value (shared code)
     with pytest.raises(ScenarioError) as sc_err:
         parse_scenario(doc("duration = 10\n[[commands]]\nt = 0\nmode = 'manual'\ndelta_r_deg = 500\n"), "x.toml")
@@ -360,9 +365,10 @@ def test_typed_commands_obey_the_scenario_rules_whole_or_not_at_all():
         parse_operator_line("manual rudder=500", sp)
     assert str(sc_err.value).split(" = ", 1)[1] == str(typed_err.value).split(" = ", 1)[1]
     # heading normalised exactly as a scenario normalises it; the rest carries over
-    h = parse_operator_line("heading=720", sp)
-    sc = parse_scenario(doc("duration = 10\n[[commands]]\nt = 0\nmode = 'auto'\nheading_deg = 720\n"))
-    assert h.heading == sc.commands[0].setpoints.heading == 0.0 and h.depth == 5.0
+    h = parse_operator_line("heading=270", sp)
+    sc = parse_scenario(doc("duration = 10\n[[commands]]\nt = 0\nmode = 'auto'\nheading_deg = 270\n"
+                            "depth = 2\nspeed = 1\n"))
+    assert h.heading == sc.commands[0].setpoints.heading == pytest.approx(-math.pi / 2) and h.depth == 5.0
     # the edges of the ranges are taken
     m = parse_operator_line("manual rudder=-30 elevator=30 rps=-25", sp)
     assert m.delta_r == pytest.approx(math.radians(-30)) and m.prop_rps == -25.0
@@ -394,7 +400,7 @@ def test_the_envelope_comes_from_the_vehicle_file(tmp_path):
     o = S.Envelope.of(tmp_path / "other.toml")
     assert o.fin_max_deg == pytest.approx(40.0) and o.prop_rps_max == pytest.approx(15.0)
     assert o.speed_ahead < e.speed_ahead
-    cmd = "duration = 10\n[[commands]]\nt = 0\nmode = 'manual'\ndelta_r_deg = 35\n"
+    cmd = "duration = 10\n[[commands]]\nt = 0\nmode = 'manual'\ndelta_r_deg = 35\ndelta_e_deg = 0\nprop_rps = 0\n"
     (tmp_path / "sc.toml").write_text(cmd)
     with pytest.raises(S.ScenarioError, match=r"delta_r_deg = 35: must be within \[-30, 30\] deg"):
         S.load_scenario(tmp_path / "sc.toml")
@@ -479,7 +485,7 @@ def test_a_set_point_the_mode_ignores_is_refused(cmd, message):
         parse_scenario(doc(f"duration = 10\n[[commands]]\n{cmd}\n"), "x.toml")
     assert message in str(e.value)
     # a later command in the mode in force, without mode =, is fine
-    sc = parse_scenario(doc("duration = 10\n[[commands]]\nt = 0\nmode = 'auto'\ndepth = 2\n"
+    sc = parse_scenario(doc("duration = 10\n[[commands]]\nt = 0\nmode = 'auto'\ndepth = 2\nheading_deg = 0\nspeed = 1\n"
                             "[[commands]]\nt = 5\nheading_deg = 90\n"))
     assert sc.commands[1].setpoints.mode == "auto"
 
@@ -503,10 +509,12 @@ def test_a_fault_after_the_end_of_the_run_is_refused():
 def test_latest_time_is_the_last_command_criterion_window_or_fault_start():
     from services.base.scenario import parse_scenario
     sc = parse_scenario({"duration": 100.0,
-                         "commands": [{"t": 0.0, "mode": "auto", "depth": 2.0}, {"t": 40.0, "depth": 3.0}],
+                         "commands": [{"t": 0.0, "mode": "auto", "depth": 2.0, "heading_deg": 0.0, "speed": 1.0},
+                                      {"t": 40.0, "depth": 3.0}],
                          "criteria": [{"quantity": "depth", "after": 60.0, "below": 5.0}],
                          "faults": [{"t_s": 75.0, "target": "gps", "kind": "dropout"}]}, "test")
     assert sc.latest_time() == 75.0
-    sc = parse_scenario({"duration": 100.0, "commands": [{"t": 0.0, "mode": "auto", "depth": 2.0},
+    sc = parse_scenario({"duration": 100.0, "commands": [{"t": 0.0, "mode": "auto", "depth": 2.0, "heading_deg": 0.0,
+                                                          "speed": 1.0},
                                                          {"t": 40.0, "depth": 3.0}]}, "test")
     assert sc.latest_time() == 40.0
