@@ -86,11 +86,14 @@ _KEYS = {"heading": "heading_deg", "depth": "depth", "speed": "speed",
 
 
 def parse_operator_line(line: str, current: Setpoints, seabed: float | None = None,
-                        envelope=None) -> Setpoints:
+                        envelope=None, given: set[str] | None = None) -> Setpoints:
     """``MODE key=value ...`` -> new set-points (degrees for angles), each value checked
     as in a scenario's timed commands (``seabed``: the scenario's seabed depth, m, if
     known; ``envelope``: the vehicle's, None: Pirajuba's).  Raises ValueError naming every bad word, its value and the allowed range:
-    a command is taken whole or not at all."""
+    a command is taken whole or not at all.  ``given``: the set-points (scenario keys,
+    MODE_KEYS) typed so far in this session; as in a scenario, a command whose mode uses
+    one never given is refused (a first ``auto depth=3`` would run at speed 0); the caller
+    adds the line's (operator_keys) once the command is sent."""
     words = line.split()
     if not words:
         raise ValueError("empty command")
@@ -124,9 +127,23 @@ def parse_operator_line(line: str, current: Setpoints, seabed: float | None = No
             other = "auto" if _KEYS[k] in MODE_KEYS["auto"] else "manual"
             bad.append(f"{k}={v}: no effect in mode {kw['mode']!r}, which uses {uses or 'no set-point'} "
                        f"(type '{other} {k}={v}')")
+    typed = operator_keys(line)
+    if given is not None and not bad:
+        missing = [k for k in MODE_KEYS[kw["mode"]] if k not in given | typed]
+        if missing:
+            words = {s: t for t, s in _KEYS.items()}
+            uses = ", ".join(words[k] for k in MODE_KEYS[kw["mode"]])
+            bad.append(f"mode {kw['mode']!r} uses {uses}; {', '.join(words[k] for k in missing)} not typed yet "
+                       f"(nothing set {'it' if len(missing) == 1 else 'them'}; a left-out one would be 0): "
+                       f"type e.g. '{kw['mode']} " + " ".join(f"{words[k]}=..." for k in MODE_KEYS[kw["mode"]]) + "'")
     if bad:
         raise ValueError("; ".join(bad))
     return Setpoints(**kw)
+
+
+def operator_keys(line: str) -> set[str]:
+    """The set-points a typed line gives (scenario keys: heading_deg, depth, ...)."""
+    return {_KEYS[k] for k, _, _ in (w.partition("=") for w in line.split() if "=" in w) if k in _KEYS}
 
 
 def status_line(s: dict | None, alive: set[str]) -> str:
@@ -446,6 +463,7 @@ def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
 
     threading.Thread(target=reader, daemon=True).start()
     sp = Setpoints()
+    typed_keys: set[str] = set()       # the set-points typed so far (parse_operator_line's given)
     last = None
     last_show = 0.0
     sent = None           # (t, fields, line, when) of the last command, until the controller's word on it
@@ -491,7 +509,7 @@ def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
                 faults_sent.append((before, seq, fields, line.strip(), time.monotonic()))
         elif line.strip():
             try:
-                new_sp = parse_operator_line(line, sp, envelope=envelope)
+                new_sp = parse_operator_line(line, sp, envelope=envelope, given=typed_keys)
             except ValueError as e:
                 log.warning(f"command refused: {e}")
             else:
@@ -500,6 +518,7 @@ def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
                                 f"within {MATCH_WAIT:g} s (is the controller_proxy up?)")
                     continue
                 sp = new_sp
+                typed_keys |= operator_keys(line)
                 t_cmd = last["t"] if last else 0.0
                 pub.put(sp.as_command(), t_cmd)
                 log.info(f"command sent: {line.strip()}")

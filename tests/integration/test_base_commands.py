@@ -53,7 +53,7 @@ def test_typed_commands_out_of_range_are_refused_and_not_sent(spawn, mesh):
 
 def test_a_typed_command_the_controller_refuses_is_reported_with_its_reason(spawn, mesh, tmp_path):
     """The proxy's vehicle tops out at 10 rev/s; the base's (Pirajuba) at 25: the
-    base sends 'manual rps=12', the proxy refuses it, and the operator reads why."""
+    base sends 'manual rudder=0 elevator=0 rps=12', the proxy refuses it, and the operator reads why."""
     from services.runtime.node import Node
 
     small = tmp_path / "small.toml"
@@ -69,10 +69,13 @@ def test_a_typed_command_the_controller_refuses_is_reported_with_its_reason(spaw
         base = spawn(role_argv("base", "--config", cfg, "--no-status"), env=m.env("base"), stdin=subprocess.PIPE)
         assert wait_until(lambda: "base" in node.alive(), 60), base.log()[-3000:]
         time.sleep(0.5)
-        base.stdin.write(b"manual rps=12\n")
+        base.stdin.write(b"manual rps=12\n")            # refused by the base: rudder, elevator never typed
+        base.stdin.flush()
+        assert wait_until(lambda: "rudder, elevator not typed yet" in base.log(), 15), base.log()[-3000:]
+        base.stdin.write(b"manual rudder=0 elevator=0 rps=12\n")
         base.stdin.flush()
         assert wait_until(lambda: "refused the command" in base.log(), 15), base.log()[-3000:]
-        base.stdin.write(b"manual rps=8\n")       # within both: taken, and no word of refusal
+        base.stdin.write(b"manual rps=8\n")       # within both: taken (the fins given), and no word of refusal
         base.stdin.flush()
         assert wait_until(lambda: (node.query_config("controller_proxy", 0.5) or {}).get("operator_commands") == 1,
                           15)
@@ -82,7 +85,8 @@ def test_a_typed_command_the_controller_refuses_is_reported_with_its_reason(spaw
         assert base.wait(timeout=20) == 0, base.log()[-3000:]
         lines = [ln for ln in base.log().splitlines() if "refused the command" in ln]
         assert len(lines) == 1, lines
-        assert ("the controller_proxy refused the command 'manual rps=12': outside the vehicle's envelope: "
+        assert ("the controller_proxy refused the command 'manual rudder=0 elevator=0 rps=12': outside the "
+                "vehicle's envelope: "
                 "prop_rps = 12 1/s: must be within [-10, 10] 1/s") in lines[0]
     finally:
         node.close()

@@ -518,3 +518,20 @@ def test_latest_time_is_the_last_command_criterion_window_or_fault_start():
                                                           "speed": 1.0},
                                                          {"t": 40.0, "depth": 3.0}]}, "test")
     assert sc.latest_time() == 40.0
+
+
+def test_a_first_typed_command_in_a_mode_gives_every_set_point_it_uses():
+    """As in a scenario: a first 'auto depth=3' would run at speed 0 and heading north."""
+    from services.base.role import operator_keys, parse_operator_line
+    from services.controller_proxy.reference import Setpoints
+
+    given: set[str] = set()
+    with pytest.raises(ValueError, match=r"mode 'auto' uses heading, depth, speed; heading, speed not typed yet"):
+        parse_operator_line("auto depth=3", Setpoints(), given=given)
+    line = "auto depth=3 heading=90 speed=1"
+    sp = parse_operator_line(line, Setpoints(), given=given)
+    given |= operator_keys(line)
+    assert parse_operator_line("depth=5", sp, given=given).depth == 5.0      # the rest in force
+    with pytest.raises(ValueError, match=r"mode 'manual' uses rudder, elevator, rps; elevator, rps not typed"):
+        parse_operator_line("manual rudder=5", sp, given=given)
+    assert parse_operator_line("idle", sp, given=given).mode == "idle"
