@@ -44,7 +44,7 @@ from services.base.common import (PresenceLog, Stopper, add_common_args, load_co
                                   setup_logging, zenoh_options)
 from services.base.deploy import HIL_ROLES
 from services.base.scenario import (MODE_KEYS, CriteriaEvaluator, Envelope, ScenarioError, check_mode,
-                                    load_scenario, parse_scenario, scenario_digest, setpoint)
+                                    load_scenario, scenario_digest, setpoint)
 from services.base import faultcmd
 from services.base.faultcmd import parse_fault_words
 from services.controller_proxy.operator import refusal_of
@@ -173,8 +173,8 @@ def main(argv: list[str] | None = None) -> int:
                 log.error(f"--duration {args.duration!r}: expected a positive number of seconds")
                 return 2
             try:     # its commands and criteria must fit the shorter run (as hil up checks it)
-                parse_scenario({**scenario.raw, "duration": args.duration},
-                               f"{args.scenario} with --duration {args.duration:g}", d.vehicle_file)
+                scenario.with_duration(args.duration, f"{args.scenario} with --duration {args.duration:g}",
+                                       d.vehicle_file)     # (too short: it names the one needed)
             except ScenarioError as e:
                 log.error(str(e))
                 return 2

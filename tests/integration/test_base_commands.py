@@ -114,7 +114,8 @@ def test_the_base_refuses_a_duration_its_scenario_does_not_fit(spawn, tmp_path):
 
     base = spawn(role_argv("base", "--scenario", DEFAULT_SCENARIO, "--duration", "20", "--no-status"))
     assert base.wait(timeout=60) == 2, base.log()[-2000:]
-    assert "with --duration 20: commands[1].t = 30: after the end of the run (duration = 20 s)" in base.log()
+    assert ("with --duration 20: commands[1].t = 30: after the end of the run (duration = 20 s); "
+            "this scenario needs --duration 55 or more (or no --duration: its own is 70 s)") in base.log()
 
 
 def test_a_simulator_that_restarts_mid_run_ends_the_run_with_that_reason(spawn, mesh, tmp_path):
