@@ -283,8 +283,9 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
                       f"({scenario.path}): its initial state, environment and end would not be this one's; "
                       "give both the same file")
             return EXIT_REFUSED
-        if sim_cfg.get("run") == "running":
-            log.error("the simulator is already running, so this scenario would not start at t = 0: start "
+        if sim_cfg.get("run") in ("running", "ended"):
+            log.error(f"the simulator is already {'running' if sim_cfg['run'] == 'running' else 'past its run'}, "
+                      "so this scenario would not start at t = 0: start "
                       f"it as `hil run simulator --scenario {scenario.path or 'FILE'} --wait-operator`, "
                       "then the base (hil up does both)")
             return EXIT_REFUSED

@@ -284,6 +284,7 @@ _DASHBOARD_NEWS = ("saving the recording", "streaming to the viewer", "spawned t
 # another machine, a tool, or forged ones): at most this many names are kept, the rest counted
 OTHER_HEALTH_KEPT = 8
 OTHER_HEALTH_NAMED = 3      # names of the ones not kept, said in the warning and the report
+CLOSING_WAIT = 2.0          # s for a simulator stopped mid-run to say its run's end (simulator.role.CLOSING_HOLD)
 
 
 def _cut(name: str, n: int = 60) -> str:
@@ -299,6 +300,68 @@ _PROC_CPU_MAX = 2.0 * (os.cpu_count() or 1)
 def _pct(x) -> str:
     """A share as a percentage, '-' for none (an optional health field absent, or NaN)."""
     return f"{100 * x:.1f} %" if isinstance(x, float) and math.isfinite(x) else "-"
+
+
+def _count(x) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and x >= 0
+
+
+def _n(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+def deadline_line(cl) -> str | None:
+    """The summary's line on the controller's deadline in realtime, from the simulator's
+    ``command_lateness`` (services/simulator/role.py CommandDeadline), or None (none, or not
+    one: a config from the bus).  The steps add up: the ones on the command for the state
+    before them, the ones on an older one (its command late, or never come) and the first."""
+    if not isinstance(cl, dict) or not _count(cl.get("commands")) or not _count(cl.get("late")):
+        return None
+    n, late = cl["commands"], cl["late"]
+    worst = cl.get("max_steps_late")
+    lates = (f"{late} of {n} commands came after the next step had begun (the worst "
+             f"{_n(worst, 'step') if _count(worst) else '?'} late)")
+    steps, stale = cl.get("steps"), cl.get("stale_steps")
+    if not (_count(steps) and steps > 0 and _count(stale) and stale < steps):
+        # (a simulator that counts the commands only)
+        if not n:
+            return "controller: no command reached the simulator during the run"
+        return f"controller: {lates}" if late else f"controller: all {n} commands in time for the next step"
+    if not n:
+        return (f"controller: no command reached the simulator during the run (its {_n(steps, 'step')} ran on "
+                "the command it started with, or the failsafe's)")
+    fresh = steps - 1 - stale
+    if not stale:
+        head = (f"controller: all {n} commands in time for the next step" if not late else f"controller: {lates}")
+        return head + f"; each of the {steps} steps but the first ran on the command for the state before it"
+    sl = cl.get("stale_late")
+    why = ("" if not (_count(sl) and sl <= stale) else " (that command came late)" if sl == stale else
+           " (that command never came)" if not sl else f" (for {sl} that command came late, for {stale - sl} "
+                                                       "it never came)")
+    return (f"controller: {fresh} of {steps} steps ran on the command for the state before them, {stale} on an "
+            f"older one{why} and the first on the command the run started with; "
+            + (lates if late else f"all {n} commands in time for the next step"))
+
+
+def wire_line(wire) -> str | None:
+    """The summary's line on the wire proxy's ticks (its config's ``wire`` counters), or None
+    when every tick was answered and none skipped."""
+    if not isinstance(wire, dict):
+        return None
+    un, sk, ticks = wire.get("ticks_unanswered"), wire.get("ticks_skipped"), wire.get("ticks")
+    un = un if _count(un) else 0
+    sk = sk if _count(sk) else 0
+    if not un and not sk:
+        return None
+    parts = []
+    if sk:
+        parts.append(f"{sk} clock step{'s were' if sk != 1 else ' was'} never ticked (the proxy had fallen "
+                     "behind and ticked only the newest of those waiting)")
+    if un:
+        parts.append(f"{un} of {ticks if _count(ticks) else '?'} ticks had no answer before the next tick "
+                     "(the wire's messages carry no step number: an answer that came later was taken as the "
+                     "next step's)")
+    return "controller (wire): " + "; ".join(parts)
 
 
 class Supervisor:
@@ -607,6 +670,8 @@ class Supervisor:
                         self.configs[r] = node.query_config(r, timeout=0.5)
                     except Exception:
                         pass
+            if "simulator" in alive_end:
+                self._closing_configs(node)
         finally:
             # our handler stays in place while the roles stop: a second Ctrl-C must not cut it short;
             # the recorder stops after the others, so that their closing samples are in its file
@@ -680,6 +745,53 @@ class Supervisor:
                 report["ok"], report["exit"] = rc == 0, rc
         self.summary(report)
         return rc
+
+    def _closing_configs(self, node, wait: float = CLOSING_WAIT) -> None:
+        """The report's simulator config is the run's end: one still ``running`` (a signal, a
+        role's death, an interactive run's quit ended this run before it) gets a SIGTERM first,
+        ends its run and holds its closing config (run "ended", the final command_lateness)
+        until the second SIGTERM (stop_all), at most `wait` s; the wire proxy's counters are
+        then taken again once they cover the simulator's last step (its ``last_tick_k``)."""
+        cfg = self.configs.get("simulator")
+        p = self.procs.get("simulator")
+        if p is None or not isinstance(cfg, dict) or cfg.get("run") != "running" or not p.alive():
+            return
+        try:
+            os.killpg(p.popen.pid, signal.SIGTERM)
+        except ProcessLookupError:
+            return
+        end = time.monotonic() + wait
+        final = None
+        while final is None and time.monotonic() < end and p.alive():
+            try:
+                c = node.query_config("simulator", timeout=0.2)
+            except Exception:
+                c = None
+            if isinstance(c, dict) and c.get("run") == "ended":
+                final = self.configs["simulator"] = c
+            else:
+                time.sleep(0.01)
+        if final is None:
+            log.warning(f"the simulator did not say its run's end within {wait:g} s of SIGTERM: its counts in "
+                        "the report are from its last health sample")
+            return
+        cl = final.get("command_lateness")
+        last = cl.get("steps") if isinstance(cl, dict) else None
+        px = self.procs.get("controller_proxy")
+        if not isinstance(last, int) or px is None or not px.alive() \
+                or not isinstance((self.configs.get("controller_proxy") or {}).get("wire"), dict):
+            return
+        end = time.monotonic() + 0.5          # (it refreshes them once its clock has stopped)
+        while time.monotonic() < end and px.alive():
+            try:
+                c = node.query_config("controller_proxy", timeout=0.2)
+            except Exception:
+                c = None
+            k = c.get("last_tick_k") if isinstance(c, dict) else None
+            if isinstance(k, int) and k >= last:
+                self.configs["controller_proxy"] = c
+                return
+            time.sleep(0.02)
 
     def _final_health(self, hsub, want: set[str]) -> None:
         """Each role publishes its final counters as it closes: take them for the report
@@ -756,8 +868,8 @@ class Supervisor:
             "interrupted": self.signal is not None,
             "record_dir": self.record,
             # health samples of role names this run did not start, past OTHER_HEALTH_KEPT: not kept
-            "health_ignored": ({"samples": self._ignored, "names": list(self._ignored_names),
-                                "kept_others": sorted(_cut(r) for r in self._others)} if self._ignored else None),
+            "health_ignored": {"samples": self._ignored, "names": list(self._ignored_names),
+                               "kept_others": sorted(_cut(r) for r in self._others)},
         }
 
     def summary(self, rep: dict) -> None:
@@ -795,7 +907,7 @@ class Supervisor:
                       + ("; the recording's own: `hil recording info`" if "recorder" in by else "") + ")",
                       file=out)
         hi = rep.get("health_ignored")
-        if hi:
+        if hi and hi.get("samples"):
             print(f"  health: {hi['samples']} samples from role names this run did not start were ignored "
                   f"(past {OTHER_HEALTH_KEPT} such names; e.g. {', '.join(map(repr, hi['names']))})", file=out)
         for o in rep.get("outages") or []:
@@ -817,22 +929,13 @@ class Supervisor:
             if isinstance(behind, (int, float)) and behind > 0:
                 print(f"  simulator: {behind * 1e3:.0f} ms behind wall time by the end (overruns made it skip "
                       "deadlines, not catch up): simulation time lags the wall clock from there on", file=out)
-            cl = sim_cfg.get("command_lateness")     # realtime: the controller's deadline, one step
-            if isinstance(cl, dict) and isinstance(cl.get("commands"), int) and isinstance(cl.get("late"), int):
-                if not cl["commands"]:
-                    print("  controller: no command reached the simulator during the run", file=out)
-                elif cl["late"]:
-                    worst = cl.get("max_steps_late")
-                    print(f"  controller: {cl['late']} of {cl['commands']} commands came after the next step had "
-                          f"begun (that step ran on the previous command; the worst {worst} "
-                          f"step{'s' if worst != 1 else ''} late)", file=out)
-                else:
-                    print(f"  controller: all {cl['commands']} commands in time for the next step", file=out)
+            line = deadline_line(sim_cfg.get("command_lateness"))     # realtime: the controller's deadline
+            if line:
+                print(f"  {line}", file=out)
             wire = ((rep["roles"].get("controller_proxy") or {}).get("config") or {}).get("wire")
-            if isinstance(wire, dict) and isinstance(wire.get("ticks_unanswered"), int) and wire["ticks_unanswered"]:
-                print(f"  controller (wire): {wire['ticks_unanswered']} of {wire.get('ticks')} ticks had no answer "
-                      "before the next tick (the wire's messages carry no step number: an answer that came "
-                      "later was taken as the next step's)", file=out)
+            line = wire_line(wire)
+            if line:
+                print(f"  {line}", file=out)
             if fs.get("failsafe"):
                 print("  failsafe: ENGAGED at the end of the run (no actuator commands for longer than the "
                       "simulator's command timeout: fins neutral, propeller stopped)", file=out)

@@ -41,7 +41,7 @@ class Counters(dict):
     def rejected(self) -> int:
         return sum(v for k, v in self.items()
                    if k not in ("accepted", "sent", "resync", "send_error", "overflow", "send_only", "ticks",
-                                "ticks_unanswered"))
+                                "ticks_unanswered", "ticks_skipped"))
 
 
 class RateLimitedLog:

@@ -677,6 +677,19 @@ def split_by_step(items: list[tuple[str, dict]], clock_ts: list[float]):
     return [g for g in groups if g], rest
 
 
+def clocks_skipped(ks, last_k: int | None, tick_k: int) -> int:
+    """How many steps the proxy skips when it ticks only `tick_k`, the newest of the clock
+    samples (their step numbers `ks`) it took at once: those newer than the latest tick
+    (`last_k`) and older than `tick_k`, each counted once (lockstep re-sends a step, a
+    realtime loop that fell behind finds several new ones).  The simulator runs those steps
+    on an older command; the proxy counts them as ``ticks_skipped``."""
+    lo = last_k if last_k is not None and last_k <= tick_k else None   # (a step that went back: a new run)
+    return len({int(k) for k in ks if int(k) < tick_k and (lo is None or int(k) > lo)})
+
+
+IDLE_CONFIG_AFTER = 0.05   # s without a clock (plus two steps) before the config's wire counters are refreshed
+
+
 def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_,
           retick_after: float = 1.0, sources: dict | None = None) -> int:
     """One tick per simulator step; a step re-sent by the simulator is ticked
@@ -715,6 +728,15 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
     n = 0
     t_child = time.monotonic() + CHILD_CHECK
     pending: list[tuple[str, dict]] = []   # simulator samples not yet routed (their step's clock not seen)
+    shown_k = None                         # the latest tick's step when the config was last set
+    idle_after = IDLE_CONFIG_AFTER + 2.0 / d.rate
+
+    def config() -> dict:
+        nonlocal shown_k
+        shown_k = proxy.k
+        # wire: the counters; last_tick_k: the step they cover up to (hil up's report waits for the run's last)
+        return {**base_cfg, **ledger.config(), "wire": dict(proxy.counters), "last_tick_k": proxy.k}
+
     while not stopper.stop:
         t_begin = time.perf_counter()       # TET: the whole iteration, less its waits
         clocks = clock_sub.drain_items()
@@ -726,6 +748,11 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
         tick = clocks[-1].sample if clocks else None
         if clocks:
             proxy.new_run_at(float(clocks[0].sample["t"]))   # before this run's samples are routed
+            if len(clocks) > 1:
+                # fallen behind: only the newest step is ticked, the ones between go unasked
+                skipped = clocks_skipped([c.sample["k"] for c in clocks], proxy.k, int(tick["k"]))
+                if skipped:
+                    proxy.counters.add("ticks_skipped", skipped)
         if psub is not None:                    # the platform's real sensors stand for the simulated ones
             named = ((it.key.rsplit("/", 1)[-1], it.sample) for it in psub.drain_items())
             real = [(f"simulator/sensors/{name}", s) for name, s in named if name in from_platform]
@@ -751,13 +778,13 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
                           "the last session's commands dropped")
                 proxy.new_operator_session()
             if ledger.known(c):
-                node.set_config({**base_cfg, **ledger.config(), "wire": dict(proxy.counters)})
+                node.set_config(config())
                 continue                        # the operator re-sends its plan until acknowledged
             if proxy.on_command(c, it.key):
                 ledger.take(c)                  # acknowledged (operator_commands) only when taken
             else:
                 ledger.refuse(c, proxy.refusal or "refused")   # counted and logged once, never taken
-            node.set_config({**base_cfg, **ledger.config(), "wire": dict(proxy.counters)})
+            node.set_config(config())
         asked = tick is not None                # a step the controller owes an answer
         if tick is not None:
             k, t = int(tick["k"]), float(tick["t"])
@@ -809,5 +836,7 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
         if n % 50 == 0:
             presence.poll()
         if h.publish_if_due(proxy.t or 0.0, d.health_interval):     # (cheap: a clock read when not due)
-            node.set_config({**base_cfg, **ledger.config(), "wire": dict(proxy.counters)})
+            node.set_config(config())
+        elif (not clocks and proxy.k != shown_k and time.perf_counter() - proxy.t_tick > idle_after):
+            node.set_config(config())          # the clock stopped (the run's end, a stop): the counters now
     return 0

@@ -24,7 +24,12 @@ that state is published, with one error line naming the simulation time and
 the first bad state field (exit status 6).  Checked once per step.
 
 ``--duration S`` stops stepping after S s of simulation time (the role stays
-up, publishing its final state and health, until it is terminated).
+up, publishing its final state and health, until it is terminated).  The
+config's ``run`` is ``waiting``, ``running``, then ``ended`` (with ``ended_at``)
+when the run ends, at its end or on SIGTERM/SIGINT; its closing counts
+(``command_lateness``: CommandDeadline) are in it by then.  A run stopped by a
+signal holds that config for a ``hil up`` supervisor on the bus until its second
+signal (at most CLOSING_HOLD s): the config is a queryable, gone with the process.
 ``--wait-operator`` holds step 0 until the operator (the ``base`` role) says
 that its scenario's commands have reached the controller (its config
 queryable reports ``plan = "delivered"``; an interactive base says so once
@@ -245,6 +250,87 @@ def vehicle_source(scenario_path, sc_vehicle, vehicle_file_arg: str | None, d) -
     return f"{d.path}: vehicle_file"
 
 
+class CountingStopper(Stopper):
+    """The role's Stopper, counting the signals too: a second one ends hold_closing_config."""
+
+    def __init__(self):
+        self.signals = 0
+        super().__init__()
+
+    def _handler(self, signum, frame):
+        self.signals += 1
+        super()._handler(signum, frame)
+
+
+CLOSING_HOLD = 2.0      # s a run cut short by a signal keeps its closing config up for hil up
+
+
+def hold_closing_config(node, stopper: CountingStopper, hold: float = CLOSING_HOLD, poll: float = 0.01) -> float:
+    """A run cut short by a signal: its closing config (run "ended", the final command_lateness)
+    is only a queryable, gone with the process.  While a ``hil up`` supervisor is on the bus it
+    asks for it after its first SIGTERM and stops the roles with a second: wait for that, for
+    the supervisor to go, or `hold` s.  Alone (``hil run simulator``, Ctrl-C) no wait.  Returns
+    the time waited."""
+    t0 = time.monotonic()
+    while (stopper.signals < 2 and time.monotonic() - t0 < hold and "supervisor" in node.alive()):
+        time.sleep(poll)
+    return time.monotonic() - t0
+
+
+class CommandDeadline:
+    """The controller's deadline in realtime, counted by the one that knows every step: the
+    command answering state k (its ``k``) is in time when it is here before the step from
+    state k is taken; later, that step ran on an older command.  Two views, both in the
+    config's ``command_lateness``:
+
+    * the commands: ``commands`` accepted, ``late`` of them (their k older than the state the
+      simulator is at when they come), by up to ``max_steps_late`` steps;
+    * the steps: ``steps`` taken; of those after the first (which runs on the command the run
+      starts with: the answers to the state published while waiting are not this run's),
+      ``stale_steps`` ran on an older command than the one for the state before them (failsafe
+      steps too), ``stale_late`` of them because that command came only after the step had
+      begun, ``stale_none`` because it never came during the run (the controller or its proxy
+      skipped that state).  steps = 1 + (steps in time) + stale_steps.
+    """
+
+    KEEP = 4096          # stale steps still waiting for their late command (older ones: none came)
+
+    def __init__(self):
+        self.commands = self.late = self.max_steps_late = 0
+        self.steps = self.stale = self.stale_late = 0
+        self.in_force: int | None = None          # k of the command in force (the last applied)
+        self._waiting: dict[int, None] = {}       # stale steps' k, oldest first, whose command may still come
+
+    def command(self, ck: int, k: int) -> None:
+        """A command answering state `ck`, applied while the simulator is at state `k`."""
+        self.commands += 1
+        self.in_force = ck
+        lag = k - ck
+        if lag > 0:
+            self.late += 1
+            if lag > self.max_steps_late:
+                self.max_steps_late = lag
+            if ck in self._waiting:                    # the command of a stale step, come late
+                del self._waiting[ck]
+                self.stale_late += 1
+
+    def step(self, k: int, failsafe: bool = False) -> None:
+        """The step from state `k` is taken (on the failsafe command when `failsafe`)."""
+        self.steps += 1
+        if self.steps == 1:
+            return
+        if failsafe or self.in_force != k:
+            self.stale += 1
+            self._waiting[k] = None
+            if len(self._waiting) > self.KEEP:
+                del self._waiting[next(iter(self._waiting))]
+
+    def as_dict(self) -> dict:
+        return {"commands": self.commands, "late": self.late, "max_steps_late": self.max_steps_late,
+                "steps": self.steps, "stale_steps": self.stale, "stale_late": self.stale_late,
+                "stale_none": self.stale - self.stale_late}
+
+
 def _finite_command(c: dict) -> str | None:
     for n in ("delta_r", "delta_e", "delta_a", "prop_rps"):
         if not math.isfinite(c[n]):
@@ -327,7 +413,7 @@ def main(argv: list[str] | None = None) -> int:
         log.warning(vehicle_prefix_note(d, sim.vehicle.name, what, prefix_source(d, args.vehicle_name)))
 
     from services.runtime.node import Node
-    stopper = Stopper()
+    stopper = CountingStopper()
     cfg = {"clock": mode, "rate": rate, "dt": dt, "duration": duration, "k_end": k_end, "vehicle": sim.vehicle.name,
            "command_timeout": cmd_timeout, "failsafe": {"fins": d.failsafe_fins, "propeller": d.failsafe_propeller},
            "scenario": getattr(scenario, "path", None),
@@ -459,10 +545,14 @@ def main(argv: list[str] | None = None) -> int:
         t_reached = steps * dt                 # (not the planned end: a run can be cut short)
         health.publish_if_due(t_reached, 0.0)  # the end-of-run health at once
         waitf = f", {100 * run_info['wait'] / wall:.0f}% of it waiting for the controller" if "wait" in run_info else ""
-        log.info(f"end of run: {steps} steps, {steps * dt:.2f} s simulated in {wall:.3f} s wall "
-                 f"({steps * dt / wall if wall > 0 else 0:.1f}x real time{waitf}); holding the final state")
-        # fault commands from now on are refused with the reason (the run is over), not left unanswered
-        node.set_config({**node.config, "ended_at": t_reached})
+        log.info(f"{'stopped by a signal' if stopper.stop else 'end of run'}: {steps} steps, {steps * dt:.2f} s "
+                 f"simulated in {wall:.3f} s wall ({steps * dt / wall if wall > 0 else 0:.1f}x real time{waitf})"
+                 + ("" if stopper.stop else "; holding the final state"))
+        # fault commands from now on are refused with the reason (the run is over), not left unanswered;
+        # the closing counts (command_lateness) are in the config already
+        node.set_config({**node.config, "ended_at": t_reached, "run": "ended"})
+        if stopper.stop:
+            hold_closing_config(node, stopper)
         while not stopper.stop:
             presence.poll()
             faults_from_bus(t_reached)
@@ -548,10 +638,8 @@ def _run_realtime(node, sim, publish, cmd_sub, k_end, d, dt, cmd_timeout, low_la
     t_behind = -1e9
     # the controller's deadline: its command for step k (the state published after step k) is in time
     # when it is here before step k + 1 is taken; later, step k + 1 ran on the older command
-    n_cmd = late = late_max = 0
-
-    def lateness() -> dict:
-        return {"commands": n_cmd, "late": late, "max_steps_late": late_max}
+    deadline = CommandDeadline()
+    lateness = deadline.as_dict
     try:
         for kc in clock.steps():
             if stopper.stop:
@@ -575,12 +663,7 @@ def _run_realtime(node, sim, publish, cmd_sub, k_end, d, dt, cmd_timeout, low_la
                     continue
                 sim.set_command(c)
                 last_cmd = now
-                n_cmd += 1
-                lag = k - c["k"]
-                if lag > 0:
-                    late += 1
-                    if lag > late_max:
-                        late_max = lag
+                deadline.command(c["k"], k)
             silent = now - last_cmd > cmd_timeout
             if silent != failsafe:
                 failsafe = silent
@@ -599,6 +682,7 @@ def _run_realtime(node, sim, publish, cmd_sub, k_end, d, dt, cmd_timeout, low_la
             faults_from_bus(k * dt)
             sim.fill_env(k * dt)
             sim.step(cmd, k * dt)
+            deadline.step(k, failsafe)
             k += 1
             bad = sim.divergence(k)
             if bad:

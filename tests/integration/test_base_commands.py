@@ -106,6 +106,25 @@ def test_a_scenario_against_a_simulator_already_running_is_refused(spawn, mesh, 
     assert sim.poll() is None
 
 
+def test_a_scenario_against_a_simulator_past_its_run_is_refused(spawn, mesh, tmp_path):
+    """A simulator whose run has ended (its config's run: "ended") holds its final state:
+    a base's scenario would wait for states that never come.  Refused, saying so."""
+    from services.runtime.node import Node
+
+    sc = write_scenario(tmp_path / "dive.toml", SHORT_DIVE.format(duration=6.0))
+    m = mesh(["simulator", "base", "test"])
+    sim = spawn(role_argv("simulator", "--clock", "realtime", "--duration", "0.5"), env=m.env("simulator"))
+    node = Node("test", zenoh=m.options("test"), announce=False)
+    try:
+        assert wait_until(lambda: (node.query_config("simulator", 0.5) or {}).get("run") == "ended", 60), sim.log()
+    finally:
+        node.close()
+    base = spawn(role_argv("base", "--scenario", sc, "--wait-roles", "simulator", "--no-status"), env=m.env("base"))
+    assert base.wait(timeout=60) == 2, base.log()[-3000:]
+    line = next((ln for ln in base.log().splitlines() if " error: " in ln), "")
+    assert "the simulator is already past its run" in line, line
+
+
 def test_the_base_refuses_a_duration_its_scenario_does_not_fit(spawn, tmp_path):
     """`hil run base --duration` as `hil up --duration`: a command or criterion after
     the new end is refused before anything starts (it used to run and report

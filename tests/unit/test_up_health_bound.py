@@ -56,7 +56,8 @@ def test_the_report_and_summary_count_what_was_ignored(tmp_path, capsys):
     sup.quiet = False
     sup.summary(rep)
     assert "health: 5 samples from role names this run did not start were ignored" in capsys.readouterr().err
-    assert _sup(tmp_path).report(None, set(), 0, 1.0)["health_ignored"] is None
+    none = _sup(tmp_path).report(None, set(), 0, 1.0)["health_ignored"]     # none ignored: 0, not null
+    assert none["samples"] == 0 and none["names"] == [], none
 
 
 def test_the_process_cpu_of_a_flood_on_one_name_keeps_no_list(tmp_path):
