@@ -88,14 +88,15 @@ def role_argv(role: str, *args) -> list[str]:
 
 
 @contextlib.contextmanager
-def simulator_beside(spawn, mesh, *args):
-    """A simulator process stepping in realtime at 100 Hz (extra args) and a tool node beside
-    it, as (mesh, process, node); both ended after."""
+def simulator_beside(spawn, mesh, *args, node_role: str = "tool", others: tuple = (), announce: bool = False):
+    """A simulator process stepping in realtime at 100 Hz (extra args) and a node beside it
+    (``node_role``; ``announce``: alive on the bus, as that role), in a mesh with ``others``
+    too, as (mesh, process, node); both ended after."""
     from services.runtime.node import Node
 
-    m = mesh(["simulator", "tool"])
+    m = mesh(["simulator", *others, node_role])
     sim = spawn(role_argv("simulator", "--clock", "realtime", "--rate", "100", *args), env=m.env("simulator"))
-    node = Node("tool", zenoh=m.options("tool"), announce=False)
+    node = Node(node_role, zenoh=m.options(node_role), announce=announce)
     try:
         assert node.wait_for(["simulator"], 60), sim.log()[-2000:]
         yield m, sim, node

@@ -18,7 +18,7 @@ import pytest
 
 from protocols import topics
 from tests.conftest import wait_until
-from tests.integration.conftest import role_argv
+from tests.integration.conftest import role_argv, simulator_beside
 
 pytestmark = pytest.mark.integration
 
@@ -60,14 +60,7 @@ def test_a_proxy_that_falls_behind_skips_steps_and_both_count_them(spawn, mesh):
 
 
 def test_a_run_stopped_by_a_signal_holds_its_closing_config_for_the_supervisor(spawn, mesh):
-    from services.runtime.node import Node
-
-    m = mesh(["simulator", "supervisor"])
-    sim = spawn(role_argv("simulator", "--clock", "realtime", "--rate", "100", "--duration", "60"),
-                env=m.env("simulator"))
-    node = Node("supervisor", zenoh=m.options("supervisor"))
-    try:
-        assert node.wait_for(["simulator"], 60), sim.log()[-2000:]
+    with simulator_beside(spawn, mesh, "--duration", "60", node_role="supervisor", announce=True) as (_, sim, node):
         assert wait_until(lambda: "command_lateness" in (node.query_config("simulator", 0.5) or {}), 30)
         time.sleep(1.0)                       # mid-run: the config's counts are of the last health sample
         os.kill(sim.pid, signal.SIGTERM)
@@ -88,9 +81,6 @@ def test_a_run_stopped_by_a_signal_holds_its_closing_config_for_the_supervisor(s
         assert sim.wait(timeout=5) == 0, sim.log()[-2000:]
         assert time.monotonic() - t0 < 1.5
         assert "stopped by a signal" in sim.log()
-    finally:
-        node.close()
-        spawn.kill(sim)
 
 
 def test_hil_up_stopped_by_sigint_reports_the_runs_end(spawn, tmp_path):

@@ -17,7 +17,7 @@ import pytest
 from services.simulator.faults import FaultInjector
 from services.simulator.role import build_parser, fault_reply, prefix_source
 from tests.conftest import wait_until
-from tests.integration.conftest import ROOT, role_argv
+from tests.integration.conftest import ROOT, role_argv, simulator_beside
 
 CFG = {"dt": 0.01, "k_end": 3000, "duration": 30.0}       # a simulator whose run ends at t = 30 s
 
@@ -116,15 +116,9 @@ def test_a_past_start_and_a_cut_short_end_are_said_by_hil_fault_and_the_operator
     module of the same name there would collide with this one under pytest's default
     import mode.)"""
     from protocols import topics
-    from services.runtime.node import Node
 
-    m = mesh(["simulator", "base", "tool"])
-    sim = spawn(role_argv("simulator", "--clock", "realtime", "--rate", "100", "--duration", "120"),
-                env=m.env("simulator"))
-    node = Node("tool", zenoh=m.options("tool"), announce=False)
-    try:
+    with simulator_beside(spawn, mesh, "--duration", "120", others=("base",)) as (m, sim, node):
         state = node.subscribe(topics.STATE, maxlen=1000)
-        assert node.wait_for(["simulator"], 60), sim.log()[-2000:]
         assert wait_until(lambda: any(s["t"] > 3.0 for s in state.drain()), 30), sim.log()[-2000:]
 
         r = subprocess.run([sys.executable, "-m", "services.cli", "fault", "gps", "dropout", "at=2", "duration=200",
@@ -154,9 +148,6 @@ def test_a_past_start_and_a_cut_short_end_are_said_by_hil_fault_and_the_operator
                         + r"\n", base.log())
         assert hit and float(hit.group(1)) > t_from, base.log()[-3000:]
         assert sim.poll() is None
-    finally:
-        node.close()
-        spawn.kill(sim)
 
 
 def test_the_prefix_warning_names_where_the_vehicle_file_came_from(tmp_path):
