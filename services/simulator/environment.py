@@ -2,14 +2,16 @@
 
 ``Environment.from_config(table, seed)`` reads a scenario's ``[environment]`` table;
 ``fill(env, t, pos_ned)`` writes, once per simulator step, the water velocity and
-acceleration at the vehicle (current + wave orbital motion), the density and g
-into the model's ``env`` array (layout in docs/CONTRACTS.md); ``water(depth)``
-gives the water's properties; ``surface_elevation(t, north, east)`` is the free
-surface's height: the GPS antenna's (wave-washed fixes) uses it.  The vehicle
-model's buoyancy and fin immersion use the mean level (z = 0), and the wave's
-orbital velocity and acceleration are taken at the centre of buoyancy only (no
-moment from their gradient along the hull): waves move and push the vehicle as a
-whole, they do not yet rock its buoyancy.
+acceleration at the vehicle (current + wave orbital motion), the density and g,
+the free surface over the hull as a plane (elevation and slope) and the wave
+kinematics averaged along the hull into the model's ``env`` array (layout in
+docs/CONTRACTS.md; ``hull_sums`` says how); ``water(depth)`` gives the water's
+properties; ``surface_elevation(t, north, east)`` is the free surface's height:
+the GPS antenna's (wave-washed fixes) uses it.  The vehicle model takes its
+buoyancy and fin immersion against that plane (model.surface_plane), so a
+surfaced hull heaves and pitches with a swell and averages out waves shorter
+than itself.  Deep, the wave's orbital velocity and acceleration are taken at
+the centre of buoyancy (no moment from their gradient along the hull).
 
 Sources:
 - Water: TEOS-10 through ``gsw`` (IOC, SCOR and IAPSO 2010): absolute salinity
@@ -62,13 +64,27 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-# env array layout (docs/CONTRACTS.md): [0:3] water velocity NED, [3:6] water
-# acceleration NED, [6] rho, [7] g.
+# env array layout (docs/CONTRACTS.md; model.ENV names the same indices): [0:3] water
+# velocity NED at the CB, [3:6] water acceleration NED at the CB, [6] rho, [7] g,
+# [8] the surface plane's elevation over the CB (m, up), [9:11] its slope
+# (d eta/dN, d eta/dE), [11:13] the hull's horizontal axis (R e_x)_N, (R e_x)_E and
+# [13] its half-length l (m), both written by the model's step for the next fill,
+# [14:17] water velocity and [17:20] acceleration averaged along the hull (NED).
+# An array of the older 8-long layout is still filled (without the surface).
 ENV_VEL = slice(0, 3)
 ENV_ACC = slice(3, 6)
 ENV_RHO = 6
 ENV_G = 7
-ENV_LEN = 8
+ENV_ETA = 8
+ENV_ETA_N = 9
+ENV_ETA_E = 10
+ENV_HULL_N = 11
+ENV_HULL_E = 12
+ENV_HULL_L = 13
+ENV_VEL_HULL = slice(14, 17)
+ENV_ACC_HULL = slice(17, 20)
+ENV_SURFACE_LEN = 11  # long enough for the surface plane
+ENV_LEN = 20
 
 P_ATM = 101325.0  # Pa, standard atmosphere
 G0 = 9.80665  # m/s^2, standard gravity (used for datasheet units like mg)
@@ -338,6 +354,28 @@ class Waves:
         self.sb = np.sin(beta)
         self.eps = rng.random(n_comp) * 2 * math.pi
 
+    @classmethod
+    def regular(cls, height: float, period: float, direction: float = 0.0, g: float = G0,
+                phase: float = 0.0) -> "Waves":
+        """A regular (single-component, long-crested) Airy wave of ``height`` H (m, crest
+        to trough) and ``period`` T (s), travelling toward ``direction`` (rad from north):
+        eta = H/2 cos(w t - k (n cos b + e sin b) + phase), w = 2 pi / T, k = w^2 / g."""
+        if not (height > 0 and period > 0 and math.isfinite(height) and math.isfinite(period)):
+            raise ValueError(f"regular wave: height {height!r} m and period {period!r} s must be > 0")
+        self = cls.__new__(cls)
+        w = 2 * math.pi / period
+        self.g = g
+        self.hs = math.sqrt(2.0) * height  # 4 sqrt(m0), m0 = (H/2)^2 / 2
+        self.omega = np.array([w])
+        self.amp = np.array([height / 2])
+        self.k = self.omega**2 / g
+        self.cb = np.array([math.cos(direction)])
+        self.sb = np.array([math.sin(direction)])
+        self.kn = self.k * self.cb
+        self.ke = self.k * self.sb
+        self.eps = np.array([float(phase)])
+        return self
+
     def phase(self, t, north, east):
         return self.omega * t - self.kn * north - self.ke * east + self.eps
 
@@ -350,6 +388,13 @@ class Waves:
         return _airy_sum(float(t), float(north), float(east), 0.0, self.omega, self.kn, self.ke, self.eps,
                          self.amp, self.k, self.cb, self.sb)[6]  # sum a cos(th) at z = 0
 
+    def surface(self, t, north=0.0, east=0.0):
+        """(eta, d eta/dN, d eta/dE) at one point: the elevation (m, up positive) and its
+        horizontal gradient, sum a cos(th) and sum a (k_N, k_E) sin(th), th as in ``phase``."""
+        r = hull_sums(float(t), float(north), float(east), 0.0, self.omega, self.kn, self.ke, self.eps,
+                      self.amp, self.k, self.cb, self.sb, 0.0, 0.0, 0.0)
+        return r[7], r[8], r[9]
+
     def kinematics(self, t, north, east, depth):
         """Orbital velocity and acceleration (NED, m/s and m/s^2) and dynamic pressure / (rho g) (m)
         at a point ``depth`` below the mean surface (linear Airy, deep water; DNV-RP-C205 Table 3-1):
@@ -360,16 +405,45 @@ class Waves:
         return (r[0], r[1], r[2]), (r[3], r[4], r[5]), r[6]
 
 
-@njit(cache=True)
 def _airy_sum(t, n, e, d, omega, kn, ke, eps, amp, k, cb, sb):
-    """The sums of Waves.kinematics, compiled (3x faster than numpy on ~100 components)."""
+    """The sums of Waves.kinematics: hull_sums' first seven, for a point (no hull)."""
+    return hull_sums(t, n, e, d, omega, kn, ke, eps, amp, k, cb, sb, 0.0, 0.0, 0.0)[:7]
+
+
+@njit(cache=True)
+def hull_sums(t, n, e, d, omega, kn, ke, eps, amp, k, cb, sb, ux, uy, lh):
+    """The sums of Waves.kinematics at the point (returned first; ``_airy_sum``), and
+    in the same loop what a hull along the horizontal unit vector (ux, uy), reaching
+    +-lh (m) about the point, feels of the waves.  Returns 19 values:
+    [0:7] the point's kinematics and head (Waves.kinematics), [7:10] the point's eta,
+    d eta/dN, d eta/dE, [10:13] the hull's surface plane, [13:19] the water velocity
+    and acceleration averaged along the hull (NED).
+
+    Per component (amplitude a, phase th at the point, wavenumber vector k, its
+    projection on the hull kappa = k . u, x = kappa lh), the least-squares line
+    eta ~ eta_h + s_h xi over the hull's length xi in [-lh, lh] (uniform weight) of
+    a cos(th - kappa xi) is
+        eta_h = a F0(x) cos th,    s_h = a kappa F1(x) sin th,
+        F0 = sin x / x,   F1 = 3 (sin x - x cos x) / x^3   (3 j1(x)/x),
+    and the mean of the component's kinematics along the hull is F0 times its value
+    at the point.  F0, F1 -> 1 as x -> 0 (waves long against the hull: the point's
+    eta and slope exactly, to O(x^2)); for x >> 1 they average out (|F0| < 0.22
+    past the first zero, x = pi: lambda < 2 lh / cos(beta)).  The slope across the
+    hull (thin, 0.23 m) is the point's.  The plane is eta_h + (d eta_h/dN, d eta_h/dE)
+    . (horizontal offset): the along-hull gradient s_h u, the cross gradient the
+    point's.  lh = 0: no hull, the point's values (F0 = F1 = 1)."""
     vn = ve = vd = an = ae = ad = head = 0.0
+    eta = eta_n = eta_e = 0.0
+    etah = eth_n = eth_e = 0.0
+    hvn = hve = hvd = han = hae = had = 0.0
     dd = d if d > 0.0 else 0.0  # above the mean level: the z = 0 kinematics
     for i in range(omega.size):
         th = omega[i] * t - kn[i] * n - ke[i] * e + eps[i]
         dec = math.exp(-k[i] * dd)
-        c = math.cos(th) * dec
-        s = math.sin(th) * dec
+        cth = math.cos(th)
+        sth = math.sin(th)
+        c = cth * dec
+        s = sth * dec
         aw = amp[i] * omega[i]
         vh = aw * c
         ah = -aw * omega[i] * s
@@ -380,7 +454,35 @@ def _airy_sum(t, n, e, d, omega, kn, ke, eps, amp, k, cb, sb):
         ae += ah * sb[i]
         ad += aw * omega[i] * c
         head += amp[i] * c
-    return vn, ve, vd, an, ae, ad, head
+        # the free surface at the point
+        eta += amp[i] * cth
+        a_s = amp[i] * sth
+        eta_n += a_s * kn[i]
+        eta_e += a_s * ke[i]
+        # along the hull: least-squares line and mean (F0, F1 of x = kappa lh)
+        kap = kn[i] * ux + ke[i] * uy
+        x = kap * lh
+        x2 = x * x
+        if x2 < 1e-2:  # series (|x| < 0.1): the closed forms cancel there
+            f0 = 1.0 - x2 / 6.0 * (1.0 - x2 / 20.0 * (1.0 - x2 / 42.0))
+            f1 = 1.0 - x2 / 10.0 * (1.0 - x2 / 28.0 * (1.0 - x2 / 54.0))
+        else:
+            sx = math.sin(x)
+            cx = math.cos(x)
+            f0 = sx / x
+            f1 = 3.0 * (sx - x * cx) / (x2 * x)
+        etah += amp[i] * f0 * cth
+        red = a_s * kap * (1.0 - f1)  # the along-hull slope's part the fit leaves out
+        eth_n += a_s * kn[i] - red * ux
+        eth_e += a_s * ke[i] - red * uy
+        hvn += f0 * vh * cb[i]
+        hve += f0 * vh * sb[i]
+        hvd += f0 * aw * s
+        han += f0 * ah * cb[i]
+        hae += f0 * ah * sb[i]
+        had += f0 * aw * omega[i] * c
+    return (vn, ve, vd, an, ae, ad, head, eta, eta_n, eta_e, etah, eth_n, eth_e,
+            hvn, hve, hvd, han, hae, had)
 
 
 # ---------------------------------------------------------------------------
@@ -391,7 +493,9 @@ class Environment:
                  profile=None, current_speed=0.0, current_dir=0.0, current_vertical=0.0,
                  current_profile=None, gm_sigma=0.0, gm_tau=300.0,
                  wave_spectrum="none", hs=0.0, tp=6.0, gamma=3.3, wave_dir=0.0, wave_spreading=0.0,
-                 wave_components=120, seed=0):
+                 wave_components=120, waves: "Waves | None" = None, seed=0):
+        """``waves``: a sea built beforehand (e.g. ``Waves.regular``), used instead of the
+        spectrum's."""
         import gsw
 
         self.lat = float(lat)  # degrees: a person reads these
@@ -413,7 +517,9 @@ class Environment:
         self._gm = self._rng_current.standard_normal(2) * self.gm_sigma if self.gm_sigma > 0 else np.zeros(2)
         self._t_last = None
         self.waves = None
-        if wave_spectrum != "none" and hs > 0:
+        if waves is not None:
+            self.waves = waves
+        elif wave_spectrum != "none" and hs > 0:
             self.waves = Waves(wave_spectrum, hs, tp, gamma, wave_dir, wave_spreading, wave_components,
                                self.g, rng_for(seed, "waves"))
         self.wave_bound = float(self.waves.amp.sum()) if self.waves is not None else 0.0  # max |eta|
@@ -480,19 +586,47 @@ class Environment:
         return np.array([c[0] + self._gm[0], c[1] + self._gm[1], c[2]])
 
     def fill(self, env: np.ndarray, t: float, pos_ned) -> np.ndarray:
-        """Write water velocity, acceleration, rho and g at the vehicle into ``env`` (once per step)."""
+        """Write water velocity, acceleration, rho and g at the vehicle into ``env`` (once per step);
+        and, in an env of the full layout, the free surface over the hull as a plane (elevation
+        over the CB, slope) and the water velocity and acceleration averaged along the hull, for
+        the hull the model declared in ``env`` at its last step (axis and half-length; none
+        declared: the point's values), from the same wave components in the same compiled sum
+        (``hull_sums``).  Without waves the surface is the mean level.  An 8-long ``env`` (the
+        layout before the surface was added) gets the first eight fields only; an 11-long one
+        the point's surface as well."""
         n, e, d = float(pos_ned[0]), float(pos_ned[1]), float(pos_ned[2])
         c = self.current(t, d)
+        size = env.shape[0]
         if self.waves is not None:
-            vel, acc, head = self.waves.kinematics(t, n, e, d)
-            env[0] = c[0] + vel[0]
-            env[1] = c[1] + vel[1]
-            env[2] = c[2] + vel[2]
-            env[3], env[4], env[5] = acc
-            self.wave_head = head
+            w = self.waves
+            ux = uy = lh = 0.0
+            if size >= ENV_LEN:
+                hn, he, half = float(env[ENV_HULL_N]), float(env[ENV_HULL_E]), float(env[ENV_HULL_L])
+                h = math.hypot(hn, he)
+                if half > 0.0 and h > 1e-9:  # a hull pointing straight down has no length in plan
+                    ux, uy, lh = hn / h, he / h, half * h
+            r = hull_sums(float(t), n, e, d, w.omega, w.kn, w.ke, w.eps, w.amp, w.k, w.cb, w.sb, ux, uy, lh)
+            env[0] = c[0] + r[0]
+            env[1] = c[1] + r[1]
+            env[2] = c[2] + r[2]
+            env[3], env[4], env[5] = r[3], r[4], r[5]
+            self.wave_head = r[6]
+            if size >= ENV_LEN:
+                env[ENV_ETA], env[ENV_ETA_N], env[ENV_ETA_E] = r[10], r[11], r[12]
+                env[14] = c[0] + r[13]
+                env[15] = c[1] + r[14]
+                env[16] = c[2] + r[15]
+                env[17], env[18], env[19] = r[16], r[17], r[18]
+            elif size >= ENV_SURFACE_LEN:
+                env[ENV_ETA], env[ENV_ETA_N], env[ENV_ETA_E] = r[7], r[8], r[9]
         else:
             env[0], env[1], env[2] = c
             env[3] = env[4] = env[5] = 0.0
+            if size >= ENV_SURFACE_LEN:
+                env[ENV_ETA] = env[ENV_ETA_N] = env[ENV_ETA_E] = 0.0
+            if size >= ENV_LEN:
+                env[14], env[15], env[16] = c
+                env[17] = env[18] = env[19] = 0.0
         env[ENV_RHO] = self.water_column.rho_at(d)
         env[ENV_G] = self.g
         return env

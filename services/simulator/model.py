@@ -6,9 +6,12 @@ with F_I the rigid-body inertial efforts of Eq. (3) plus the added-mass
 (Munk/Kirchhoff) inertial efforts, F_H the hydrodynamic efforts of Eq. (4) built
 as Eqs. (7)-(8): body + K_int * fins (K_int: the body-fin interference
 factor, not the roll moment K), F_G + F_B the hydrostatics of Eq. (9) (with
-the free surface: buoyancy follows the immersed part), F_T the propeller.
+the free surface: buoyancy follows the immersed part, taken against the local
+wave surface, ``surface_plane``), F_T the propeller.
 Every hydrodynamic effort uses the velocity relative to the water; the
-current and the wave orbital velocity/acceleration enter through ``env``.
+current, the wave orbital velocity/acceleration (at the CB deep, averaged along
+the hull near the surface, ``water_motion``) and the free surface over the hull
+(elevation and slope) enter through ``env``.
 
 Attitude is a unit quaternion, so the kinematics stay finite through
 theta = +-90 deg.  Fixed-step RK4 is compiled with numba (the level of compiled
@@ -38,17 +41,31 @@ I_NU, I_POS, I_QUAT, I_FIN, I_FINRATE, I_PROP = 0, 6, 9, 13, 17, 21
 
 
 class ENV:
-    """Indices of the environment vector."""
-    VN, VE, VD, AN, AE, AD, RHO, G = range(8)
-    SIZE = 8
+    """Indices of the environment vector (docs/CONTRACTS.md): water velocity and
+    acceleration at the CB (NED), rho, g; the free surface over the hull as a plane,
+    elevation over the CB (m, up positive) and slope (d eta/dN, d eta/dE); the hull the
+    model declares for the next ``Environment.fill`` (its horizontal axis (R e_x)_N,
+    (R e_x)_E and half-length, written by ``rk4_step``); the water velocity and
+    acceleration averaged along the hull (NED), which the model uses near the surface.
+    An env of the older 8-long layout is still accepted (mean level, no hull average)."""
+    VN, VE, VD, AN, AE, AD, RHO, G, ETA, ETA_N, ETA_E, HULL_N, HULL_E, HULL_L = range(14)
+    VN_H, VE_H, VD_H, AN_H, AE_H, AD_H = range(14, 20)
+    SIZE = 20
 
 
-def make_env(rho=1025.0, current_ned=(0.0, 0.0, 0.0), accel_ned=(0.0, 0.0, 0.0), g=9.80665):
+def make_env(rho=1025.0, current_ned=(0.0, 0.0, 0.0), accel_ned=(0.0, 0.0, 0.0), g=9.80665, eta=0.0,
+             eta_slope=(0.0, 0.0)):
+    """An env vector; the water's velocity and acceleration are uniform (the hull's
+    average is the CB's value), the surface the plane eta + eta_slope . (N, E)."""
     e = np.zeros(ENV.SIZE)
     e[0:3] = current_ned
     e[3:6] = accel_ned
     e[ENV.RHO] = rho
     e[ENV.G] = g
+    e[ENV.ETA] = eta
+    e[ENV.ETA_N:ENV.ETA_E + 1] = eta_slope
+    e[ENV.VN_H:ENV.VD_H + 1] = current_ned
+    e[ENV.AN_H:ENV.AD_H + 1] = accel_ned
     return e
 
 
@@ -83,8 +100,8 @@ def fin_row(x, gamma, r_cp, area, cla, K_int, a_stall, cd0, ae, oswald, k_delta_
 (P_M, P_VOL, P_XG, P_YG, P_ZG, P_XB, P_YB, P_ZB, P_XUU, P_SB, P_XBASE, P_RADIUS,
  P_PD, P_PX, P_WAKE, P_TDED, P_J0, P_NMAX, P_TAU, P_PMAX,
  P_WN, P_ZETA, P_DMAX, P_RMAX, P_NFIN,
- P_HYDRO, P_STATIC, P_PROP, P_ADDED, P_ACT, P_REACH) = range(31)
-NP = 31
+ P_HYDRO, P_STATIC, P_PROP, P_ADDED, P_ACT, P_REACH, P_LHULL) = range(32)
+NP = 32
 W_FRAC = 6 + NF  # work vector: efforts(6), commanded fins(NF), station immersion(n)
 
 
@@ -146,11 +163,100 @@ def immersed_fraction(depth, radius):
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
+def surface_plane(zpos, R, env, P):
+    """The free surface over the hull, a plane: eta(r) ~ eta_h + (d eta_h/dN, d eta_h/dE) .
+    (horizontal NED offset of r from the CB), from ``env`` (ENV.ETA, ENV.ETA_N, ENV.ETA_E).
+    A point r (body axes, about the CB) is then at the depth below the local surface
+    (z down, eta up)
+
+        d(r) = z + eta(r) = z_s + (R^T n) . r,   z_s = z + eta_h,   n = (eta_N, eta_E, 1),
+
+    so the returned ``Rs`` is R with its third row (R^T e_z, which only the immersion
+    uses in fins and stations) replaced by R^T n; the gravity and the buoyancy keep
+    R^T e_z: the buoyancy of the volume under the local surface is vertical.  Still
+    water (or an 8-long env): z_s = z and Rs = R exactly.
+
+    Why a plane, not eta summed at each station: the exact sums are components x
+    stations cosines per derivatives call, 120 x 24 on Pirajuba: measured in-process
+    (timeit, best of 5-15 repeats, this 2-CPU machine at load ~2) 23 us a call, 92 us per RK4
+    step, against 0.37 us for a whole derivatives call deep and 0.52-0.66 us at the
+    surface (compiled loop; ~1.3 us called from Python), ~2 us for the whole step;
+    and the kernel has only ``env``, no wave components.  ``Environment.fill`` sums
+    the plane over the same components as the orbital kinematics, once per step
+    (+2.3 us: 6.9 us instead of 4.6 us for 120 components): each component's
+    least-squares line along the hull the model declared (half-length l =
+    P_LHULL, environment.hull_sums).  For waves long against the hull (k l << 1)
+    that is the elevation and slope at the CB, the first-order expansion about it,
+    exact to O((k l)^2) (its error at the hull's ends, a (k L/2)^2 / 2: 0.0016 a in a
+    100 m swell, 0.16 a at lambda = 10 m): the waves in which a surfaced hull heaves and pitches
+    with the surface, where the effect matters.  A wave shorter than the hull is
+    averaged out instead: the expansion about the CB would apply its eta_0 and its
+    full slope (k a) to the whole hull, a spurious heave and pitch forcing that
+    the hull does not feel.
+
+    Also returns ``ztest``: a depth no station can be shallower than,
+    z + min(eta_h, 0) - x_max (|eta_N| + |eta_E|) with x_max = P_REACH - P_RADIUS the
+    stations' largest arm; deeper than P_REACH every station is immersed under the
+    plane (|(R^T n)_x| <= 1 + |eta_N| + |eta_E|), so the closed-form buoyancy holds.
+    It is never deeper than z, so every state the mean-level test called shallow
+    stays shallow; in still water it is z itself (bit for bit the test before).
+    min(eta_h, 0) rather than the sea's bound max|eta| (``Environment.wave_bound``):
+    the local elevation is known here, and |eta_h| <= the bound: the results are the
+    mean-level model's, bit for bit, wherever ztest >= P_REACH (deeper than
+    P_REACH + |eta_h| + x_max |grad eta_h|, at most P_REACH + wave_bound + x_max
+    sum a k), and in still water everywhere.  (Keeping the closed form also where a
+    trough brings ztest < P_REACH <= z but no station pierces the surface cost the
+    deep step 10-15 %, measured: a second test in the station loop; there the sums
+    differ from the closed form by rounding, ~1e-16 relative.)"""
+    if env.shape[0] > 10:  # ENV.ETA_E: the surface is given
+        eta0, en, ee = env[8], env[9], env[10]
+    else:
+        eta0 = en = ee = 0.0
+    zs = zpos + eta0
+    Rs = (R[0], R[1], R[2], R[3], R[4], R[5],
+          R[6] + en * R[0] + ee * R[3], R[7] + en * R[1] + ee * R[4], R[8] + en * R[2] + ee * R[5])
+    ztest = zpos + min(eta0, 0.0) - (P[P_REACH] - P[P_RADIUS]) * (abs(en) + abs(ee))
+    return zs, Rs, ztest
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def station_immersion(zs, s6, ztest, P, st, wrk):
+    """Each hull station's immersed fraction against the local surface, into
+    ``wrk[W_FRAC:]``: station i's centre (x_i, 0, 0) is at depth z_s + s6 x_i, s6 =
+    (R^T n)_x (``surface_plane``: zs = z_s, s6 = Rs[6], ztest).  Returns ``shallow``:
+    False (every fraction 1, the closed form of Eq. (9)) when ztest >= P_REACH, True
+    near the surface."""
+    shallow = ztest < P[P_REACH]
+    for i in range(st.shape[0]):
+        wrk[W_FRAC + i] = immersed_fraction(zs + s6 * st[i, 0], st[i, 1]) if shallow else 1.0
+    return shallow
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def water_motion(env, shallow):
+    """The water's velocity and acceleration (NED) the hull moves in: near the surface
+    (``shallow``) their average along the hull (ENV.VN_H..AD_H: a wave shorter than the
+    hull pushes it little, as it lifts it little, ``surface_plane``), deep the CB's
+    (ENV.VN..AD, the kinematics at the CB, bit for bit as before the hull average).  At
+    the depth where the choice switches (z >= P_REACH = 1.05 m on Pirajuba) the two
+    differ by at most (1 - sin(k l)/(k l)) e^(-k P_REACH) <= 4 % of a component's
+    surface value (at lambda = 3.6 m; long waves are not averaged, short ones have
+    decayed).  An env without the hull average: the CB's."""
+    if shallow and env.shape[0] > 19:
+        return env[14], env[15], env[16], env[17], env[18], env[19]
+    return env[0], env[1], env[2], env[3], env[4], env[5]
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def hydrostatic_efforts(zpos, R, P, st, rho, g, shallow, frac):
     """Paper Eq. (9): gravity and buoyancy, with the Euler-angle terms written as
     the third row of the rotation matrix: (-sin th, sin ph cos th, cos ph cos th)
     = R^T e_z.  Near the surface the buoyancy is integrated over the immersed
-    part of each station (the free surface), so the vehicle floats."""
+    part of each station (the free surface), so the vehicle floats.  The immersed
+    fractions ``frac`` are each station's against the local wave surface
+    (``surface_plane``): a station under a crest displaces more, under a trough
+    less, which is the wave's own buoyancy, rho g A_wp eta to first order, and
+    its moment along the hull; the buoyancy stays vertical (-rho g f_i V_i e_z)."""
     gx, gy, gz = R[6], R[7], R[8]  # R^T e_z
     m, xg, yg, zg = P[P_M], P[P_XG], P[P_YG], P[P_ZG]
     W = m * g
@@ -348,7 +454,11 @@ def fin_efforts(ur, vr, wr, p, q, r, zpos, R, x, F, nfin, rho):
     through its axis: no moment about it (slender-body theory, Pitts, Nielsen &
     Kaattari 1957, NACA Rep. 1307: the carry-over lift on a circular body has no roll
     moment about its axis).  Its force and its pitch and yaw moments stay in
-    (Y, Z, M, N), at the fin's x."""
+    (Y, Z, M, N), at the fin's x.
+
+    ``zpos`` and the third row of ``R`` serve the fins' immersion only (``fin_force``):
+    the dynamics pass the local surface's, z_s and R^T n of ``surface_plane``, so a fin
+    pierces the wave surface, not the mean level."""
     X = Y = Z = K = M = N = 0.0
     for i in range(nfin):
         fx, fn, fx_lift, fn_lift = fin_force(ur, vr, wr, p, q, r, zpos, R, x[I_FIN + i], F, i, F[i, FKINT], rho)
@@ -445,13 +555,28 @@ def immersed_volume(P, st, shallow, frac):
 def fluid_acceleration_efforts(R, ax, ay, az, vcx, vcy, vcz, p, q, r, MA, vsub, xsub, rho):
     """Efforts of an accelerating water mass (waves; Fossen 2021 §10.3), body axes:
 
-    Froude-Krylov, F_FK = rho V_sub a_f (a_f = R^T a the water's acceleration, taken at
-    the CB for the whole hull), acting at the centroid x_sub of the displaced volume:
+    Froude-Krylov, F_FK = rho V_sub a_f (a_f = R^T a the water's acceleration, at the CB
+    deep, averaged along the hull near the surface: ``water_motion``), acting at the
+    centroid x_sub of the displaced volume:
     the pressure gradient that accelerates the water acts on the immersed part only,
     so ``vsub`` = V_sub (m^3) and ``xsub`` = x_sub (m) come from the hull stations as
     the buoyancy of Eq. (9) does (``immersed_volume``, once per ``derivatives`` call).
     Its moment about the CB, M_FK = -rho V_sub x_sub a_f,z and N_FK = rho V_sub x_sub
     a_f,y, is zero deep, where V_sub = V at the CB.
+
+    This is the pressure-gradient part of the Froude-Krylov force only, and with the
+    stations' immersion taken against the local surface it must be.  The incident
+    wave's dynamic pressure p_d on the wetted hull S_w (n out of the body), by Gauss
+    with S_w closed by the waterplane A_wp (its outward normal e_up):
+        F_FK = -int_S_w p_d n dS = -int_V_sub grad p_d dV + int_A_wp p_d dA e_up
+             = rho V_sub a_f + rho g eta A_wp e_up
+    (linearised Euler, -grad p_d = rho du/dt = rho a; p_d = rho g eta at z = 0)
+    (Faltinsen 1990, "Sea loads on ships and offshore structures", ch. 3, the
+    Froude-Kriloff force; Fossen 2021 §10.3 for the fluid-acceleration form).  The
+    waterplane term is the buoyancy change that the immersion against eta gives
+    (``hydrostatic_efforts``, ``surface_plane``: rho g A_wp eta to first order); adding
+    it here as well would count it twice.  In a long wave the two together make a
+    floating hull with m = rho V_sub follow the surface: heave/eta -> 1.
 
     Added mass on the relative acceleration, M_A nu_c_dot with
     nu_c_dot = R^T a - w x v_c.  Its limit: M_A is the deep-water added mass of the
@@ -518,22 +643,23 @@ def derivatives(x, cmd, env, P, Minv, MA, I, st, F, kt, kq, dx, wrk):
     q0, q1, q2, q3 = x[9], x[10], x[11], x[12]
     R = rotation(q0, q1, q2, q3)
     rho, g = env[6], env[7]  # ENV.RHO, ENV.G
-    # water velocity in body axes and the velocity relative to the water
-    vcx = R[0] * env[0] + R[3] * env[1] + R[6] * env[2]
-    vcy = R[1] * env[0] + R[4] * env[1] + R[7] * env[2]
-    vcz = R[2] * env[0] + R[5] * env[1] + R[8] * env[2]
-    ur, vr, wr = u - vcx, v - vcy, w - vcz
     zpos = x[8]
+    # immersed fraction of each hull station against the local free surface (waves), once
+    # per call; zs, Rs: the CB's depth below it and the depth gradient along the body axes
+    # (Rs[6:9] = R^T n); still water: zpos and R themselves
+    zs, Rs, ztest = surface_plane(zpos, R, env, P)
+    shallow = station_immersion(zs, Rs[6], ztest, P, st, wrk)
+    vsub, xsub = immersed_volume(P, st, shallow, wrk)  # the displaced volume and its centroid
+    # water velocity in body axes and the velocity relative to the water
+    wn, we, wd, an, ae, ad = water_motion(env, shallow)
+    vcx = R[0] * wn + R[3] * we + R[6] * wd
+    vcy = R[1] * wn + R[4] * we + R[7] * wd
+    vcz = R[2] * wn + R[5] * we + R[8] * wd
+    ur, vr, wr = u - vcx, v - vcy, w - vcz
     nfin = int(P[P_NFIN])
     tau = wrk
     for i in range(6):
         tau[i] = 0.0
-    # immersed fraction of each hull station (the free surface), once per call
-    nst = st.shape[0]
-    shallow = zpos < P[P_REACH]
-    for i in range(nst):
-        wrk[W_FRAC + i] = immersed_fraction(zpos + R[6] * st[i, 0], st[i, 1]) if shallow else 1.0
-    vsub, xsub = immersed_volume(P, st, shallow, wrk)  # the displaced volume and its centroid
 
     # left side of Eq. (1): F_I
     fi = rigid_body_inertial_efforts(u, v, w, p, q, r, P[P_M], P[P_XG], P[P_YG], P[P_ZG], I)
@@ -543,7 +669,7 @@ def derivatives(x, cmd, env, P, Minv, MA, I, st, F, kt, kq, dx, wrk):
         fa = added_mass_inertial_efforts(ur, vr, wr, p, q, r, MA)
         for i in range(6):
             tau[i] -= fa[i]
-        fw = fluid_acceleration_efforts(R, env[3], env[4], env[5], vcx, vcy, vcz, p, q, r, MA, vsub, xsub, rho)
+        fw = fluid_acceleration_efforts(R, an, ae, ad, vcx, vcy, vcz, p, q, r, MA, vsub, xsub, rho)
         for i in range(6):
             tau[i] += fw[i]
         tau[4] += fw[6]  # the Froude-Krylov force's moment about the CB (zero deep)
@@ -553,7 +679,7 @@ def derivatives(x, cmd, env, P, Minv, MA, I, st, F, kt, kq, dx, wrk):
         fb = body_hydrodynamic_efforts(ur, vr, wr, p, q, r, P, st, rho, wrk)
         for i in range(6):
             tau[i] += fb[i]
-        ff = fin_efforts(ur, vr, wr, p, q, r, zpos, R, x, F, nfin, rho)
+        ff = fin_efforts(ur, vr, wr, p, q, r, zs, Rs, x, F, nfin, rho)  # fins pierce the local surface
         for i in range(6):
             tau[i] += ff[i]
     if P[P_STATIC] != 0.0:
@@ -662,7 +788,10 @@ def _post_step(x, P):
 def rk4_step(x, cmd, dt, env, P, Minv, MA, I, st, F, kt, kq, buf):
     """One classical Runge-Kutta step, in place; ``buf`` is (6, NX) scratch:
     k1..k4, the stage state, the work vector.  One call site of ``derivatives``
-    (inlined), so the compiled step holds no calls."""
+    (inlined), so the compiled step holds no calls.  ``env`` is held through the
+    step; after it the step declares the hull for the next ``Environment.fill`` in an
+    env of the full layout (ENV.HULL_N, HULL_E: the horizontal components of the body
+    x axis, R e_x; ENV.HULL_L = P_LHULL), the only fields of ``env`` the model writes."""
     xt, wrk = buf[4], buf[5]
     for i in range(NX):
         xt[i] = x[i]
@@ -677,6 +806,10 @@ def rk4_step(x, cmd, dt, env, P, Minv, MA, I, st, F, kt, kq, buf):
     for i in range(NX):
         x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     _post_step(x, P)
+    if env.shape[0] > 13:  # declare the hull to the next Environment.fill: (R e_x)_N, (R e_x)_E, l
+        env[11] = 1.0 - 2.0 * (x[11] * x[11] + x[12] * x[12])
+        env[12] = 2.0 * (x[10] * x[11] + x[12] * x[9])
+        env[13] = P[P_LHULL]
 
 
 @njit(cache=True, fastmath=FASTMATH)
@@ -748,9 +881,13 @@ def outputs(x, cmd, env, P, Minv, MA, I, st, F, kt, kq, Dm, out, dx, wrk):
     out[O_THETA] = math.asin(max(-1.0, min(1.0, s)))
     out[O_PSI] = math.atan2(2 * (q0 * q3 + q1 * q2), 1 - 2 * (q2 * q2 + q3 * q3))
     R = rotation(q0, q1, q2, q3)
-    vcx = R[0] * env[0] + R[3] * env[1] + R[6] * env[2]
-    vcy = R[1] * env[0] + R[4] * env[1] + R[7] * env[2]
-    vcz = R[2] * env[0] + R[5] * env[1] + R[8] * env[2]
+    # the water the dynamics take the relative velocity to (near the surface: the hull's average)
+    zs, Rs, ztest = surface_plane(x[8], R, env, P)
+    shallow = station_immersion(zs, Rs[6], ztest, P, st, wrk)
+    wn, we, wd = water_motion(env, shallow)[0:3]
+    vcx = R[0] * wn + R[3] * we + R[6] * wd
+    vcy = R[1] * wn + R[4] * we + R[7] * wd
+    vcz = R[2] * wn + R[5] * we + R[8] * wd
     ur, vr, wr = x[0] - vcx, x[1] - vcy, x[2] - vcz
     V = math.sqrt(ur * ur + vr * vr + wr * wr)
     out[O_UR], out[O_VR], out[O_WR], out[O_V] = ur, vr, wr, V
@@ -820,6 +957,12 @@ class VehicleModel:
         P[P_RADIUS] = vehicle.hull.diameter / 2
         # deeper than this the whole hull is under water, whatever the attitude
         P[P_REACH] = P[P_RADIUS] + float(np.max(np.abs(d.stations[:, 0])))
+        # the hull's half-length for the waves' average along it: the uniform segment with the
+        # stations' second moment of volume about the CB, l = sqrt(3 sum V_i x_i^2 / sum V_i)
+        # (0.75 m on Pirajuba: the volume-weighted average of a wave e^(i k x) over the stations
+        # is the segment's sin(k l)/(k l) within 0.04 for lambda > 1 m, 0.06 for every k)
+        vw, xb = d.stations[:, 3], d.stations[:, 5]
+        P[P_LHULL] = math.sqrt(3.0 * float(np.sum(vw * xb * xb)) / float(np.sum(vw)))
         pr, mo, fi = vehicle.propeller, vehicle.motor, vehicle.fins
         P[P_PD], P[P_PX], P[P_WAKE], P[P_TDED], P[P_J0] = pr.diameter, d.prop_x, pr.wake_fraction, pr.thrust_deduction, d.j_zero
         P[P_NMAX], P[P_TAU], P[P_PMAX] = mo.max_rpm / 60.0, mo.time_constant, mo.max_power
