@@ -333,6 +333,8 @@ def deadline_line(cl) -> str | None:
     fresh = steps - 1 - stale
     if not stale:
         head = (f"controller: all {n} commands in time for the next step" if not late else f"controller: {lates}")
+        if steps == 1:
+            return head + "; its one step was the first, on the command the run started with"
         return head + f"; each of the {steps} steps but the first ran on the command for the state before it"
     sl = cl.get("stale_late")
     why = ("" if not (_count(sl) and sl <= stale) else " (that command came late)" if sl == stale else
@@ -662,8 +664,6 @@ class Supervisor:
                             fresh.add(item.key.split("/")[2])
                     time.sleep(0.02)
             alive_end = node.alive()
-            if self._states is not None:
-                self._last_state = self._states.latest()
             for r in roles:
                 if r in alive_end:
                     try:
@@ -672,6 +672,10 @@ class Supervisor:
                         pass
             if "simulator" in alive_end:
                 self._closing_configs(node)
+            if self._states is not None:      # (after the run's end, when a signal stopped it)
+                latest = self._states.latest()
+                if latest is not None:
+                    self._last_state = latest
         finally:
             # our handler stays in place while the roles stop: a second Ctrl-C must not cut it short;
             # the recorder stops after the others, so that their closing samples are in its file
@@ -756,6 +760,13 @@ class Supervisor:
         p = self.procs.get("simulator")
         if p is None or not isinstance(cfg, dict) or cfg.get("run") != "running" or not p.alive():
             return
+        try:        # (its run may have ended since: then no signal, its closing config as it is)
+            again = node.query_config("simulator", timeout=0.3)
+        except Exception:
+            again = None
+        if isinstance(again, dict) and again.get("run") == "ended":
+            self.configs["simulator"] = again
+            return
         try:
             os.killpg(p.popen.pid, signal.SIGTERM)
         except ProcessLookupError:
@@ -772,8 +783,9 @@ class Supervisor:
             else:
                 time.sleep(0.01)
         if final is None:
-            log.warning(f"the simulator did not say its run's end within {wait:g} s of SIGTERM: its counts in "
-                        "the report are from its last health sample")
+            why = (f"exited (status {p.popen.poll()}) before it said its run's end" if not p.alive()
+                   else f"did not say its run's end within {wait:g} s of SIGTERM")
+            log.warning(f"the simulator {why}: its counts in the report are from its last health sample")
             return
         cl = final.get("command_lateness")
         last = cl.get("steps") if isinstance(cl, dict) else None

@@ -678,13 +678,17 @@ def split_by_step(items: list[tuple[str, dict]], clock_ts: list[float]):
 
 
 def clocks_skipped(ks, last_k: int | None, tick_k: int) -> int:
-    """How many steps the proxy skips when it ticks only `tick_k`, the newest of the clock
-    samples (their step numbers `ks`) it took at once: those newer than the latest tick
-    (`last_k`) and older than `tick_k`, each counted once (lockstep re-sends a step, a
-    realtime loop that fell behind finds several new ones).  The simulator runs those steps
-    on an older command; the proxy counts them as ``ticks_skipped``."""
-    lo = last_k if last_k is not None and last_k <= tick_k else None   # (a step that went back: a new run)
-    return len({int(k) for k in ks if int(k) < tick_k and (lo is None or int(k) > lo)})
+    """How many steps go unticked when the proxy ticks `tick_k` after `last_k` (its latest
+    tick): in one run, every step between the two, whether its clock sample is among the
+    ones taken at once (`ks`, their step numbers: a loop that fell behind ticks only the
+    newest) or never came (a realtime clock sample dropped under the same load); a step
+    re-sent (lockstep) is none.  The first tick, or the first of a new run (the step went
+    back), counts the ones in `ks` before it, past the state shown before the start (k 0,
+    whose answers are not the run's).  The simulator runs those steps on an older command;
+    the proxy counts them as ``ticks_skipped``."""
+    if last_k is not None and last_k <= tick_k:
+        return tick_k - last_k - 1 if tick_k > last_k else 0
+    return len({int(k) for k in ks if 0 < int(k) < tick_k})
 
 
 IDLE_CONFIG_AFTER = 0.05   # s without a clock (plus two steps) before the config's wire counters are refreshed
@@ -748,11 +752,11 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
         tick = clocks[-1].sample if clocks else None
         if clocks:
             proxy.new_run_at(float(clocks[0].sample["t"]))   # before this run's samples are routed
-            if len(clocks) > 1:
-                # fallen behind: only the newest step is ticked, the ones between go unasked
-                skipped = clocks_skipped([c.sample["k"] for c in clocks], proxy.k, int(tick["k"]))
-                if skipped:
-                    proxy.counters.add("ticks_skipped", skipped)
+            # fallen behind (only the newest step is ticked) or a clock sample lost: the ones between go unasked
+            skipped = clocks_skipped([c.sample["k"] for c in clocks] if len(clocks) > 1 else (), proxy.k,
+                                     int(tick["k"]))
+            if skipped:
+                proxy.counters.add("ticks_skipped", skipped)
         if psub is not None:                    # the platform's real sensors stand for the simulated ones
             named = ((it.key.rsplit("/", 1)[-1], it.sample) for it in psub.drain_items())
             real = [(f"simulator/sensors/{name}", s) for name, s in named if name in from_platform]

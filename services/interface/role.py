@@ -349,8 +349,9 @@ def main(argv: list[str] | None = None) -> int:
         node.announce()      # alive once subscribed
         presence = PresenceLog(node, lg, watch=topics.ROLES)
         node.health.period = period
-        lg.info(drawing_line(d.vehicle, st, pose_every, plot_every, save=args.save,
-                             live=not all(isinstance(k, rr.FileSink) for k in sinks)))
+        if sinks:           # (none: open_sinks said that nothing will be shown)
+            lg.info(drawing_line(d.vehicle, st, pose_every, plot_every, save=args.save,
+                                 live=any(not isinstance(k, rr.FileSink) for k in sinks)))
         t_start = time.monotonic()
         next_tick = time.perf_counter()
         tick = 0

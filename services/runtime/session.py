@@ -218,6 +218,23 @@ def build_config(opts: ZenohOptions | Any):
 TOOL_LISTEN_LOCAL = "tcp/127.0.0.1:0"
 TOOL_LISTEN_ANY = "tcp/0.0.0.0:0"
 
+
+def tool_listen_towards(host: str | None) -> str:
+    """A visiting tool's listen endpoint: a port the OS picks on the address this machine
+    reaches `host` from (a UDP socket's connect picks the route; nothing is sent), so that
+    it listens on the lab's network only, not on every interface; TOOL_LISTEN_ANY when
+    there is no route (or no host)."""
+    if host:
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sk:
+                sk.connect((host, 9))
+                addr = sk.getsockname()[0]
+            if addr and addr != "0.0.0.0":
+                return f"tcp/{addr}:0"
+        except (OSError, UnicodeError):
+            pass
+    return TOOL_LISTEN_ANY
+
 # errno 99 (EADDRNOTAVAIL) on a listen or bind address: the usual cause, said once for every check
 NOT_HERE_HINT = ("that address is not one of this machine's: is this the host a deploy file's [hosts] "
                  "names for this role?")
@@ -371,7 +388,7 @@ def options_from_args(args: argparse.Namespace, role: str, attach: bool = False,
             opts = resolve_options(None, role)
             tool = tool or (role.rsplit('-', 1)[0] if role[-1:].isdigit() else role)
             print(f"hil {tool}: no hil up run on this machine: "
-                  f"using the well-known ports ({', '.join(opts.connect + opts.listen)})", file=sys.stderr)
+                  f"using the well-known ports ({', '.join(opts.connect)})", file=sys.stderr)
             return opts
         return resolve_options(None, role)
     else:
@@ -409,7 +426,9 @@ def host_options(hosts: dict, role: str, listen_any: bool = True, visitor: bool 
     ``address``, ``port``, ``roles``).  The i-th role of a host listens on
     ``port + i`` (on every interface when `listen_any`); every role connects
     to all the other roles' endpoints.  ``visitor`` (a tool, the recorder): a
-    ``role`` on no host listens nowhere and connects to every role."""
+    ``role`` on no host connects to every role and listens on a port the OS picks,
+    on this machine's address towards the lab (tool_listen_towards), where the
+    lab's other tools link to it."""
     eps: dict[str, tuple[str, int]] = {}
     if not isinstance(hosts, dict) or not hosts:
         raise ZenohConfigError("hosts: expected a table of [hosts.NAME] entries")
@@ -430,7 +449,8 @@ def host_options(hosts: dict, role: str, listen_any: bool = True, visitor: bool 
             eps[r] = (addr, port + i)
     if role not in eps:
         if visitor:      # it listens too, on a port of its own: see TOOL_LISTEN
-            return ZenohOptions(listen=[TOOL_LISTEN_ANY], connect=[f"tcp/{a}:{p}" for a, p in eps.values()])
+            first = next(iter(eps.values()))[0] if eps else None
+            return ZenohOptions(listen=[tool_listen_towards(first)], connect=[f"tcp/{a}:{p}" for a, p in eps.values()])
         raise ZenohConfigError(f"hosts: role {role!r} is on no host (roles: {sorted(eps)})")
     addr, port = eps[role]
     listen = [f"tcp/{'0.0.0.0' if listen_any else addr}:{port}"]

@@ -149,3 +149,11 @@ def test_port_in_use_is_a_clear_error():
         port = sock.getsockname()[1]
         with pytest.raises(ZenohConfigError, match=str(port)):
             S.open_session(ZenohOptions(listen=[f"tcp/127.0.0.1:{port}"]))
+
+
+def test_a_visiting_tool_listens_on_its_address_towards_the_lab():
+    """Not on every interface: on the address this machine reaches the lab's host from."""
+    assert S.tool_listen_towards("127.0.0.1") == "tcp/127.0.0.1:0"
+    assert S.tool_listen_towards(None) == S.TOOL_LISTEN_ANY
+    o = S.host_options({"a": {"address": "127.0.0.1", "roles": ["simulator"]}}, "hil-record", visitor=True)
+    assert o.listen == ["tcp/127.0.0.1:0"] and o.connect == ["tcp/127.0.0.1:7447"]

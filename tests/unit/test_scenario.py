@@ -231,8 +231,11 @@ def test_a_role_on_no_host_of_a_lab_manifest_is_an_error_not_the_well_known_port
     with pytest.raises(ValueError, match=r"lab\.toml: hosts: no host runs base"):
         zenoh_options(args, lab, "base")
     rec = zenoh_options(args, lab, "recorder")          # hil record in the lab: it visits every role
-    # it listens on a port of its own too, where the lab's other tools link to it (session.TOOL_LISTEN_ANY)
-    assert rec.listen == ["tcp/0.0.0.0:0"] and rec.connect == ["tcp/192.168.10.10:7447", "tcp/192.168.10.10:7448"]
+    # it listens on a port of its own too, on this machine's address towards the lab, where the lab's
+    # other tools link to it (session.tool_listen_towards)
+    from services.runtime.session import tool_listen_towards
+    assert rec.listen == [tool_listen_towards("192.168.10.10")] and rec.listen[0].endswith(":0")
+    assert rec.connect == ["tcp/192.168.10.10:7447", "tcp/192.168.10.10:7448"]
 
 
 def test_operator_line_sets_points_in_degrees_and_refuses_bad_words():

@@ -87,6 +87,8 @@ def test_clock_steps_the_proxy_skips_when_it_falls_behind():
     assert clocks_skipped([3, 4], None, 4) == 1                    # the first ticks
     assert clocks_skipped([1, 2, 3], 900, 3) == 2                  # a new run: the step went back
     assert clocks_skipped([8, 9], 9, 9) == 0                       # older than the latest tick: seen before
+    assert clocks_skipped((), 3, 9) == 5                            # clock samples 4-8 never came (dropped)
+    assert clocks_skipped([0, 0, 1, 2], None, 2) == 1               # the state shown before the start is not one
 
 
 def test_ticks_skipped_is_an_event_not_a_rejection():
@@ -246,3 +248,23 @@ def test_a_simulator_that_never_says_its_end_leaves_the_last_config(tmp_path, mo
     sup._closing_configs(_Node(configs={"simulator": cfg}), wait=0.2)
     assert sup.configs["simulator"] is cfg
     assert "did not say its run's end" in caplog.text
+
+
+def test_a_run_of_one_step_reads_right():
+    line = deadline_line({"commands": 1, "late": 0, "max_steps_late": 0, "steps": 1, "stale_steps": 0,
+                          "stale_late": 0, "stale_none": 0})
+    assert line == ("controller: all 1 commands in time for the next step; its one step was the first, on the "
+                    "command the run started with")
+
+
+def test_a_run_that_ended_since_the_query_gets_no_signal(tmp_path, monkeypatch):
+    """Ctrl-C just as the run ends: the config queried said running, the simulator's run has
+    ended since (it holds its final state): asked again, it is taken as it is, no SIGTERM."""
+    sent = []
+    monkeypatch.setattr(sup_mod.os, "killpg", lambda pid, s: sent.append((pid, s)))
+    sup = _sup(tmp_path)
+    sup.procs = {"simulator": _proc("simulator", 101)}
+    end = {"run": "ended", "ended_at": 70.0}
+    sup.configs = {"simulator": {"run": "running"}}
+    sup._closing_configs(_Node(configs={"simulator": end}), wait=0.2)
+    assert sent == [] and sup.configs["simulator"] is end
