@@ -359,7 +359,9 @@ class Waves:
                 phase: float = 0.0) -> "Waves":
         """A regular (single-component, long-crested) Airy wave of ``height`` H (m, crest
         to trough) and ``period`` T (s), travelling toward ``direction`` (rad from north):
-        eta = H/2 cos(w t - k (n cos b + e sin b) + phase), w = 2 pi / T, k = w^2 / g."""
+        eta = H/2 cos(w t - k (n cos b + e sin b) + phase), w = 2 pi / T, k = w^2 / g.
+        ``g`` sets k for the wave on its own; an ``Environment(waves=...)`` takes the wave
+        on its own g (k rebuilt, on a copy), so the dispersion is the environment's."""
         if not (height > 0 and period > 0 and math.isfinite(height) and math.isfinite(period)):
             raise ValueError(f"regular wave: height {height!r} m and period {period!r} s must be > 0")
         self = cls.__new__(cls)
@@ -495,7 +497,13 @@ class Environment:
                  wave_spectrum="none", hs=0.0, tp=6.0, gamma=3.3, wave_dir=0.0, wave_spreading=0.0,
                  wave_components=120, waves: "Waves | None" = None, seed=0):
         """``waves``: a sea built beforehand (e.g. ``Waves.regular``), used instead of the
-        spectrum's."""
+        spectrum's, on this environment's g: its wavenumbers follow the deep-water dispersion
+        k = w^2 / g of ``self.g``, whatever g it was built with (``Waves.regular``'s default
+        G0 is ~0.3 % from gsw.grav at the latitude).  Rebuilt rather than refused: a sea is
+        given by its frequencies, amplitudes, directions and phases, and k is the
+        environment's to fix; refusing a mismatch would have a caller compute gsw.grav
+        before the environment exists.  A copy is rebuilt, the caller's object is left as
+        it is; a sea built with this g is used as given (bit for bit)."""
         import gsw
 
         self.lat = float(lat)  # degrees: a person reads these
@@ -518,6 +526,14 @@ class Environment:
         self._t_last = None
         self.waves = None
         if waves is not None:
+            if waves.g != self.g:  # k = w^2 / g, k_N = k cos b, k_E = k sin b on this g
+                import copy
+
+                waves = copy.copy(waves)
+                waves.g = self.g
+                waves.k = waves.omega**2 / self.g
+                waves.kn = waves.k * waves.cb
+                waves.ke = waves.k * waves.sb
             self.waves = waves
         elif wave_spectrum != "none" and hs > 0:
             self.waves = Waves(wave_spectrum, hs, tp, gamma, wave_dir, wave_spreading, wave_components,

@@ -1048,8 +1048,16 @@ class VehicleModel:
 
     # -- derived outputs -----------------------------------------------------
     def propeller(self, x, env):
-        R = rotation_matrix(x[9:13])
-        vc = R.T @ env[0:3]
+        """F_T of a state, ``propeller_efforts`` (X, K, thrust, torque), at the velocity
+        relative to the water the dynamics take: u_r = u - (R^T v_w)_x with v_w the water of
+        ``water_motion`` under ``station_immersion``'s shallow test (near the surface the
+        hull's average, deep the CB's, env[0:3], bit for bit as before), as ``derivatives``
+        and ``outputs`` (the thrust of the state topic)."""
+        Rt = rotation(*(float(e) for e in x[9:13]))
+        R = np.array(Rt).reshape(3, 3)  # rotation_matrix(x[9:13])
+        zs, Rs, ztest = surface_plane(float(x[8]), Rt, env, self.P)
+        shallow = station_immersion(zs, Rs[6], ztest, self.P, self.st, self._wrk)
+        vc = R.T @ np.array(water_motion(env, shallow)[0:3])
         ur = x[0] - vc[0]
         return propeller_efforts(ur, x[I_PROP], self.P, self.kt, self.kq, env[ENV.RHO])
 

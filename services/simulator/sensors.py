@@ -33,7 +33,7 @@ import numpy as np
 
 from protocols import topics
 
-from .environment import G0, ConfigError, Environment, Table, rng_for
+from .environment import ENV_ETA, ENV_ETA_E, ENV_SURFACE_LEN, G0, ConfigError, Environment, Table, hull_sums, rng_for
 from .faults import FaultInjector
 
 DEG = math.pi / 180.0
@@ -522,7 +522,11 @@ class Analog(Sensor):
     (``model.fin_panel_normal_forces``, the very ``model.fin_force`` that moves the vehicle:
     local inflow with the vehicle's rotation and the current, equivalent angle of attack,
     stall and the flat plate past it, immersion; the panel's lift K_W(B) C_L q S, the body
-    carry-over K_B(W) acting on the hull); I_fin = I_idle + |M_h| / k_servo + k_rate |d delta / dt|;
+    carry-over K_B(W) acting on the hull); I_fin = I_idle + |M_h| / k_servo + k_rate |d delta / dt|.
+    As in the dynamics the fins pierce the local wave surface (``surface``: ``model.surface_plane``
+    of the plane ``Environment.fill`` sums over the hull), not the mean level, and the inflow is
+    the state's velocity relative to the water (u_r, v_r, w_r: ``model.outputs``, the water of
+    ``model.water_motion``, near the surface the hull's average);
     motor: I_m = I_0 + |Q_prop| / (n_gear eta_gear K_t).  Each current read by an ADC of
     ``adc_bits`` over [0, current_range_a].  leak: true while a leak fault is active.
     Without a vehicle (a sensor tested alone) there is no fin to load: the fin currents are
@@ -536,7 +540,10 @@ class Analog(Sensor):
         t = table
         fins = geometry.fins
         self.c_bar = (fins.root_chord + fins.tip_chord) / 2 if fins else 0.0
-        self.fin_model = geometry.fin_model() if self.enabled else None  # (F, K_W(B)) or None
+        fm = geometry.fin_model() if self.enabled else None  # (F, K_W(B), P) or None
+        self.fin_model = fm[:2] if fm is not None else None  # (F, K_W(B))
+        self._P = fm[2] if fm is not None else None  # the dynamics' parameter vector (hull reach, length)
+        self._plane = np.zeros(ENV_SURFACE_LEN)  # an env of the surface layout: [8:11] the plane over the hull
         self._n = np.zeros(4)  # normal force on each fin, N
         self.arm = t.num("hinge_arm_chords", 0.05, lo=0.0, hi=1.0)
         self.i_idle = t.num("servo_idle_a", 0.01, lo=0.0)
@@ -554,7 +561,12 @@ class Analog(Sensor):
         self.prev = None
         self.faults = None
         if self.fin_model is not None:  # compile (numba) before the first sample, not in it
-            self._normal_forces(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 10.0, np.eye(3).reshape(9), np.zeros(4), 1025.0)
+            from .model import surface_plane
+
+            z1 = np.zeros(1)
+            hull_sums(0.0, 0.0, 0.0, 0.0, z1, z1, z1, z1, z1, z1, z1, z1, 0.0, 0.0, 0.0)
+            zs, Rs, _ = surface_plane(10.0, np.eye(3).reshape(9), self._plane, self._P)
+            self._normal_forces(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, zs, Rs, np.zeros(4), 1025.0)
 
     def _normal_forces(self, ur, vr, wr, p, q, r, z, R, fins, rho):
         from .model import fin_panel_normal_forces
@@ -564,16 +576,49 @@ class Analog(Sensor):
         fin_panel_normal_forces(ur, vr, wr, p, q, r, z, R, fins, F, F.shape[0], k_wb, rho, self._n)
         return self._n
 
+    def surface(self, c: Context):
+        """(z_s, Rs) of ``model.surface_plane``: the CB's depth below the local free surface
+        and R with its third row R^T n, n = (d eta_h/dN, d eta_h/dE, 1), the basis on which the
+        dynamics take the fins' immersion (``model.fin_efforts``), at the step's truth.  The
+        plane (eta_h, grad eta_h) is what ``Environment.fill`` writes for the dynamics: the
+        least-squares plane of the waves over the hull (``environment.hull_sums``) the model
+        declares, the horizontal body axis (R e_x)_N, (R e_x)_E with half-length l = P_LHULL
+        (``model.rk4_step``), at the CB (x, y, z) at time t.  Summed here, not by ``fill``, which
+        also advances the current's Gauss-Markov state.  Still water: the plane is zero, and
+        z_s = z and Rs = R bit for bit (the mean level)."""
+        from .model import P_LHULL, surface_plane
+
+        s = c.s
+        R = c.r_nb.reshape(9)  # body -> NED, row-major as model.rotation
+        plane = self._plane
+        w = c.env.waves
+        if w is not None:
+            # the hull declared as model.rk4_step does, projected as Environment.fill does
+            hn, he, half = float(R[0]), float(R[3]), float(self._P[P_LHULL])
+            h = math.hypot(hn, he)
+            ux = uy = lh = 0.0
+            if half > 0.0 and h > 1e-9:  # a hull pointing straight down has no length in plan
+                ux, uy, lh = hn / h, he / h, half * h
+            r = hull_sums(float(c.t), float(s["x"]), float(s["y"]), float(s["z"]), w.omega, w.kn, w.ke, w.eps,
+                          w.amp, w.k, w.cb, w.sb, ux, uy, lh)
+            plane[ENV_ETA:ENV_ETA_E + 1] = r[10:13]
+        else:
+            plane[ENV_ETA:ENV_ETA_E + 1] = 0.0
+        zs, Rs, _ = surface_plane(float(s["z"]), R, plane, self._P)
+        return zs, Rs
+
     def hinge_moments(self, c: Context, fins) -> np.ndarray:
         """M_h,i = N_i (arm c_bar), N m, at the step's truth: the velocity relative to the
-        water (u_r, v_r, w_r: current and waves in), the rates, depth and attitude, the fin
-        angles ``fins`` (rad) and the water's density at the vehicle, as the dynamics take them."""
+        water (u_r, v_r, w_r: current and waves in, the water ``model.water_motion`` gives the
+        dynamics), the rates, the depth and attitude against the local surface (``surface``:
+        a fin out of the water in a trough carries no load), the fin angles ``fins`` (rad) and
+        the water's density at the vehicle, as the dynamics take them."""
         if self.fin_model is None:
             return np.zeros(4)
         s = c.s
         rho = c.env.water_column.rho_at(s["z"])  # what Environment.fill gives the dynamics
-        R = c.r_nb.reshape(9)  # body -> NED, row-major as model.rotation
-        n = self._normal_forces(s["u_r"], s["v_r"], s["w_r"], s["p"], s["q"], s["r"], s["z"], R, fins, rho)
+        zs, Rs = self.surface(c)
+        n = self._normal_forces(s["u_r"], s["v_r"], s["w_r"], s["p"], s["q"], s["r"], zs, Rs, fins, rho)
         return n * (self.arm * self.c_bar)
 
     def adc(self, i, full):
@@ -625,17 +670,21 @@ class Geometry:
                 self.x_cb = float(hull_properties(vehicle.hull).x_cb)
 
     def fin_model(self):
-        """(fin table, K_W(B)) of the dynamics (``coefficients.estimate``: the table
-        ``model.fin_efforts`` integrates, and the fins' own share of the interference),
-        or None without a complete vehicle with fins."""
+        """(fin table, K_W(B), P) of the dynamics (``coefficients.estimate``: the table
+        ``model.fin_efforts`` integrates, the fins' own share of the interference, and
+        ``model.VehicleModel``'s parameter vector, whose hull reach and half-length place
+        the local surface, ``model.surface_plane``), or None without a complete vehicle
+        with fins."""
         from .vehicle import Vehicle
 
         if not isinstance(self.vehicle, Vehicle) or self.fins is None or self.fins.count == 0:
             return None
         from .coefficients import estimate
+        from .model import VehicleModel
 
         d = estimate(self.vehicle)
-        return np.ascontiguousarray(d.fins), float(d.fin_info["K_WB"])
+        vm = VehicleModel(self.vehicle, d)
+        return vm.F, float(d.fin_info["K_WB"]), vm.P
 
     def cb_from_nose(self) -> tuple[float, float, float]:
         """The centre of buoyancy as a vehicle-file position (from the nose)."""
