@@ -164,9 +164,33 @@ class Profile:
             merged.update(t)
             if merged.get("remote") is None:
                 merged.pop("remote")
+            elif "remote" in t and "allow" not in t:
+                # a remote moved by config (the real computer on the lab's network) is heard
+                # from: its host joins the profile's allow-list, which was for the profile's own
+                host = str(t["remote"]).rsplit(":", 1)[0].strip("[]")
+                if not _allowed(host, merged["allow"]):
+                    merged["allow"] = list(merged["allow"]) + [host]
             self.endpoints[name] = Endpoint.from_table(name, merged, "override")
         self.__dict__.pop("_decode_msgs", None)     # endpoints changed: identify afresh
         return self
+
+
+def _allowed(host: str, allow: list[str]) -> bool:
+    """Whether an allow-list already takes `host` (an address in one of its networks, the
+    same name, or '*')."""
+    if any(a in ("*", "any", host) for a in allow):
+        return True
+    try:
+        ip = ipaddress.ip_address(host)
+    except ValueError:
+        return False
+    for a in allow:
+        try:
+            if ip in ipaddress.ip_network(a, strict=False):
+                return True
+        except ValueError:
+            continue
+    return False
 
 
 def _read(path: Path) -> dict:
