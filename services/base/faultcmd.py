@@ -132,6 +132,16 @@ def outcome(cfg: dict | None, after: int, seq: int, fields: dict) -> dict | None
     return None
 
 
+def sample_time(clock: dict | None, sim_cfg: dict | None) -> float:
+    """The simulation time to stamp a fault command with (its sample's ``t``, which a
+    recording files it under): the simulator's latest clock sample, else the time its run
+    ended at, else 0 (a run not begun)."""
+    if isinstance(clock, dict) and isinstance(clock.get("t"), float):
+        return clock["t"]
+    ended = (sim_cfg or {}).get("ended_at")
+    return float(ended) if isinstance(ended, (int, float)) and not isinstance(ended, bool) else 0.0
+
+
 def send_fault(node, pub, fields: dict, t: float = 0.0, timeout: float = 3.0) -> tuple[bool | None, str]:
     """Put one fault command on the bus and wait for the simulator to handle it:
     (True, what it applied), (False, why it refused), (None, why there is no word)."""
@@ -192,10 +202,12 @@ def cmd_fault(args) -> int:
         print(f"hil fault: {e}", file=sys.stderr)
         return 2
     try:
+        clock = node.subscribe(topics.CLOCK, maxlen=8)    # the run's time, for the command's t
         if not node.wait_for(["simulator"], args.timeout):
             print(f"hil fault: no simulator on the bus within {args.timeout:g} s: nothing sent", file=sys.stderr)
             return 1
-        why = past_end(fields, node.query_config("simulator", timeout=1.0))
+        sim_cfg = node.query_config("simulator", timeout=1.0)
+        why = past_end(fields, sim_cfg)
         if why is not None:        # the run's end, from the simulator's config: refused, nothing sent
             print(f"hil fault: {why}: nothing sent", file=sys.stderr)
             return 2
@@ -204,7 +216,7 @@ def cmd_fault(args) -> int:
         end = time.monotonic() + args.timeout
         while not pub.matching and time.monotonic() < end:
             time.sleep(0.01)
-        ok, what = send_fault(node, pub, fields, timeout=args.timeout)
+        ok, what = send_fault(node, pub, fields, t=sample_time(clock.latest(), sim_cfg), timeout=args.timeout)
     finally:
         node.close()
     if ok:

@@ -375,8 +375,15 @@ def options_from_args(args: argparse.Namespace, role: str, attach: bool = False,
     listen = getattr(args, "listen", None)
     connect = getattr(args, "connect", None)
     lab = getattr(args, "lab", None)
-    if lab and not spec and listen is None and connect is None:
-        return lab_visitor_options(lab, role)
+    if lab and spec:
+        raise ZenohConfigError("--lab and --zenoh both give the wiring: give one")
+    if lab:            # with --listen (in place of its own) and --connect (more to connect to)
+        opts = lab_visitor_options(lab, role)
+        if listen is not None:
+            opts.listen = [_check_endpoint(e, "--listen") for e in listen]
+        if connect is not None:
+            opts.connect += [_check_endpoint(e, "--connect") for e in connect]
+        return opts
     if spec:
         opts = options_from_spec(spec)
     elif listen is None and connect is None:

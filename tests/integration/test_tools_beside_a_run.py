@@ -62,3 +62,5 @@ def test_a_fault_sent_beside_a_run_is_recorded_and_echoed_by_the_tools_beside_it
             runs.withdraw(run_file)
     faults = [msg for msg in Recording(out).messages() if msg.topic == FAULT_KEY]
     assert len(faults) == 1, [msg.topic for msg in faults]
+    # filed under the run's time when it was sent (the simulator stepping for a while), not t = 0
+    assert faults[0].publish_time > 0.5e9, faults[0].publish_time

@@ -157,3 +157,19 @@ def test_a_visiting_tool_listens_on_its_address_towards_the_lab():
     assert S.tool_listen_towards(None) == S.TOOL_LISTEN_ANY
     o = S.host_options({"a": {"address": "127.0.0.1", "roles": ["simulator"]}}, "hil-record", visitor=True)
     assert o.listen == ["tcp/127.0.0.1:0"] and o.connect == ["tcp/127.0.0.1:7447"]
+
+
+def test_lab_with_listen_or_connect_keeps_the_labs_roles(tmp_path):
+    """--lab with --listen was silently the --listen alone: a hil fault connected to nothing."""
+    import argparse
+
+    lab = tmp_path / "lab.toml"
+    lab.write_text('[hosts.a]\naddress = "127.0.0.2"\nport = 17700\nroles = ["simulator", "controller_proxy"]\n')
+    a = argparse.Namespace(zenoh=None, listen=["tcp/127.0.0.8:0"], connect=None, lab=str(lab))
+    o = S.options_from_args(a, "fault-1")
+    assert o.listen == ["tcp/127.0.0.8:0"] and o.connect == ["tcp/127.0.0.2:17700", "tcp/127.0.0.2:17701"]
+    a = argparse.Namespace(zenoh=None, listen=None, connect=["tcp/127.0.0.9:17800"], lab=str(lab))
+    assert S.options_from_args(a, "fault-1").connect[-1] == "tcp/127.0.0.9:17800"
+    a = argparse.Namespace(zenoh='{"connect": ["tcp/127.0.0.1:1"]}', listen=None, connect=None, lab=str(lab))
+    with pytest.raises(S.ZenohConfigError, match="--lab and --zenoh"):
+        S.options_from_args(a, "fault-1")
