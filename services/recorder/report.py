@@ -8,6 +8,7 @@ or a test can check the pictures against the numbers).
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -74,6 +75,9 @@ def load_series(path: str | Path, notes: dict | None = None) -> tuple[dict, dict
                 except SampleError:
                     refused[suffix] = refused.get(suffix, 0) + 1
                     continue
+                for fd in tp.fields:            # an optional field left out: no value (a fault's field)
+                    if fd.name not in s:
+                        s[fd.name] = math.nan if fd.kind == "float" else None
             if c is None:
                 c = cols[suffix] = {k: [] for k in s}
                 c["_rx"] = []

@@ -602,3 +602,25 @@ def test_a_forged_sample_in_a_recording_is_not_drawn_nor_fatal(tmp_path):
     assert s["topics"]["simulator/state"] == 199 and s["topics"]["simulator/health"] == 1
     assert s["refused"] == {"simulator/state": 1, "simulator/health": 1}
     assert any("simulator/state: 1 samples its declaration refuses" in x for x in report_notes(s))
+
+
+def test_a_report_keeps_samples_that_leave_out_different_optional_fields(tmp_path):
+    """Two faults, an IMU bias (with field and value) and a rudder jam (neither): the second
+    was 'refused' as a sample with other fields than the first, and not drawn."""
+    from services.recorder.report import load_series, make_report
+
+    p = tmp_path / "faults.mcap"
+    rec = McapRecorder(p, metadata=run_metadata(vehicle=V))
+    for k in range(20):
+        rec.write(K_STATE, encode(T.STATE, state_sample(k)), T0_NS + k * 1_000_000)
+    key = T.FAULT.key(V)
+    rec.write(key, encode(T.FAULT, {"t": 0.005, "seq": 0, "target": "imu", "kind": "bias", "field": "gz",
+                                    "value": 0.01}), T0_NS + 5_000_000)
+    rec.write(key, encode(T.FAULT, {"t": 0.010, "seq": 0, "target": "rudder", "kind": "jam",
+                                    "duration_s": 4.0}), T0_NS + 10_000_000)
+    rec.close()
+    s = make_report(p, tmp_path / "rep")
+    assert s["topics"]["base/fault"] == 2 and "base/fault" not in s.get("refused", {}), s
+    series, _ = load_series(p)
+    f = series["base/fault"]
+    assert list(f["target"]) == ["imu", "rudder"] and f["value"][0] == 0.01 and np.isnan(f["value"][1])
