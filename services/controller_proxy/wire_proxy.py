@@ -733,6 +733,7 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
     t_child = time.monotonic() + CHILD_CHECK
     pending: list[tuple[str, dict]] = []   # simulator samples not yet routed (their step's clock not seen)
     shown_k = None                         # the latest tick's step when the config was last set
+    tick_sent = False                      # whether the latest step's tick message went out
     idle_after = IDLE_CONFIG_AFTER + 2.0 / d.rate
 
     def config() -> dict:
@@ -796,10 +797,12 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
                 pub.put(answered, t)            # the simulator re-sent a step it had an answer for
                 asked = False                   # (nothing asked of the controller: no silence of its)
             elif proxy.k == k and time.perf_counter() - proxy.t_tick < retick_after:
-                pass                            # re-sent step, its answer is on its way: one control cycle per step
+                asked = tick_sent               # re-sent step, its answer is on its way: one control cycle per step
             else:
                 chatter.tick()
-                proxy.step(k, t)
+                # owed an answer only when the tick went out (none before the tick message's sample
+                # has come: a simulator waiting for the operator publishes its clock alone)
+                asked = tick_sent = proxy.step(k, t)
                 for c in proxy.wait(answer_wait):
                     pub.put(c, t)
                     answered = c
