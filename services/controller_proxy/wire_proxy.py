@@ -589,8 +589,9 @@ class Silence:
     """One warning when the controller stops answering while ticks go out, one line
     when it answers again (the failsafe and the counters say it too, later)."""
 
-    def __init__(self, log_, who: str, what: str):
+    def __init__(self, log_, who: str, what: str, hint=None):
         self.log, self.who, self.what = log_, who, what
+        self.hint = hint            # () -> str: what else to say (datagrams dropped by the allow-list)
         self.t_first = 0.0          # the first tick since the last answer
         self.t_tick = 0.0           # the latest tick
         self.n = 0
@@ -606,8 +607,9 @@ class Silence:
         self.n += 1
         if not self.warned and now - self.t_first > QUIET_AFTER:
             self.warned = True
+            extra = self.hint() if self.hint is not None else ""
             self.log.warning(f"{self.who} has not answered for {now - self.t_first:.1f} s ({self.n} {self.what}): "
-                             "is it running, and sending to this proxy's endpoints?")
+                             "is it running, and sending to this proxy's endpoints?" + (f" {extra}" if extra else ""))
 
     def answered(self) -> None:
         if self.warned:
@@ -725,7 +727,11 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
     h = node.health
     h.period = 1.0 / d.rate
     ledger = OperatorLedger()              # operator commands taken / refused, in the config for the base
-    quiet = Silence(log_, "the controller", "clock samples meanwhile")   # says when it stops answering
+    def dropped_senders() -> str:
+        n = proxy.counters.get("sender", 0)
+        return (f"({n} datagrams came from senders not on an endpoint's allow-list and were dropped: "
+                "give the endpoint's allow in the deploy file)" if n else "")
+    quiet = Silence(log_, "the controller", "clock samples meanwhile", hint=dropped_senders)   # says when it stops answering
     chatter = Chatter(log_)                 # says when it answers a control cycle more than once
     answered: dict | None = None       # the last command published, for a re-sent step
     rejected_seen = 0

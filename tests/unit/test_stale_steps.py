@@ -10,6 +10,7 @@ when a signal ends the run (the simulator holds its closing config for the super
 from __future__ import annotations
 
 import signal
+import time
 from types import SimpleNamespace
 
 from services.base import supervisor as sup_mod
@@ -268,3 +269,20 @@ def test_a_run_that_ended_since_the_query_gets_no_signal(tmp_path, monkeypatch):
     sup.configs = {"simulator": {"run": "running"}}
     sup._closing_configs(_Node(configs={"simulator": end}), wait=0.2)
     assert sent == [] and sup.configs["simulator"] is end
+
+
+def test_the_silence_warning_says_when_the_allow_list_dropped_datagrams(caplog, monkeypatch):
+    """A real controller off the allow-list: its answers arrive and are dropped, and the
+    warning said only 'has not answered' (a lab's platform computer, all replies dropped)."""
+    import logging
+
+    from services.controller_proxy import wire_proxy as W
+
+    monkeypatch.setattr(W, "QUIET_AFTER", 0.05)
+    q = W.Silence(logging.getLogger("t"), "the controller", "clock samples meanwhile",
+                  hint=lambda: "(12 datagrams came from senders not on an endpoint's allow-list)")
+    with caplog.at_level(logging.WARNING):
+        for _ in range(4):          # ticks 0.03 s apart, none answered: past QUIET_AFTER
+            q.ticked()
+            time.sleep(0.03)
+    assert "has not answered" in caplog.text and "12 datagrams came from senders" in caplog.text
