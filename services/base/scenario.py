@@ -7,7 +7,7 @@ A scenario is a TOML file::
     vehicle = "pirajuba"       # optional: a vehicle TOML path (relative: to this file); omitted -> Pirajuba
 
     [initial]                  # initial state of the vehicle (bounds: Envelope.initial, from the vehicle)
-    depth = 0.0                # m, [0, 99], above the seabed
+    depth = 0.0                # m, [0, 99], above the seabed; in waves below the surface there at t = 0
     heading_deg = 0.0          # deg, [-360, 360], wrapped to [-180, 180)
     speed = 0.0                # m/s, surge, [-1, 3]   (a key left out is 0: at rest, at the surface,
                                # heading north, at the origin)

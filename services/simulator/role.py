@@ -105,6 +105,11 @@ class Simulation:
         from services.simulator.environment import Environment
 
         self.envm = Environment.from_config(scenario.environment if scenario else {}, deploy.seed)
+        if self.envm.waves is not None:
+            # [initial] depth is below the free surface where the vehicle starts, at t = 0: a start
+            # at the surface floats on the wave there (a start from the mean level in a trough had
+            # the hull fall in from the air and go under for most of a minute); no waves: the same
+            self.x[8] -= float(self.envm.surface_elevation(0.0, self.x[6], self.x[7]))
         from services.simulator.sensors import SensorSuite
 
         self.suite = SensorSuite(self.vehicle, scenario.raw if scenario else {}, deploy.seed)
