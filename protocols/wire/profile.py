@@ -167,12 +167,29 @@ class Profile:
             elif "remote" in t and "allow" not in t:
                 # a remote moved by config (the real computer on the lab's network) is heard
                 # from: its host joins the profile's allow-list, which was for the profile's own
+                # (an address that is not one is left for the remote's own check to name)
                 host = str(t["remote"]).rsplit(":", 1)[0].strip("[]")
-                if not _allowed(host, merged["allow"]):
+                if _is_address(host) and not _allowed(host, merged["allow"]):
                     merged["allow"] = list(merged["allow"]) + [host]
             self.endpoints[name] = Endpoint.from_table(name, merged, "override")
         self.__dict__.pop("_decode_msgs", None)     # endpoints changed: identify afresh
         return self
+
+
+def _is_address(host: str) -> bool:
+    """An IP address, or a host name that resolves."""
+    try:
+        ipaddress.ip_address(host)
+        return True
+    except ValueError:
+        pass
+    import socket
+
+    try:
+        socket.getaddrinfo(host, None)
+        return True
+    except (OSError, UnicodeError):
+        return False
 
 
 def _allowed(host: str, allow: list[str]) -> bool:
