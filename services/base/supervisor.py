@@ -358,7 +358,7 @@ def wire_line(wire) -> str | None:
     parts = []
     if sk:
         parts.append(f"{sk} clock step{'s were' if sk != 1 else ' was'} never ticked (the proxy had fallen "
-                     "behind and ticked only the newest of those waiting)")
+                     "behind and ticked only the newest of those waiting, or the step's clock sample never came)")
     if un:
         parts.append(f"{un} of {ticks if _count(ticks) else '?'} ticks had no answer before the next tick "
                      "(the wire's messages carry no step number: an answer that came later was taken as the "

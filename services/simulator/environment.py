@@ -412,6 +412,17 @@ def _airy_sum(t, n, e, d, omega, kn, ke, eps, amp, k, cb, sb):
     return hull_sums(t, n, e, d, omega, kn, ke, eps, amp, k, cb, sb, 0.0, 0.0, 0.0)[:7]
 
 
+def hull_axis(hn: float, he: float, half: float) -> tuple[float, float, float]:
+    """The hull a model declared (the horizontal components (R e_x)_N, (R e_x)_E of its body
+    x axis and its half-length, model.rk4_step) as ``hull_sums`` takes it: the unit vector
+    along it in plan and the half-length it spans there; (0, 0, 0), no hull, for one
+    pointing straight down or none declared."""
+    h = math.hypot(hn, he)
+    if half > 0.0 and h > 1e-9:
+        return hn / h, he / h, half * h
+    return 0.0, 0.0, 0.0
+
+
 @njit(cache=True)
 def hull_sums(t, n, e, d, omega, kn, ke, eps, amp, k, cb, sb, ux, uy, lh):
     """The sums of Waves.kinematics at the point (returned first; ``_airy_sum``), and
@@ -615,12 +626,8 @@ class Environment:
         size = env.shape[0]
         if self.waves is not None:
             w = self.waves
-            ux = uy = lh = 0.0
-            if size >= ENV_LEN:
-                hn, he, half = float(env[ENV_HULL_N]), float(env[ENV_HULL_E]), float(env[ENV_HULL_L])
-                h = math.hypot(hn, he)
-                if half > 0.0 and h > 1e-9:  # a hull pointing straight down has no length in plan
-                    ux, uy, lh = hn / h, he / h, half * h
+            ux, uy, lh = (hull_axis(float(env[ENV_HULL_N]), float(env[ENV_HULL_E]), float(env[ENV_HULL_L]))
+                          if size >= ENV_LEN else (0.0, 0.0, 0.0))
             r = hull_sums(float(t), n, e, d, w.omega, w.kn, w.ke, w.eps, w.amp, w.k, w.cb, w.sb, ux, uy, lh)
             env[0] = c[0] + r[0]
             env[1] = c[1] + r[1]

@@ -87,6 +87,11 @@ class Fault:
         unit = f.unit if f is not None else ""
         return f" value={v:g}" + (f" {unit}" if unit else "")
 
+    def cut_short(self, run_end: float | None) -> bool:
+        """Whether the run's end (``run_end``, s; None: no set end) comes before this fault's."""
+        return (run_end is not None and math.isfinite(run_end) and math.isfinite(self.duration)
+                and self.t_start + self.duration > run_end + 1e-9)
+
     def describe(self, run_end: float | None = None) -> str:
         """What the fault does and when it truly acts: from its start, or, when the asked start
         had passed, from the time it was applied (``from t=10.02 s (asked for t=2, already
@@ -106,7 +111,7 @@ class Fault:
         if math.isinf(self.duration):
             return s
         end = self.t_start + self.duration
-        cut = run_end is not None and math.isfinite(run_end) and end > run_end + 1e-9
+        cut = self.cut_short(run_end)
         s += f" for {(end - start if late else self.duration):g} s"
         if late or cut:
             s += f", ends at t={end:g} s"

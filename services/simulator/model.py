@@ -385,11 +385,11 @@ def fin_immersed_fraction(z0, dzds, r_root, r_tip):
 def fin_force(ur, vr, wr, p, q, r, zpos, R, delta, F, i, k_lift, rho):
     """One fin's hydrodynamic force, the fins' part of Eqs. (7)-(8): the lift
     k_lift * C_L(a_eq) q S and the drag C_D(a_eq) q S of fin ``i`` at deflection
-    ``delta`` (rad), resolved in the fin's (x, n) plane: returns (f_x, f_n, f_x,L, f_n,L),
+    ``delta`` (rad), resolved in the fin's (x, n) plane: returns (f_x, f_n, f_n,L),
     N: the force along body x and along the fin plane's normal n = (0, cos g, sin g),
     acting at the fin's centre of pressure r_f = (x_f, r_cp sin g, -r_cp cos g), and
-    the lift's part of it (f_x,L, f_n,L) (the rest is drag: ``fin_efforts`` rolls only
-    part of the lift).
+    the lift's part of f_n, f_n,L (the rest is drag: ``fin_efforts`` rolls only part
+    of the lift).
 
     The fin sees the local flow (v_r + w x r_f) at the inflow angle a_in = atan(v_n / u).
     Slender-body theory (Pitts, Nielsen & Kaattari 1957) gives different
@@ -417,7 +417,7 @@ def fin_force(ur, vr, wr, p, q, r, zpos, R, delta, F, i, k_lift, rho):
     vn = vl * ny + wl * nz
     V2 = ul * ul + vn * vn
     if V2 < 1e-12:
-        return 0.0, 0.0, 0.0, 0.0
+        return 0.0, 0.0, 0.0
     # immersion of the fin (it pierces the surface when surfaced)
     imm = fin_immersed_fraction(zpos + R[6] * xf, R[7] * sg - R[8] * cg, F[i, FROOT], F[i, FTIP])
     Vf = math.sqrt(V2)
@@ -434,11 +434,10 @@ def fin_force(ur, vr, wr, p, q, r, zpos, R, delta, F, i, k_lift, rho):
     # lift is perpendicular to it, (-sgn vn, |ul|)/Vf: +n for positive a_eff
     fx = -Df * ul / Vf - sgn * Lf * vn / Vf
     fn = -Df * vn / Vf + Lf * abs(ul) / Vf
-    # the lift's part, grouped Lf (n / Vf), not as in (fx, fn): no product shared with
-    # them, so the compiler fuses their sums as before (fx, fn bit for bit unchanged)
-    fx_lift = -sgn * Lf * (vn / Vf)
+    # the lift's part, grouped Lf (n / Vf), not as in fn: no product shared with it, so
+    # the compiler fuses its sums as before (fx, fn bit for bit unchanged)
     fn_lift = Lf * (abs(ul) / Vf)
-    return fx, fn, fx_lift, fn_lift
+    return fx, fn, fn_lift
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
@@ -461,7 +460,7 @@ def fin_efforts(ur, vr, wr, p, q, r, zpos, R, x, F, nfin, rho):
     pierces the wave surface, not the mean level."""
     X = Y = Z = K = M = N = 0.0
     for i in range(nfin):
-        fx, fn, fx_lift, fn_lift = fin_force(ur, vr, wr, p, q, r, zpos, R, x[I_FIN + i], F, i, F[i, FKINT], rho)
+        fx, fn, fn_lift = fin_force(ur, vr, wr, p, q, r, zpos, R, x[I_FIN + i], F, i, F[i, FKINT], rho)
         xf, rc = F[i, FX], F[i, FRCP]
         sg, cg = F[i, FSIN], F[i, FCOS]
         yf, zf = rc * sg, -rc * cg  # fin centre of pressure
@@ -494,7 +493,7 @@ def fin_panel_normal_forces(ur, vr, wr, p, q, r, zpos, R, deltas, F, nfin, k_pan
     (rad); fills ``out[:nfin]`` (N)."""
     for i in range(nfin):
         d = deltas[i]
-        fx, fn, _, _ = fin_force(ur, vr, wr, p, q, r, zpos, R, d, F, i, k_panel, rho)
+        fx, fn, _ = fin_force(ur, vr, wr, p, q, r, zpos, R, d, F, i, k_panel, rho)
         out[i] = fn * math.cos(d) - fx * math.sin(d)
 
 

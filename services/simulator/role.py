@@ -240,8 +240,7 @@ def cut_short_notes(faults, cfg: dict | None) -> list[str]:
     end = run_end(cfg)
     if end is None:
         return []
-    return [f"scenario faults[{i}]: {f.describe(run_end=end)}" for i, f in enumerate(faults)
-            if math.isfinite(f.duration) and f.t_start + f.duration > end + 1e-9]
+    return [f"scenario faults[{i}]: {f.describe(run_end=end)}" for i, f in enumerate(faults) if f.cut_short(end)]
 
 
 def vehicle_source(scenario_path, sc_vehicle, vehicle_file_arg: str | None, d) -> str:

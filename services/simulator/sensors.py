@@ -33,7 +33,8 @@ import numpy as np
 
 from protocols import topics
 
-from .environment import ENV_ETA, ENV_ETA_E, ENV_SURFACE_LEN, G0, ConfigError, Environment, Table, hull_sums, rng_for
+from .environment import (ENV_ETA, ENV_ETA_E, ENV_SURFACE_LEN, G0, ConfigError, Environment, Table, hull_axis,
+                          hull_sums, rng_for)
 from .faults import FaultInjector
 
 DEG = math.pi / 180.0
@@ -593,12 +594,8 @@ class Analog(Sensor):
         plane = self._plane
         w = c.env.waves
         if w is not None:
-            # the hull declared as model.rk4_step does, projected as Environment.fill does
-            hn, he, half = float(R[0]), float(R[3]), float(self._P[P_LHULL])
-            h = math.hypot(hn, he)
-            ux = uy = lh = 0.0
-            if half > 0.0 and h > 1e-9:  # a hull pointing straight down has no length in plan
-                ux, uy, lh = hn / h, he / h, half * h
+            # the hull declared as model.rk4_step does, taken as Environment.fill takes it
+            ux, uy, lh = hull_axis(float(R[0]), float(R[3]), float(self._P[P_LHULL]))
             r = hull_sums(float(c.t), float(s["x"]), float(s["y"]), float(s["z"]), w.omega, w.kn, w.ke, w.eps,
                           w.amp, w.k, w.cb, w.sb, ux, uy, lh)
             plane[ENV_ETA:ENV_ETA_E + 1] = r[10:13]
