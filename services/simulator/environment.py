@@ -444,8 +444,17 @@ def hull_sums(t, n, e, d, omega, kn, ke, eps, amp, k, cb, sb, ux, uy, lh):
     past the first zero, x = pi: lambda < 2 lh / cos(beta)).  The slope across the
     hull (thin, 0.23 m) is the point's.  The plane is eta_h + (d eta_h/dN, d eta_h/dE)
     . (horizontal offset): the along-hull gradient s_h u, the cross gradient the
-    point's.  lh = 0: no hull, the point's values (F0 = F1 = 1)."""
+    point's.  lh = 0: no hull, the point's values (F0 = F1 = 1).
+
+    [19:24] the waves' velocity gradient at the point, G_ab = d u_a / d x_b (NED, 1/s),
+    which ``convective_acceleration`` turns into (v . grad) u: per component, with
+    U = a w e^(-kd), u_h = U cos th, w_down = U sin th,
+        G_NN = k_N cos(b) U sin th,  G_NE = G_EN = k_N sin(b) U sin th,  G_EE = k_E sin(b) U sin th,
+        G_ND = G_DN = -k_N U cos th,  G_ED = G_DE = -k_E U cos th,  G_DD = -(G_NN + G_EE)
+    (symmetric, irrotational; traceless, incompressible), returned as
+    (G_NN, G_NE, G_EE, G_ND, G_ED)."""
     vn = ve = vd = an = ae = ad = head = 0.0
+    gnn = gne = gee = gnd = ged = 0.0
     eta = eta_n = eta_e = 0.0
     etah = eth_n = eth_e = 0.0
     hvn = hve = hvd = han = hae = had = 0.0
@@ -467,6 +476,13 @@ def hull_sums(t, n, e, d, omega, kn, ke, eps, amp, k, cb, sb, ux, uy, lh):
         ae += ah * sb[i]
         ad += aw * omega[i] * c
         head += amp[i] * c
+        # the velocity gradient at the point (docstring)
+        us = aw * s
+        gnn += kn[i] * cb[i] * us
+        gne += kn[i] * sb[i] * us
+        gee += ke[i] * sb[i] * us
+        gnd -= kn[i] * vh
+        ged -= ke[i] * vh
         # the free surface at the point
         eta += amp[i] * cth
         a_s = amp[i] * sth
@@ -495,7 +511,24 @@ def hull_sums(t, n, e, d, omega, kn, ke, eps, amp, k, cb, sb, ux, uy, lh):
         hae += f0 * ah * sb[i]
         had += f0 * aw * omega[i] * c
     return (vn, ve, vd, an, ae, ad, head, eta, eta_n, eta_e, etah, eth_n, eth_e,
-            hvn, hve, hvd, han, hae, had)
+            hvn, hve, hvd, han, hae, had, gnn, gne, gee, gnd, ged)
+
+
+def convective_acceleration(vn, ve, vd, gnn, gne, gee, gnd, ged):
+    """(v . grad) u (NED, m/s^2): the waves' velocity gradient (``hull_sums`` [19:24])
+    applied to the water's velocity v at the point (current and waves).  Added to the
+    local du/dt it makes the material acceleration Du/Dt = du/dt + (v . grad) u of the
+    water (Euler: -grad p = rho Du/Dt), the one the Froude-Krylov force and the added
+    mass's relative acceleration take (Auton, Hunt & Prud'homme 1988: F = rho V Du/Dt +
+    C_M rho V (Du/Dt - dV/dt)).  Its mean in a deep regular wave is k U^2 upward, the
+    gradient of the mean set-down of the pressure, -rho |u|^2 / 2 (Bernoulli): without
+    it a neutral hull integrating du/dt sank (3 m in 90 s at 8 m under a 1 m, 10 s wave).
+    The horizontal part of a regular wave's own term is zero; across components and with
+    a current it is not."""
+    gdd = -(gnn + gee)
+    return (gnn * vn + gne * ve + gnd * vd,
+            gne * vn + gee * ve + ged * vd,
+            gnd * vn + ged * ve + gdd * vd)
 
 
 # ---------------------------------------------------------------------------
@@ -613,7 +646,9 @@ class Environment:
         return np.array([c[0] + self._gm[0], c[1] + self._gm[1], c[2]])
 
     def fill(self, env: np.ndarray, t: float, pos_ned) -> np.ndarray:
-        """Write water velocity, acceleration, rho and g at the vehicle into ``env`` (once per step);
+        """Write the water's velocity and material acceleration (Du/Dt: the local du/dt of the
+        waves and their convective (v . grad) u, ``convective_acceleration``), rho and g at the
+        vehicle into ``env`` (once per step);
         and, in an env of the full layout, the free surface over the hull as a plane (elevation
         over the CB, slope) and the water velocity and acceleration averaged along the hull, for
         the hull the model declared in ``env`` at its last step (axis and half-length; none
@@ -632,14 +667,18 @@ class Environment:
             env[0] = c[0] + r[0]
             env[1] = c[1] + r[1]
             env[2] = c[2] + r[2]
-            env[3], env[4], env[5] = r[3], r[4], r[5]
+            # the material acceleration Du/Dt: the local du/dt and the convective (v . grad) u at
+            # the point, v the water's velocity there (current and waves); along the hull the
+            # local part is averaged, the convective one (second order) is the point's
+            cn, ce, cd = convective_acceleration(env[0], env[1], env[2], r[19], r[20], r[21], r[22], r[23])
+            env[3], env[4], env[5] = r[3] + cn, r[4] + ce, r[5] + cd
             self.wave_head = r[6]
             if size >= ENV_LEN:
                 env[ENV_ETA], env[ENV_ETA_N], env[ENV_ETA_E] = r[10], r[11], r[12]
                 env[14] = c[0] + r[13]
                 env[15] = c[1] + r[14]
                 env[16] = c[2] + r[15]
-                env[17], env[18], env[19] = r[16], r[17], r[18]
+                env[17], env[18], env[19] = r[16] + cn, r[17] + ce, r[18] + cd
             elif size >= ENV_SURFACE_LEN:
                 env[ENV_ETA], env[ENV_ETA_N], env[ENV_ETA_E] = r[7], r[8], r[9]
         else:

@@ -57,7 +57,7 @@ def run_turning(model: VehicleModel, rudder_deg: float, speed: float = 1.0, *, d
     """One turning-circle run; returns (metrics dict, series dict)."""
     env = make_env(model.d.rho) if env is None else env
     n = model.cruise_rps(speed, env)
-    x = model.initial_state(depth=depth, speed=speed, prop_rps=n)
+    x = model.move_with_water(model.initial_state(depth=depth, speed=speed, prop_rps=n), env)
     dr = math.radians(rudder_deg)
     rows = []
     t = 0.0
@@ -97,7 +97,7 @@ def run_zigzag(model: VehicleModel, angle_deg: float = 10.0, switch_deg: float |
     switch_deg = angle_deg if switch_deg is None else switch_deg
     env = make_env(model.d.rho) if env is None else env
     n = model.cruise_rps(speed, env)
-    x = model.initial_state(depth=depth, speed=speed, prop_rps=n)
+    x = model.move_with_water(model.initial_state(depth=depth, speed=speed, prop_rps=n), env)
     a, sw = math.radians(angle_deg), math.radians(switch_deg)
     rows = []
     t, k = 0.0, 0

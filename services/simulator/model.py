@@ -42,7 +42,7 @@ I_NU, I_POS, I_QUAT, I_FIN, I_FINRATE, I_PROP = 0, 6, 9, 13, 17, 21
 
 class ENV:
     """Indices of the environment vector (docs/CONTRACTS.md): water velocity and
-    acceleration at the CB (NED), rho, g; the free surface over the hull as a plane,
+    material acceleration Du/Dt at the CB (NED), rho, g; the free surface over the hull as a plane,
     elevation over the CB (m, up positive) and slope (d eta/dN, d eta/dE); the hull the
     model declares for the next ``Environment.fill`` (its horizontal axis (R e_x)_N,
     (R e_x)_E and half-length, written by ``rk4_step``); the water velocity and
@@ -554,8 +554,9 @@ def immersed_volume(P, st, shallow, frac):
 def fluid_acceleration_efforts(R, ax, ay, az, vcx, vcy, vcz, p, q, r, MA, vsub, xsub, rho):
     """Efforts of an accelerating water mass (waves; Fossen 2021 §10.3), body axes:
 
-    Froude-Krylov, F_FK = rho V_sub a_f (a_f = R^T a the water's acceleration, at the CB
-    deep, averaged along the hull near the surface: ``water_motion``), acting at the
+    Froude-Krylov, F_FK = rho V_sub a_f (a_f = R^T a, a the water's material acceleration
+    Du/Dt = du/dt + (v . grad) u, at the CB deep, du/dt averaged along the hull near the
+    surface: ``water_motion``, ``environment.convective_acceleration``), acting at the
     centroid x_sub of the displaced volume:
     the pressure gradient that accelerates the water acts on the immersed part only,
     so ``vsub`` = V_sub (m^3) and ``xsub`` = x_sub (m) come from the hull stations as
@@ -569,7 +570,8 @@ def fluid_acceleration_efforts(R, ax, ay, az, vcx, vcy, vcz, p, q, r, MA, vsub, 
     with S_w closed by the waterplane A_wp (its outward normal e_up):
         F_FK = -int_S_w p_d n dS = -int_V_sub grad p_d dV + int_A_wp p_d dA e_up
              = rho V_sub a_f + rho g eta A_wp e_up
-    (linearised Euler, -grad p_d = rho du/dt = rho a; p_d = rho g eta at z = 0)
+    (Euler, -grad p_d = rho Du/Dt = rho a, whose convective part is the gradient of the
+    second-order set-down -rho |u|^2 / 2; p_d = rho g eta at z = 0, linear)
     (Faltinsen 1990, "Sea loads on ships and offshore structures", ch. 3, the
     Froude-Kriloff force; Fossen 2021 §10.3 for the fluid-acceleration form).  The
     waterplane term is the buoyancy change that the immersion against eta gives
@@ -578,7 +580,10 @@ def fluid_acceleration_efforts(R, ax, ay, az, vcx, vcy, vcz, p, q, r, MA, vsub, 
     floating hull with m = rho V_sub follow the surface: heave/eta -> 1.
 
     Added mass on the relative acceleration, M_A nu_c_dot with
-    nu_c_dot = R^T a - w x v_c.  Its limit: M_A is the deep-water added mass of the
+    nu_c_dot = R^T a - w x v_c, a = Du/Dt as in the Froude-Krylov force (Auton, Hunt &
+    Prud'homme 1988: a body in an unsteady non-uniform flow, rho V Du/Dt + C_M rho V
+    (Du/Dt - dV/dt); a neutral body started with the water then moves as its particles do,
+    orbit and Stokes drift).  Its limit: M_A is the deep-water added mass of the
     whole hull with its fins (coefficients.strip_added_mass), kept as it is when the
     hull pierces the surface: neither reduced with the immersed part nor given the
     free surface's (frequency-dependent) correction.
@@ -805,10 +810,22 @@ def rk4_step(x, cmd, dt, env, P, Minv, MA, I, st, F, kt, kq, buf):
     for i in range(NX):
         x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     _post_step(x, P)
-    if env.shape[0] > 13:  # declare the hull to the next Environment.fill: (R e_x)_N, (R e_x)_E, l
+    declare_hull(x, env, P)
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def declare_hull(x, env, P):
+    """Declare the hull of state ``x`` to the next Environment.fill, in an env of the full
+    layout: ENV.HULL_N, HULL_E = (R e_x)_N, (R e_x)_E, ENV.HULL_L = P_LHULL."""
+    if env.shape[0] > 13:
         env[11] = 1.0 - 2.0 * (x[11] * x[11] + x[12] * x[12])
         env[12] = 2.0 * (x[10] * x[11] + x[12] * x[9])
         env[13] = P[P_LHULL]
+
+
+@njit(cache=True)
+def declare_hull_nb(x, env, P):
+    declare_hull(x, env, P)
 
 
 @njit(cache=True, fastmath=FASTMATH)
@@ -1046,18 +1063,40 @@ class VehicleModel:
         return out[:n], x
 
     # -- derived outputs -----------------------------------------------------
-    def propeller(self, x, env):
-        """F_T of a state, ``propeller_efforts`` (X, K, thrust, torque), at the velocity
-        relative to the water the dynamics take: u_r = u - (R^T v_w)_x with v_w the water of
-        ``water_motion`` under ``station_immersion``'s shallow test (near the surface the
-        hull's average, deep the CB's, env[0:3], bit for bit as before), as ``derivatives``
-        and ``outputs`` (the thrust of the state topic)."""
+    def water_velocity(self, x, env) -> np.ndarray:
+        """v_c = R^T v_w, the water's velocity in body axes (m/s) as the dynamics take it
+        for state ``x``: v_w the water of ``water_motion`` under ``station_immersion``'s
+        shallow test (near the surface the hull's average, deep the CB's, env[0:3]), as
+        ``derivatives`` and ``outputs``."""
         Rt = rotation(*(float(e) for e in x[9:13]))
         R = np.array(Rt).reshape(3, 3)  # rotation_matrix(x[9:13])
         zs, Rs, ztest = surface_plane(float(x[8]), Rt, env, self.P)
         shallow = station_immersion(zs, Rs[6], ztest, self.P, self.st, self._wrk)
-        vc = R.T @ np.array(water_motion(env, shallow)[0:3])
-        ur = x[0] - vc[0]
+        return R.T @ np.array(water_motion(env, shallow)[0:3])
+
+    def move_with_water(self, x, env, start=None) -> np.ndarray:
+        """Make the body velocity of an initial state ``x`` (in place) its speed through the
+        water plus the water's own velocity there, v = v_r + v_c: the vehicle was moving with
+        the water (current, wave orbits) before t = 0, as a vehicle released in it is.
+
+        ``env`` is filled for the state's position by ``start(env)`` (e.g. an Environment's
+        fill at t = 0) after the hull of ``x`` is declared in it, so that near the surface
+        the hull's average is taken, as in the first step; ``start`` None: ``env`` as it is.
+        Started at rest over ground in a wave, a hull keeps the orbital velocity it lacked as
+        a steady relative velocity that only the drag wears down: a neutral Pirajuba at 8 m
+        under a 1 m, 10 s wave drifted 0.14 m/s against the waves for minutes.  Still water
+        and no current: x unchanged, bit for bit."""
+        if start is not None:
+            declare_hull_nb(x, env, self.P)
+            start(env)
+        x[0:3] += self.water_velocity(x, env)
+        return x
+
+    def propeller(self, x, env):
+        """F_T of a state, ``propeller_efforts`` (X, K, thrust, torque), at the velocity
+        relative to the water the dynamics take: u_r = u - (R^T v_w)_x (``water_velocity``),
+        as ``derivatives`` and ``outputs`` (the thrust of the state topic)."""
+        ur = x[0] - self.water_velocity(x, env)[0]
         return propeller_efforts(ur, x[I_PROP], self.P, self.kt, self.kq, env[ENV.RHO])
 
     def outputs(self, x, cmd, env):

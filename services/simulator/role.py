@@ -110,6 +110,9 @@ class Simulation:
             # at the surface floats on the wave there (a start from the mean level in a trough had
             # the hull fall in from the air and go under for most of a minute); no waves: the same
             self.x[8] -= float(self.envm.surface_elevation(0.0, self.x[6], self.x[7]))
+        # [initial] speed is through the water: the vehicle starts moving with the water there
+        # (current, wave orbits), as one released in it does
+        self.model.move_with_water(self.x, self.env, lambda env: self.envm.fill(env, 0.0, self.x[6:9]))
         from services.simulator.sensors import SensorSuite
 
         self.suite = SensorSuite(self.vehicle, scenario.raw if scenario else {}, deploy.seed)

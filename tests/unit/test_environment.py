@@ -188,7 +188,60 @@ def test_fill_adds_waves_to_current_and_seeds_repeat():
         assert not np.array_equal(ea, ec)
         vel, acc, _ = a.waves.kinematics(t, 1.0, 2.0, 1.5)
         assert ea[0] == pytest.approx(0.2 + vel[0])
-        assert ea[3:6] == pytest.approx(acc)
+        # the material acceleration: the local du/dt and (v . grad) u, v = current + waves
+        conv = _velocity_gradient(a.waves, t, (1.0, 2.0, 1.5)) @ ea[0:3]
+        assert ea[3:6] == pytest.approx(np.array(acc) + conv, abs=1e-7)
+        assert np.max(np.abs(conv)) > 1e-3               # (a term that matters here)
+
+
+def _velocity_gradient(waves, t, pos, h=1e-4):
+    """G_ab = d u_a / d x_b of the waves' velocity (Waves.kinematics) by central differences."""
+    g = np.zeros((3, 3))
+    for b in range(3):
+        p, m = np.array(pos, dtype=float), np.array(pos, dtype=float)
+        p[b] += h
+        m[b] -= h
+        g[:, b] = (np.array(waves.kinematics(t, *p)[0]) - np.array(waves.kinematics(t, *m)[0])) / (2 * h)
+    return g
+
+
+def test_the_waters_acceleration_is_its_material_one():
+    """env[3:6] is Du/Dt = du/dt + (v . grad) u: the gradient hull_sums sums is the
+    kinematics' own (central differences, spread sea with a current across it), and in a
+    deep regular wave its mean over a period is k U^2 upward (U = a w e^(-kd)), none of it
+    horizontal: the gradient of the mean set-down -rho |u|^2 / 2, which a hull integrating
+    du/dt alone lacked (a neutral one sank)."""
+    from services.simulator.environment import Waves
+
+    e = Environment.from_config({"current": {"speed_m_s": 0.5, "direction_deg": 90.0},
+                                 "waves": {"spectrum": "jonswap", "hs_m": 2.0, "tp_s": 7.0,
+                                           "spreading": 2.0}}, 3)
+    env = np.zeros(20)
+    for t, pos in ((0.0, (0.0, 0.0, 2.0)), (3.3, (5.0, -4.0, 0.7)), (11.0, (-2.0, 9.0, 6.0))):
+        e.fill(env, t, pos)
+        _, acc, _ = e.waves.kinematics(t, *pos)
+        G = _velocity_gradient(e.waves, t, pos)
+        assert np.trace(G) == pytest.approx(0.0, abs=1e-6)                  # incompressible
+        assert G == pytest.approx(G.T, abs=1e-6)                            # irrotational
+        assert env[3:6] == pytest.approx(np.array(acc) + G @ env[0:3], abs=1e-7)
+        # along the hull (none declared here: the point's) the same convective part
+        assert env[17:20] == pytest.approx(env[3:6], abs=1e-12)
+    a, T, d = 0.5, 10.0, 8.0
+    r = Environment(waves=Waves.regular(2 * a, T))
+    w = 2 * math.pi / T
+    k = w * w / r.g
+    U = a * w * math.exp(-k * d)
+    conv = []
+    for t in np.arange(0.0, T, T / 64):
+        r.fill(env, t, (0.0, 0.0, d))
+        conv.append(env[3:6] - np.array(r.waves.kinematics(t, 0.0, 0.0, d)[1]))
+    mean = np.mean(conv, axis=0)
+    assert mean[2] == pytest.approx(-k * U * U, rel=1e-6)                 # up (NED: negative)
+    assert abs(mean[0]) < 1e-9 and abs(mean[1]) < 1e-12
+    assert np.ptp(np.array(conv)[:, 2]) < 1e-9                            # steady: phase-free
+    still = Environment()
+    still.fill(env, 1.0, (0.0, 0.0, d))
+    assert np.all(env[3:6] == 0.0) and np.all(env[17:20] == 0.0)           # no waves: none
 
 
 def test_pressure_follows_the_free_surface():
