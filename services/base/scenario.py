@@ -71,7 +71,7 @@ QUANTITIES = {
 # From the vehicle's file (a vehicle is data): Envelope.of(vehicle TOML).  Outside it a
 # state is one the vehicle cannot reach, and the fixed-step RK4 of the simulator does
 # not resolve it: an initial speed of 1000 m/s overflows within a step.  For Pirajuba:
-# full power (25 1/s) ends at 2.97 m/s, full reverse at ~1.05 m/s astern, the depth
+# full power (25 1/s, held at the motor's 150 W: 22.2 1/s) ends at 3.26 m/s, full reverse at ~1.05 m/s astern, the depth
 # transducer's full scale (11 bar absolute) is ~99.5 m of sea water, the fins stop at 30 deg.
 OFFSET_MAX = 10e3       # m: the GPS's flat-earth lat/lon (the origin's radii of curvature) is
                         # off by a few metres, its own noise, this far from the origin

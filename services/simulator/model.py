@@ -382,22 +382,31 @@ def fin_immersed_fraction(z0, dzds, r_root, r_tip):
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
-def fin_force(ur, vr, wr, p, q, r, zpos, R, delta, F, i, k_lift, rho):
+def fin_force(ur, vr, wr, p, q, r, zpos, R, delta, F, i, k_lift, k_carry, rho):
     """One fin's hydrodynamic force, the fins' part of Eqs. (7)-(8): the lift
     k_lift * C_L(a_eq) q S and the drag C_D(a_eq) q S of fin ``i`` at deflection
-    ``delta`` (rad), resolved in the fin's (x, n) plane: returns (f_x, f_n, f_n,L),
-    N: the force along body x and along the fin plane's normal n = (0, cos g, sin g),
-    acting at the fin's centre of pressure r_f = (x_f, r_cp sin g, -r_cp cos g), and
-    the lift's part of f_n, f_n,L (the rest is drag: ``fin_efforts`` rolls only part
-    of the lift).
+    ``delta`` (rad), resolved in the fin's (x, n) plane: returns (f_x, f_n, f_x,B,
+    f_n,B), N: the force along body x and along the fin plane's normal
+    n = (0, cos g, sin g) acting at the fin's centre of pressure
+    r_f = (x_f, r_cp sin g, -r_cp cos g), and the lift it carries over onto the body,
+    k_carry * C_L(a_eq) q S (V_B / V_f), acting on the hull's axis at x_f
+    (``fin_efforts``).
+
+    The carry-over is the fin's circulation Gamma ~ V_f C_L c loading the body where it
+    meets it, in the body's flow there, v_B = v_r + w x (x_f, 0, 0) (no roll part): by
+    Kutta-Joukowski, rho v_B x Gamma, normal to v_B and of size V_B / V_f times the
+    fin's lift share.  Normal to the flow where it acts, it does no work, as the
+    panel's lift does not; taken normal to the fin's flow but applied on the axis (its
+    roll moment left out), it fed energy into a rolling vehicle (+0.37 W at p = 1 rad/s,
+    u = 1 m/s: a roll decay without hull drag gained 37 % of its kinetic energy).
 
     The fin sees the local flow (v_r + w x r_f) at the inflow angle a_in = atan(v_n / u).
     Slender-body theory (Pitts, Nielsen & Kaattari 1957) gives different
     interference for incidence, K_int = K_W(B) + K_B(W) (column FKINT), and for
     deflection, k_int = k_W(B) + k_B(W); the fin's lift is K_int * C_L(a_eq) with
-    the equivalent angle a_eq = (k_int/K_int) delta - a_in (stall on a_eq), so the
-    dynamics pass k_lift = K_int (fin and body carry-over together) and the fin's
-    own panel load is k_lift = K_W(B).  Lift normal to the local flow, profile and
+    the equivalent angle a_eq = (k_int/K_int) delta - a_in (stall on a_eq), shared as
+    k_lift = K_W(B), the panel's, and k_carry = K_B(W), the body's (``fin_efforts``; the
+    hinge load takes the panel's alone, k_carry = 0).  Lift normal to the local flow, profile and
     induced drag along it (past stall at least the flat plate's CN90 sin^2 a_eq:
     coefficients.fin_drag_coefficient).  In reversed flow (u < 0: going astern) the
     fin is the mirror image in x of a fin at -delta in forward flow:
@@ -417,7 +426,7 @@ def fin_force(ur, vr, wr, p, q, r, zpos, R, delta, F, i, k_lift, rho):
     vn = vl * ny + wl * nz
     V2 = ul * ul + vn * vn
     if V2 < 1e-12:
-        return 0.0, 0.0, 0.0
+        return 0.0, 0.0, 0.0, 0.0
     # immersion of the fin (it pierces the surface when surfaced)
     imm = fin_immersed_fraction(zpos + R[6] * xf, R[7] * sg - R[8] * cg, F[i, FROOT], F[i, FTIP])
     Vf = math.sqrt(V2)
@@ -434,46 +443,50 @@ def fin_force(ur, vr, wr, p, q, r, zpos, R, delta, F, i, k_lift, rho):
     # lift is perpendicular to it, (-sgn vn, |ul|)/Vf: +n for positive a_eff
     fx = -Df * ul / Vf - sgn * Lf * vn / Vf
     fn = -Df * vn / Vf + Lf * abs(ul) / Vf
-    # the lift's part, grouped Lf (n / Vf), not as in fn: no product shared with it, so
-    # the compiler fuses its sums as before (fx, fn bit for bit unchanged)
-    fn_lift = Lf * (abs(ul) / Vf)
-    return fx, fn, fn_lift
+    # the carry-over, normal to the body's flow at (x_f, 0, 0): (u_B, v_B,n) = (ur, (vr + r x_f)
+    # n_y + (wr - q x_f) n_z), the lift share k_carry C_L q S times (-sgn_B v_B,n, |u_B|) / V_f
+    ub = ur
+    vnb = (vr + r * xf) * ny + (wr - q * xf) * nz
+    sgb = 1.0 if ub >= 0 else -1.0
+    Lb = k_carry * qS * cl / Vf
+    return fx, fn, -sgb * Lb * vnb, Lb * abs(ub)
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
 def fin_efforts(ur, vr, wr, p, q, r, zpos, R, x, F, nfin, rho):
-    """The fins' part of Eqs. (7)-(8): K_int * C_FN_wing at each fin's hydrodynamic
-    centre (``fin_force`` with k_lift = K_int = K_W(B) + K_B(W), the lift of the fin
-    and the lift it carries over onto the body), summed into (X, Y, Z, K, M, N)
-    about the origin: X, Y, Z = f, M, N = r_f x f.
+    """The fins' part of Eqs. (7)-(8): K_int * C_FN_wing of each fin (K_int = K_W(B) +
+    K_B(W), the lift of the fin and the lift it carries over onto the body), summed into
+    (X, Y, Z, K, M, N) about the origin.
 
-    The roll moment K takes the fin panel's own force only, f_p = drag + (K_W(B)/K_int)
-    lift (column FKWB_RATIO): K = sum_i (r_f x f_p)_x.  The carry-over K_B(W) is lift
-    on the hull, pressure normal to a circular body, whose line of action passes
-    through its axis: no moment about it (slender-body theory, Pitts, Nielsen &
-    Kaattari 1957, NACA Rep. 1307: the carry-over lift on a circular body has no roll
-    moment about its axis).  Its force and its pitch and yaw moments stay in
-    (Y, Z, M, N), at the fin's x.
+    ``fin_force`` with k_lift = K_W(B) (column FKINT x FKWB_RATIO) gives the fin panel's
+    own force f_p, drag and lift, at its centre of pressure r_f: f_p and r_f x f_p.  With
+    k_carry = K_B(W) it gives the carry-over f_B, lift on the hull, pressure normal to a
+    circular body, whose line of action passes through its axis (slender-body theory,
+    Pitts, Nielsen & Kaattari 1957, NACA Rep. 1307: the carry-over lift on a circular
+    body has no roll moment about its axis): f_B at (x_f, 0, 0), normal to the body's
+    flow there, adds (x_f, 0, 0) x f_B to M and N and nothing to K.
 
     ``zpos`` and the third row of ``R`` serve the fins' immersion only (``fin_force``):
     the dynamics pass the local surface's, z_s and R^T n of ``surface_plane``, so a fin
     pierces the wave surface, not the mean level."""
     X = Y = Z = K = M = N = 0.0
     for i in range(nfin):
-        fx, fn, fn_lift = fin_force(ur, vr, wr, p, q, r, zpos, R, x[I_FIN + i], F, i, F[i, FKINT], rho)
+        k_panel = F[i, FKINT] * F[i, FKWB_RATIO]
+        fx, fn, fxb, fnb = fin_force(ur, vr, wr, p, q, r, zpos, R, x[I_FIN + i], F, i, k_panel,
+                                     F[i, FKINT] - k_panel, rho)
         xf, rc = F[i, FX], F[i, FRCP]
         sg, cg = F[i, FSIN], F[i, FCOS]
         yf, zf = rc * sg, -rc * cg  # fin centre of pressure
         fy = fn * cg  # along n = (0, cos g, sin g)
         fz = fn * sg
-        X += fx
-        Y += fy
-        Z += fz
-        # the panel's normal force, f_n - (K_B(W)/K_int) f_n,L (its axial force has no roll arm)
-        fn_panel = fn - (1.0 - F[i, FKWB_RATIO]) * fn_lift
-        K += yf * (fn_panel * sg) - zf * (fn_panel * cg)
-        M += zf * fx - xf * fz
-        N += xf * fy - yf * fx
+        fyb = fnb * cg
+        fzb = fnb * sg
+        X += fx + fxb
+        Y += fy + fyb
+        Z += fz + fzb
+        K += yf * fz - zf * fy  # the panel's alone (its axial force has no roll arm)
+        M += zf * fx - xf * (fz + fzb)
+        N += xf * (fy + fyb) - yf * fx
     return X, Y, Z, K, M, N
 
 
@@ -493,7 +506,7 @@ def fin_panel_normal_forces(ur, vr, wr, p, q, r, zpos, R, deltas, F, nfin, k_pan
     (rad); fills ``out[:nfin]`` (N)."""
     for i in range(nfin):
         d = deltas[i]
-        fx, fn, _ = fin_force(ur, vr, wr, p, q, r, zpos, R, d, F, i, k_panel, rho)
+        fx, fn, _, _ = fin_force(ur, vr, wr, p, q, r, zpos, R, d, F, i, k_panel, 0.0, rho)
         out[i] = fn * math.cos(d) - fx * math.sin(d)
 
 
@@ -732,31 +745,77 @@ def derivatives(x, cmd, env, P, Minv, MA, I, st, F, kt, kq, dx, wrk):
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
+def shaft_power(n, ur, P, kq, rho):
+    """(P_s, d ln P_s / d ln n) of the propeller at |n| (rev/s) and u_r: the shaft power
+    2 pi n Q = 2 pi rho |n|^3 D^5 KQ(J), J = (1 - w) u_r / (|n| D) held in [0, J0] as
+    ``propeller_efforts`` holds it, and its log slope 3 - J KQ'(J) / KQ (dJ/d ln n = -J;
+    3 where J is held)."""
+    D = P[P_PD]
+    J = (1.0 - P[P_WAKE]) * ur / (n * D)
+    held = False
+    if J < 0.0:
+        J, held = 0.0, True
+    if J > P[P_J0]:
+        J, held = P[P_J0], True
+    KQ = 0.0
+    dKQ = 0.0
+    for i in range(kq.shape[0] - 1, -1, -1):
+        dKQ = dKQ * J + KQ
+        KQ = KQ * J + kq[i]
+    D5 = D * D * D * D * D
+    power = 2.0 * math.pi * rho * D5 * KQ * n * n * n
+    slope = 3.0
+    if not held and KQ > 0.0:
+        slope = 3.0 - J * dKQ / KQ
+    return power, slope
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def motor_limit(nc, ur, n, P, kq, rho):
     """Motor limits: |n| <= n_max and shaft power 2 pi n Q <= P_max, with
-    Q = rho n^2 D^5 KQ(J) at the advance ratio of the commanded speed."""
+    Q = rho n^2 D^5 KQ(J) at the advance ratio J = (1 - w) u_r / (n D) of the speed it
+    allows.  Past P_max the command becomes the speed whose shaft power is P_max, at the
+    present u_r: P_s(n) rises with n (KQ rises as J falls), solved by Newton's method on
+    ln P_s(ln n) (``shaft_power``'s slope, at least 3), from the command down.  (A single
+    cube-root scaling at the command's J, before, cut too deep under way, where J rises as
+    n falls: 113.5 W at full command, a top speed of 2.97 m/s where 22.2 rev/s gave
+    3.26 m/s at 150 W.)"""
     nmax = P[P_NMAX]
     if nc > nmax:
         nc = nmax
     elif nc < -nmax:
         nc = -nmax
-    # shaft power at the commanded speed and the present advance ratio; only when
-    # it exceeds the limit is the command scaled down (P ~ n^3 at fixed J)
-    D = P[P_PD]
-    an = max(abs(nc), 1e-3)
-    J = (1.0 - P[P_WAKE]) * ur / (an * D)
-    if J < 0.0:
-        J = 0.0
-    if J > P[P_J0]:
-        J = P[P_J0]
-    KQ = 0.0
-    for i in range(kq.shape[0] - 1, -1, -1):
-        KQ = KQ * J + kq[i]
-    D5 = D * D * D * D * D
-    power = 2.0 * math.pi * rho * D5 * KQ * an * an * an
-    if power > P[P_PMAX]:
-        nc = nc * (P[P_PMAX] / power) ** (1.0 / 3.0)
-    return nc
+    an = abs(nc)
+    if an < 1e-3:
+        return nc
+    power, slope = shaft_power(an, ur, P, kq, rho)
+    if power <= P[P_PMAX]:
+        return nc
+    # safeguarded Newton on f = ln P_s - ln P_max: [lo, hi] brackets the root (f(hi) > 0 at the
+    # command; at lo, a thousandth of it, J is held at J0 or the power is a millionth: f < 0);
+    # a step that leaves the bracket, or a point where KQ <= 0, bisects instead
+    ln_target = math.log(P[P_PMAX])
+    hi = x = math.log(an)
+    lo = hi - 6.9
+    f = math.log(power) - ln_target
+    for _ in range(60):
+        nxt = x - f / slope
+        if not (lo < nxt < hi):
+            nxt = 0.5 * (lo + hi)
+        x = nxt
+        power, slope = shaft_power(math.exp(x), ur, P, kq, rho)
+        if power > 0.0:
+            f = math.log(power) - ln_target
+        else:                    # KQ <= 0 here: the root is above; the next step bisects
+            f, slope = -1e300, 1.0
+        if f > 0.0:
+            hi = x
+        else:
+            lo = x
+        if abs(f) < 1e-12 or hi - lo < 1e-13:
+            break
+    n_lim = math.exp(x if f < 1e-12 else lo)
+    return n_lim if nc > 0.0 else -n_lim
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")

@@ -279,6 +279,34 @@ def test_actuators_saturate_and_mix(pirajuba):
     assert a["motor_power"] <= model.vehicle.motor.max_power * 1.05
 
 
+def test_the_power_limit_holds_the_shaft_at_its_rating_and_more_throttle_is_never_slower(pirajuba):
+    """Past P_max the motor turns at the speed whose shaft power 2 pi n Q is P_max at the
+    present u_r: at steady full throttle the shaft takes 150 W, and the steady speed rises
+    with the command up to it.  (A single cube-root cut at the command's advance ratio
+    gave 113.5 W and 2.97 m/s at full throttle, where 22.2 rev/s gave 3.26 m/s.)"""
+    model, env = pirajuba, make_env()
+    pmax = model.vehicle.motor.max_power
+    steady = []
+    for n_cmd in (21.0, 22.0, 23.0, 25.0):
+        x = model.initial_state(depth=20.0, speed=2.5)
+        cmd = model.command(prop_rps=n_cmd)
+        _, x = model.simulate(x, np.tile(cmd, (6000, 1)), DT, env, every=6000)
+        steady.append((x[0], model.actuator_dict(x, cmd, env)["motor_power"]))
+    speeds = [u for u, _ in steady]
+    assert all(b >= a - 1e-9 for a, b in zip(speeds, speeds[1:]))      # never slower for more
+    assert steady[-1][1] == pytest.approx(pmax, rel=1e-3)               # at the rating, not below
+    assert steady[-1][0] > 3.2
+    assert steady[0][1] < pmax                                          # 21 rev/s: within it
+    # the limited speed's shaft power is P_max, at rest (J = 0), under way, astern
+    from services.simulator.model import motor_limit, shaft_power
+
+    for ur, n_cmd in ((0.0, 25.0), (0.0, -25.0), (1.0, 25.0), (3.0, 25.0), (-1.0, -25.0)):
+        n = motor_limit(n_cmd, ur, 0.0, model.P, model.kq, 1025.0)
+        assert math.copysign(1.0, n) == math.copysign(1.0, n_cmd) and abs(n) < 25.0
+        assert shaft_power(abs(n), ur, model.P, model.kq, 1025.0)[0] == pytest.approx(pmax, rel=1e-9)
+    assert motor_limit(10.0, 1.0, 0.0, model.P, model.kq, 1025.0) == 10.0   # within it: as commanded
+
+
 def test_motor_first_order(pirajuba):
     model = pirajuba
     x = model.initial_state(depth=20.0)

@@ -152,11 +152,12 @@ def test_a_fin_out_of_the_water_carries_no_load(analog):
 def test_the_sensor_uses_the_dynamics_fin_table_and_force(vehicle, derived, analog):
     """The sensor's fin table is the model's; with k_lift = K_int and no deflection the
     panel normal forces, along each fin's normal, add up to fin_efforts' side and normal
-    forces: one fin model for both."""
+    forces: one fin model for both.  (Without rotation: with it, fin_efforts takes the
+    carry-over K_B(W) in the body's flow on its axis, the panel in the fin's.)"""
     vm = M.VehicleModel(vehicle)
     F, k_wb = analog.by_name["analog"].fin_model
     assert np.array_equal(F, vm.F) and k_wb == derived.fin_info["K_WB"]
-    ur, vr, wr, p, q, r = 1.4, 0.12, -0.08, 0.05, 0.1, -0.15
+    ur, vr, wr, p, q, r = 1.4, 0.12, -0.08, 0.0, 0.0, 0.0
     R = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
     n = np.zeros(4)
     M.fin_panel_normal_forces(ur, vr, wr, p, q, r, 10.0, R, np.zeros(4), vm.F, 4, vm.F[0, M.FKINT], 1025.0, n)

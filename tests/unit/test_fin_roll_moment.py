@@ -2,8 +2,11 @@
 vehicle.  The lift of a fin on a body is K_int C_L q S, K_int = K_W(B) + K_B(W); the
 carry-over K_B(W) acts on the hull as pressure normal to a circular body, through its
 axis, so it has no moment about it (slender-body theory, Pitts, Nielsen & Kaattari
-1957).  K = sum_i (r_f x f_panel)_x with f_panel = drag + K_W(B) C_L q S; the forces
-X, Y, Z and the moments M, N keep the whole K_int lift."""
+1957).  The panel, drag + K_W(B) C_L q S normal to the fin's flow, acts at its centre of
+pressure r_f; the carry-over acts on the axis at (x_f, 0, 0), normal to the body's flow
+there (Kutta-Joukowski on the fin's circulation: K_B(W) C_L q S V_B / V_f), so that no
+lift does work: taken normal to the fin's flow but without its roll moment, it fed
+energy into a rolling vehicle."""
 from __future__ import annotations
 
 import math
@@ -46,14 +49,39 @@ def fin_force_numpy(F, ur, vr, wr, p, q, r, delta, k_lift):
     return rf, np.array([fx, 0.0, 0.0]) + fn * n
 
 
-def efforts_numpy(d, ur, vr, wr, p, q, r, deltas, k_lift):
-    """(X, Y, Z, K, M, N) = sum over the fins of (f, r_f x f), lift k_lift C_L q S."""
+def carry_over_numpy(F, ur, vr, wr, p, q, r, delta, k_carry):
+    """Independent numpy account of the carry-over of one fin: K_B(W) C_L(a_eq) q S (the
+    fin's a_eq and q S) times V_B / V_f, normal to the body's flow v_B = v_r + w x r_B at
+    r_B = (x_f, 0, 0) in the fin's (x, n) plane.  Forward flow, fully immersed fin."""
+    xf, g, rc = F[M.FX], F[M.FGAM], F[M.FRCP]
+    rf = np.array([xf, rc * math.sin(g), -rc * math.cos(g)])
+    n = np.array([0.0, math.cos(g), math.sin(g)])
+    vl = np.array([ur, vr, wr]) + np.cross([p, q, r], rf)
+    ul, vn = vl[0], vl @ n
+    V = math.hypot(ul, vn)
+    cl = float(fin_lift_coefficient(F[M.FKD] * delta - math.atan2(vn, ul), F[M.FCLA], F[M.FAE], F[M.FAST]))
+    rb = np.array([xf, 0.0, 0.0])
+    vb = np.array([ur, vr, wr]) + np.cross([p, q, r], rb)
+    ub, vnb = vb[0], vb @ n
+    L = k_carry * 0.5 * RHO * V * V * F[M.FAREA] * cl / V   # x V_B, normal to (u_B, v_B,n) / V_B
+    return rb, np.array([-L * vnb, 0.0, 0.0]) + L * ub * n
+
+
+def efforts_numpy(d, ur, vr, wr, p, q, r, deltas, k_lift, k_carry=0.0):
+    """(X, Y, Z, K, M, N) = sum over the fins of (f, r x f): the panels' with lift
+    k_lift C_L q S at r_f, and the carry-over k_carry on the axis."""
     e = np.zeros(6)
     for i, F in enumerate(d.fins):
-        rf, f = fin_force_numpy(F, ur, vr, wr, p, q, r, deltas[i], k_lift)
-        e[:3] += f
-        e[3:] += np.cross(rf, f)
+        for rf, f in (fin_force_numpy(F, ur, vr, wr, p, q, r, deltas[i], k_lift),
+                      carry_over_numpy(F, ur, vr, wr, p, q, r, deltas[i], k_carry)):
+            e[:3] += f
+            e[3:] += np.cross(rf, f)
     return e
+
+
+def split(d):
+    """(K_W(B), K_B(W)): the panel's and the body's shares of K_int."""
+    return d.fin_info["K_WB"], d.fin_info["K"] - d.fin_info["K_WB"]
 
 
 def fin_efforts(F, ur, vr, wr, p, q, r, deltas, z=10.0):
@@ -98,41 +126,52 @@ def test_pure_roll_deflection_rolls_with_the_panel_lift_only(derived, delta_deg)
     (0.8, 0.0, 0.0, 0.6, 0.0, 0.0, (0.0, 0.0, 0.0, 0.0)),  # roll damping alone
     (1.2, 0.5, 0.6, 0.0, 0.0, 0.0, (30.0, -30.0, 30.0, -30.0)),  # past stall
 ])
-def test_general_state_forces_whole_lift_roll_panel_force(derived, state):
-    """Any motion: X, Y, Z, M, N are those of the whole lift K_int; K is that of the
-    panel's force, drag + K_W(B) lift (the rolling fin, the sideslip ...)."""
+def test_general_state_panel_at_the_fin_carry_over_on_the_axis(derived, state):
+    """Any motion: the six efforts are the panel's (drag + K_W(B) lift at r_f, in the fin's
+    flow) and the carry-over's (K_B(W), on the axis, normal to the body's flow) summed;
+    K is the panel's alone."""
     *nu, deltas = state
     deltas = np.array(deltas) * DEG
     e = fin_efforts(derived.fins, *nu, deltas)
-    whole = efforts_numpy(derived, *nu, deltas, derived.fin_info["K"])
-    panel = efforts_numpy(derived, *nu, deltas, derived.fin_info["K_WB"])
-    np.testing.assert_allclose(e[[0, 1, 2, 4, 5]], whole[[0, 1, 2, 4, 5]], rtol=1e-7, atol=1e-10)
+    kwb, kbw = split(derived)
+    both = efforts_numpy(derived, *nu, deltas, kwb, kbw)
+    panel = efforts_numpy(derived, *nu, deltas, kwb)
+    np.testing.assert_allclose(e, both, rtol=1e-7, atol=1e-10)
     assert e[3] == pytest.approx(panel[3], rel=1e-7, abs=1e-10)
-    assert abs(panel[3] - whole[3]) > 1e-4  # the two differ here
+    whole = efforts_numpy(derived, *nu, deltas, derived.fin_info["K"])
+    assert abs(panel[3] - whole[3]) > 1e-4  # the whole lift would roll otherwise
 
 
-def test_the_panel_share_touches_the_roll_moment_only(derived):
-    """Over many random states (reversed flow, stall, surfaced and piercing fins, any
-    attitude): X, Y, Z, M, N are bit for bit those of the same fin table with the panel
-    share set to 1 (the former model, the whole lift rolling); K is not."""
-    F = np.ascontiguousarray(derived.fins)
-    F1 = F.copy()
-    F1[:, M.FKWB_RATIO] = 1.0
-    rng = np.random.default_rng(7)
+def test_fin_lift_does_no_work(derived):
+    """Without drag (no profile or induced drag, stall out of reach) the fins' efforts do no
+    work on the motion through the water, P = X u_r + Y v_r + Z w_r + K p + M q + N r = 0,
+    over many random states (reversed flow, surfaced and piercing fins, any attitude, any
+    rates).  The carry-over taken normal to the fin's flow without its roll moment gave
+    +0.37 W at p = 1 rad/s, u = 1 m/s; with drag the fins only take energy."""
+    F = np.ascontiguousarray(derived.fins).copy()
+    Fd = F.copy()
+    F[:, M.FCD0] = 0.0
+    F[:, M.FOSW] = 1e300
+    F[:, M.FAST] = 10.0
+    rng = np.random.default_rng(11)
     x = np.zeros(M.NX)
-    differs = 0
-    for k in range(4000):
+    worst = 0.0
+    for k in range(3000):
         ur = rng.uniform(-2.0, 2.0)
-        vr, wr, p, q, r = rng.normal(0.0, 0.4, 5)
+        vr, wr, p, q, r = rng.normal(0.0, 0.5, 5)
         z = rng.choice([10.0, 0.05, 0.0, -0.1])
         quat = rng.normal(size=4)
         R = M.rotation(*(quat / np.linalg.norm(quat)))
-        x[M.I_FIN:M.I_FIN + 4] = rng.uniform(-0.6, 0.6, 4)
-        a = np.array(M.fin_efforts(ur, vr, wr, p, q, r, z, R, x, F, 4, RHO))
-        b = np.array(M.fin_efforts(ur, vr, wr, p, q, r, z, R, x, F1, 4, RHO))
-        assert np.array_equal(a[[0, 1, 2, 4, 5]], b[[0, 1, 2, 4, 5]])
-        differs += a[3] != b[3]
-    assert differs > 2000  # (fins out of the water have no force at all)
+        x[M.I_FIN:M.I_FIN + 4] = rng.uniform(-0.5, 0.5, 4)
+        nu = np.array([ur, vr, wr, p, q, r])
+        e = np.array(M.fin_efforts(ur, vr, wr, p, q, r, z, R, x, F, 4, RHO))
+        scale = np.abs(e) @ np.abs(nu) + 1e-12
+        worst = max(worst, abs(e @ nu) / scale)
+        ed = np.array(M.fin_efforts(ur, vr, wr, p, q, r, z, R, x, Fd, 4, RHO))
+        assert ed @ nu <= 1e-12 * (np.abs(ed) @ np.abs(nu) + 1e-12)   # drag takes, never gives
+    assert worst < 1e-12
+    e = np.array(M.fin_efforts(1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 10.0, LEVEL, np.zeros(M.NX), F, 4, RHO))
+    assert abs(e[0] * 1.0 + e[3] * 1.0) < 1e-12      # the reviewer's case: rolling at 1 rad/s
 
 
 def test_reversed_flow_and_surfaced_fins_roll_with_the_panel_share(derived):

@@ -82,8 +82,8 @@ def test_maneuver_cli_refuses_a_speed_the_vehicle_cannot_reach():
     said 5 m/s (a 47 % speed loss that was not there)."""
     out = _hil("maneuver", "turning", "--rudder", "10", "--speed", "5")
     assert out.returncode == 2
-    assert "--speed 5: above what pirajuba reaches at full power (3.00 m/s)" in out.stderr, out.stderr
-    out = _hil("maneuver", "zigzag", "--speed", "3.5")
+    assert "--speed 5: above what pirajuba reaches at full power (3.30 m/s)" in out.stderr, out.stderr
+    out = _hil("maneuver", "zigzag", "--speed", "3.6")
     assert out.returncode == 2 and "above what pirajuba reaches at full power" in out.stderr
 
 

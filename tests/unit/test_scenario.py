@@ -289,9 +289,9 @@ def test_a_roles_presence_log_is_silent_about_its_own_token(mesh, caplog):
 
 # --- bounds on the initial state and on the commands (timed and typed) ----------
 @pytest.mark.parametrize("key, value, rng", [
-    ("speed", "1000", r"\[-1.1, 3\] m/s"),
-    ("speed", "1e9", r"\[-1.1, 3\] m/s"),
-    ("speed", "-5", r"\[-1.1, 3\] m/s"),
+    ("speed", "1000", r"\[-1.1, 3.3\] m/s"),
+    ("speed", "1e9", r"\[-1.1, 3.3\] m/s"),
+    ("speed", "-5", r"\[-1.1, 3.3\] m/s"),
     ("depth", "150", r"\[0, 99\] m"),
     ("depth", "-2", r"\[0, 99\] m"),
     ("north", "1e6", r"\[-10000, 10000\] m"),
@@ -336,8 +336,8 @@ def test_commanded_depth_below_the_seabed_and_a_bad_seabed_are_refused():
     ("delta_e_deg", -31, r"\[-30, 30\] deg"),
     ("prop_rps", -900, r"\[-25, 25\] 1/s"),
     ("depth", -50, r"\[0, 99\] m"),
-    ("speed", 99, r"\[0, 3\] m/s"),
-    ("speed", -0.5, r"\[0, 3\] m/s"),
+    ("speed", 99, r"\[0, 3.3\] m/s"),
+    ("speed", -0.5, r"\[0, 3.3\] m/s"),
 ])
 def test_timed_command_outside_its_bound_is_refused_with_the_range(key, value, rng):
     with pytest.raises(ScenarioError, match=rf"x\.toml: commands\[0\]\.{key} = {value:g}: must be within {rng}"):
@@ -353,7 +353,7 @@ def test_typed_commands_obey_the_scenario_rules_whole_or_not_at_all():
             ("manual rudder=500 rps=-900", [r"rudder = 500: must be within \[-30, 30\] deg",
                                             r"rps = -900: must be within \[-25, 25\] 1/s"]),
             ("auto depth=-50 speed=99 heading=720", [r"depth = -50: must be within \[0, 99\] m",
-                                                     r"speed = 99: must be within \[0, 3\] m/s",
+                                                     r"speed = 99: must be within \[0, 3.3\] m/s",
                                                      # (a heading beyond one turn is refused, as in a
                                                      # scenario: before, 720 was wrapped to 0)
                                                      r"heading = 720: must be within \[-360, 360\] deg"])):
@@ -392,7 +392,7 @@ def test_the_envelope_comes_from_the_vehicle_file(tmp_path):
     e = S.Envelope.of()
     assert e.fin_max_deg == pytest.approx(30.0) and e.prop_rps_max == pytest.approx(25.0)
     assert 99.0 <= e.depth_max < 100.0                  # 11 bar absolute of sea water
-    assert 2.9 < e.speed_ahead < 3.1 and 0.95 < e.speed_astern < 1.15
+    assert 3.2 < e.speed_ahead < 3.4 and 0.95 < e.speed_astern < 1.15
     assert np.isfinite(e.speed_ahead) and S.Envelope.of(DEFAULT_VEHICLE) is e    # cached
     # a vehicle with a 40 deg fin stop and a slower motor
     text = DEFAULT_VEHICLE.read_text()
@@ -425,7 +425,7 @@ def test_a_bus_command_outside_the_envelope_names_every_bad_field():
     why = e.command_fault(dict(ok, depth=150.0, delta_e=math.radians(31), speed=-0.5))
     assert why == "; ".join([
         "depth = 150 m: must be within [0, 99] m (depth positive down, to the depth sensor's full scale)",
-        "speed = -0.5 m/s: must be within [0, 3] m/s (pirajuba's envelope: 3 m/s at full power ahead; "
+        "speed = -0.5 m/s: must be within [0, 3.3] m/s (pirajuba's envelope: 3.3 m/s at full power ahead; "
         "auto steers ahead only)",
         "delta_e = 31 deg: must be within [-30, 30] deg (the fins' mechanical stop)"])
     assert "prop_rps = 26 1/s" in e.command_fault(dict(ok, prop_rps=26.0))

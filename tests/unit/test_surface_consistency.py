@@ -98,7 +98,7 @@ def test_a_fin_out_of_the_water_in_a_trough_carries_no_hinge_load(vm, suite):
     R = M.rotation(*x[9:13])
     zs, Rs, _ = M.surface_plane(x[8], R, env, vm.P)
     assert M.fin_force(s["u_r"], s["v_r"], s["w_r"], s["p"], s["q"], s["r"], zs, Rs, x[M.I_FIN], vm.F, 0,
-                       vm.F[0, M.FKINT], env[M.ENV.RHO]) == (0.0, 0.0, 0.0)
+                       vm.F[0, M.FKINT], 0.0, env[M.ENV.RHO]) == (0.0, 0.0, 0.0, 0.0)
     assert m_h == pytest.approx(dynamics_hinge_moments(vm, suite, s, env, zs, Rs), rel=1e-12, abs=1e-15)
     # on the mean level (the former basis) fin 1 would carry a load
     assert dynamics_hinge_moments(vm, suite, s, env, x[8], R)[0] > 1e-2
