@@ -770,27 +770,11 @@ def shaft_power(n, ur, P, kq, rho):
     return power, slope
 
 
-@njit(cache=True, fastmath=FASTMATH, inline="always")
-def motor_limit(nc, ur, n, P, kq, rho):
-    """Motor limits: |n| <= n_max and shaft power 2 pi n Q <= P_max, with
-    Q = rho n^2 D^5 KQ(J) at the advance ratio J = (1 - w) u_r / (n D) of the speed it
-    allows.  Past P_max the command becomes the speed whose shaft power is P_max, at the
-    present u_r: P_s(n) rises with n (KQ rises as J falls), solved by Newton's method on
-    ln P_s(ln n) (``shaft_power``'s slope, at least 3), from the command down.  (A single
-    cube-root scaling at the command's J, before, cut too deep under way, where J rises as
-    n falls: 113.5 W at full command, a top speed of 2.97 m/s where 22.2 rev/s gave
-    3.26 m/s at 150 W.)"""
-    nmax = P[P_NMAX]
-    if nc > nmax:
-        nc = nmax
-    elif nc < -nmax:
-        nc = -nmax
-    an = abs(nc)
-    if an < 1e-3:
-        return nc
+@njit(cache=True, fastmath=FASTMATH)
+def power_limited_speed(an, ur, P, kq, rho):
+    """The propeller speed n <= an (rev/s) whose shaft power is P_max at u_r, for a command
+    an past it (``motor_limit``).  Not inlined: the step pays for it only at the limit."""
     power, slope = shaft_power(an, ur, P, kq, rho)
-    if power <= P[P_PMAX]:
-        return nc
     # safeguarded Newton on f = ln P_s - ln P_max: [lo, hi] brackets the root (f(hi) > 0 at the
     # command; at lo, a thousandth of it, J is held at J0 or the power is a millionth: f < 0);
     # a step that leaves the bracket, or a point where KQ <= 0, bisects instead
@@ -814,7 +798,40 @@ def motor_limit(nc, ur, n, P, kq, rho):
             lo = x
         if abs(f) < 1e-12 or hi - lo < 1e-13:
             break
-    n_lim = math.exp(x if f < 1e-12 else lo)
+    return math.exp(x if f < 1e-12 else lo)
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def motor_limit(nc, ur, n, P, kq, rho):
+    """Motor limits: |n| <= n_max and shaft power 2 pi n Q <= P_max, with
+    Q = rho n^2 D^5 KQ(J) at the advance ratio J = (1 - w) u_r / (n D) of the speed it
+    allows.  Past P_max the command becomes the speed whose shaft power is P_max, at the
+    present u_r: P_s(n) rises with n (KQ rises as J falls), solved by Newton's method on
+    ln P_s(ln n) (``shaft_power``'s slope, at least 3), from the command down.  (A single
+    cube-root scaling at the command's J, before, cut too deep under way, where J rises as
+    n falls: 113.5 W at full command, a top speed of 2.97 m/s where 22.2 rev/s gave
+    3.26 m/s at 150 W.)"""
+    nmax = P[P_NMAX]
+    if nc > nmax:
+        nc = nmax
+    elif nc < -nmax:
+        nc = -nmax
+    an = abs(nc)
+    if an < 1e-3:
+        return nc
+    # within the limit at the command (the common case): its power alone, no slope
+    D = P[P_PD]
+    J = (1.0 - P[P_WAKE]) * ur / (an * D)
+    if J < 0.0:
+        J = 0.0
+    if J > P[P_J0]:
+        J = P[P_J0]
+    KQ = 0.0
+    for i in range(kq.shape[0] - 1, -1, -1):
+        KQ = KQ * J + kq[i]
+    if 2.0 * math.pi * rho * (D * D * D * D * D) * KQ * an * an * an <= P[P_PMAX]:
+        return nc
+    n_lim = power_limited_speed(an, ur, P, kq, rho)
     return n_lim if nc > 0.0 else -n_lim
 
 
