@@ -7,10 +7,11 @@ A scenario is a TOML file::
     vehicle = "pirajuba"       # optional: a vehicle TOML path (relative: to this file); omitted -> Pirajuba
 
     [initial]                  # initial state of the vehicle (bounds: Envelope.initial, from the vehicle)
-    depth = 0.0                # m, [0, 99], above the seabed; in waves below the surface there at t = 0
+    depth = 0.0                # m, [0, 99], above the seabed; in waves below the surface there at t = 0;
+                               # left out: afloat at rest at its waterline (Pirajuba: 0.11 m)
     heading_deg = 0.0          # deg, [-360, 360], wrapped to [-180, 180)
-    speed = 0.0                # m/s, surge, [-1, 3]   (a key left out is 0: at rest, at the surface,
-                               # heading north, at the origin)
+    speed = 0.0                # m/s, surge through the water, [-1.1, 3.3]   (a key left out is 0:
+                               # at rest, heading north, at the origin)
     north = 0.0                # m, [-10000, 10000]
     east = 0.0                 # m, [-10000, 10000]
 
@@ -279,7 +280,7 @@ class Scenario:
     duration: float
     path: str | None = None
     vehicle: str | None = None       # a vehicle TOML of the scenario's own (None: the deploy file's)
-    initial: dict = field(default_factory=dict)      # depth, heading (rad), speed, north, east
+    initial: dict = field(default_factory=dict)      # depth (None: afloat), heading (rad), speed, north, east
     environment: dict = field(default_factory=dict)
     commands: list[TimedCommand] = field(default_factory=list)
     criteria: list[Criterion] = field(default_factory=list)
@@ -414,7 +415,8 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>",
     if seabed is not None:
         seabed = _num(seabed, f"{w}environment.seabed_depth_m", positive=True)
     ini = _table(data, "initial", w)
-    initial = {"depth": 0.0, "heading": 0.0, "speed": 0.0, "north": 0.0, "east": 0.0}
+    # depth None: not given, the vehicle floats at rest at its waterline (the simulator finds it)
+    initial = {"depth": None, "heading": 0.0, "speed": 0.0, "north": 0.0, "east": 0.0}
     for k, v in ini.items():
         if k not in initial_bounds:
             raise ScenarioError(f"{w}initial.{k}: unknown key; expected one of {sorted(initial_bounds)}")

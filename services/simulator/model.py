@@ -1088,6 +1088,29 @@ class VehicleModel:
         x[I_PROP] = self.cruise_rps(speed) if prop_rps is None and speed > 0 else (prop_rps or 0.0)
         return x
 
+    def floating_depth(self, env=None) -> float | None:
+        """The depth of the CB (m) at which the vehicle floats at rest, level, in still
+        water (``env``: its rho and g; None: the vehicle file's rho): where the heave
+        acceleration of the state at rest is zero, by bisection between the hull just out
+        of the water and wholly under it.  None when it has no such depth: not buoyant
+        (it sinks, or hovers, wholly under).  Pirajuba (0.3 kg of reserve buoyancy): 0.11 m,
+        5 mm of freeboard."""
+        env = self._still if env is None else env
+        cmd = self._zero_cmd
+
+        def heave(z):
+            return self.deriv(self.initial_state(depth=z), cmd, env)[2]
+
+        lo, hi = -self.P[P_RADIUS], self.P[P_REACH]
+        if not heave(hi) < 0.0:
+            return None
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if heave(mid) > 0.0 else (lo, mid)
+            if hi - lo < 1e-9:
+                break
+        return 0.5 * (lo + hi)
+
     @staticmethod
     def command(delta_r=0.0, delta_e=0.0, delta_a=0.0, prop_rps=0.0, fin_overrides=None):
         """The command vector; ``fin_overrides`` maps a fin index (0..3) to the angle

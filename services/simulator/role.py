@@ -97,7 +97,12 @@ class Simulation:
         self.vehicle = load_vehicle(getattr(scenario, "vehicle", None) or deploy.vehicle_file)
         self.model = VehicleModel(self.vehicle)
         ini = scenario.initial if scenario else {}
-        self.x = self.model.initial_state(depth=ini.get("depth", 0.0), heading=ini.get("heading", 0.0),
+        # no [initial] depth: floating at rest at its waterline (a CB at the mean level, half the
+        # hull out of the water, dropped it 1.1 m and back); a vehicle that does not float: 0
+        depth = ini.get("depth")
+        if depth is None:
+            depth = self.model.floating_depth() or 0.0
+        self.x = self.model.initial_state(depth=depth, heading=ini.get("heading", 0.0),
                                           speed=ini.get("speed", 0.0), north=ini.get("north", 0.0),
                                           east=ini.get("east", 0.0))
         self.env = make_env(rho=1025.0, current_ned=(0.0, 0.0, 0.0))

@@ -62,9 +62,10 @@ def test_an_explicit_zero_is_taken_and_idle_needs_nothing():
 
 
 def test_a_missing_initial_state_is_a_start_at_rest():
-    """[initial] left out: at rest at the surface, heading north, at the origin (a legitimate start)."""
+    """[initial] left out: at rest at the surface (depth None: afloat at its waterline, which
+    the simulator finds), heading north, at the origin (a legitimate start)."""
     s = sc("duration = 10\n")
-    assert s.initial == {"depth": 0.0, "heading": 0.0, "speed": 0.0, "north": 0.0, "east": 0.0}
+    assert s.initial == {"depth": None, "heading": 0.0, "speed": 0.0, "north": 0.0, "east": 0.0}
 
 
 def _shipped_scenarios():
