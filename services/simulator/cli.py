@@ -125,6 +125,45 @@ def _speed_error(tool: str, speed: float, vehicle_file, name: str) -> str | None
     return None
 
 
+def _fin_limit_deg(model) -> float:
+    """The fins' stop in degrees as the file types it (max_angle_deg): the radians stored
+    round-trip to 29.999999999999996 for 30, which refused a full rudder of 30 deg."""
+    return round(math.degrees(model.vehicle.fins.max_angle), 9)
+
+
+def _substeps(tool: str, model) -> int | None:
+    """RK4 steps per 0.01 s control tick for this vehicle (maneuvers.substeps_for); one line
+    on stderr when finer than 0.01 s, and None (with the error said) when the vehicle's
+    step rate cannot be found."""
+    from .maneuvers import ACCURACY, TICK, step_rate_of, substeps_for
+    from .vehicle import VehicleError
+
+    try:
+        n = substeps_for(model)
+    except VehicleError as e:
+        print(f"hil maneuver {tool}: {e}", file=sys.stderr)
+        return None
+    if n > 1:
+        sr = step_rate_of(model)
+        print(f"hil maneuver {tool}: {model.vehicle.source}: integrating at dt = {TICK / n:.3g} s "
+              f"({n} RK4 steps per {TICK:g} s control tick), not {TICK:g} s: {sr.mode} need "
+              f"{max(sr.rate_hz, ACCURACY / sr.h_max):.0f} Hz (lowest stable rate {sr.rate_hz:.1f} Hz, "
+              f"{ACCURACY:g} x the linear bound {1.0 / sr.h_max:.1f} Hz for accuracy)", file=sys.stderr)
+    return n
+
+
+def _run(tool: str, model, option: str, value: float, fn, *a, **kw):
+    """fn(*a, **kw), or None with one line naming the vehicle file, the option and its
+    value and what happened (a metric that cannot be measured, a diverged model)."""
+    from .maneuver_metrics import ManeuverError
+
+    try:
+        return fn(*a, **kw)
+    except ManeuverError as e:
+        print(f"hil maneuver {tool}: {model.vehicle.source}: {option} {value:g}: no result: {e}", file=sys.stderr)
+        return None
+
+
 def _progress(i, n, what):
     if sys.stderr.isatty():
         print(f"\r{what} {i}/{n}", end="" if i < n else "\n", file=sys.stderr, flush=True)
@@ -136,19 +175,26 @@ def cmd_turning(args) -> int:
     model = _load_model(args.vehicle)
     if model is None:
         return 2
-    bad = [r for r in args.rudder if not (0 < abs(r) <= math.degrees(model.vehicle.fins.max_angle))]
+    lim = _fin_limit_deg(model)
+    bad = [r for r in args.rudder if not (0 < abs(r) <= lim)]
     if bad:
         print(f"hil maneuver turning: --rudder {bad[0]}: expected a non-zero angle within the fins' "
-              f"+-{math.degrees(model.vehicle.fins.max_angle):.0f} deg", file=sys.stderr)
+              f"+-{lim:g} deg", file=sys.stderr)
         return 2
     err = _speed_error("turning", args.speed, args.vehicle, model.vehicle.name)
     if err:
         print(err, file=sys.stderr)
         return 2
+    substeps = _substeps("turning", model)
+    if substeps is None:
+        return 2
     results, runs = [], []
     for i, r in enumerate(args.rudder):
         _progress(i, len(args.rudder), "turning")
-        m, s = run_turning(model, r, args.speed)
+        out = _run("turning", model, "--rudder", r, run_turning, model, r, args.speed, substeps=substeps)
+        if out is None:
+            return 1
+        m, s = out
         results.append(m)
         runs.append(dict(t=s["t"], north=s["north"], east=s["east"], psi=s["psi"], rudder=s["rudder"],
                          label=f"rudder {r:g} deg", metrics=m | {"center_north_m": None}))
@@ -188,10 +234,10 @@ def cmd_zigzag(args) -> int:
     model = _load_model(args.vehicle)
     if model is None:
         return 2
-    lim = math.degrees(model.vehicle.fins.max_angle)
+    lim = _fin_limit_deg(model)
     for a in args.angle:
         if not 0 < a <= lim:
-            print(f"hil maneuver zigzag: --angle {a}: expected 0 < angle <= {lim:.0f} deg", file=sys.stderr)
+            print(f"hil maneuver zigzag: --angle {a}: expected 0 < angle <= {lim:g} deg", file=sys.stderr)
             return 2
     err = _speed_error("zigzag", args.speed, args.vehicle, model.vehicle.name)
     if err:
@@ -200,10 +246,16 @@ def cmd_zigzag(args) -> int:
     if args.switch is not None and not 0 < args.switch < 90:
         print(f"hil maneuver zigzag: --switch {args.switch}: expected 0 < switch < 90 deg", file=sys.stderr)
         return 2
+    substeps = _substeps("zigzag", model)
+    if substeps is None:
+        return 2
     results, runs = [], []
     for i, a in enumerate(args.angle):
         _progress(i, len(args.angle), "zig-zag")
-        m, s = run_zigzag(model, a, args.switch, args.speed)
+        out = _run("zigzag", model, "--angle", a, run_zigzag, model, a, args.switch, args.speed, substeps=substeps)
+        if out is None:
+            return 1
+        m, s = out
         results.append(m)
         runs.append(dict(t=s["t"], psi=s["psi"], rudder=s["rudder"], label=f"{a:g}/{m['switch_deg']:g}",
                          switch=math.radians(m["switch_deg"]), metrics=m))

@@ -7,6 +7,17 @@ stays fixed, as in the IMO tests.  The elevator holds depth with a PD law (an
 AUV cannot do the turn "on the surface" as a ship does; without it the slight
 positive buoyancy and the roll-pitch coupling of the turn change the depth).
 Metrics follow IMO MSC.137(76) (see ``maneuver_metrics``).
+
+Time runs in control ticks of TICK = 0.01 s: the rudder logic and the depth hold
+are evaluated once a tick and held over it, and the series is recorded every
+``record_every`` ticks.  Within a tick the model is integrated with ``substeps``
+RK4 steps: one (dt = TICK) when the vehicle's lowest stable step rate
+(``step_rate.min_step_rate``) and the accuracy margin ACCURACY allow it, else as
+many as they need, so the series and the metrics do not depend on the step
+beyond integration error.  (A vehicle parsed from data, with no file for
+``min_step_rate``, gets one step per tick.)
+A state that diverges anyway (``VehicleModel.divergence``) raises
+``ManeuverError`` saying when and what.
 """
 from __future__ import annotations
 
@@ -14,11 +25,57 @@ import math
 
 import numpy as np
 
-from .maneuver_metrics import turning_metrics, zigzag_metrics
+from .maneuver_metrics import ManeuverError, turning_metrics, zigzag_metrics
 from .model import VehicleModel, make_env
 
 DEPTH = 10.0  # m, well clear of the surface
 APPROACH = 10.0  # s of straight run before the execute
+TICK = 0.01  # s, the control and recording period, and the integration step when the vehicle allows it
+
+
+def step_rate_of(model: VehicleModel):
+    """The vehicle's lowest stable step rate (``step_rate.StepRate``) when the model was
+    loaded from a file, else None (a vehicle parsed from data has no file to analyse)."""
+    from pathlib import Path
+
+    from .step_rate import min_step_rate
+
+    src = model.vehicle.source
+    if not src or not Path(src).is_file():
+        return None
+    return min_step_rate(src)
+
+
+# The maneuvers' step is at most h_max / ACCURACY, h_max the vehicle's linear RK4 bound
+# (step_rate.StepRate.h_max).  Its lowest stable rate (SAFETY = 1.3 over 1/h_max) keeps a run
+# bounded but not accurate: there the rate-limited servo's clipped RK4 stages move a fin
+# slower than its max_rate.  Measured on Pirajuba variants, time for a 10 deg rudder step
+# to reach 99 %: 4 Hz servo 0.248 s at 1.3 h_max^-1, 0.161 s at 2, 0.143 s from 3 (= 6);
+# 400 Hz servo: never (the fin stays at 0.02 deg) at 1.3, 0.247 s at 1.8, 0.083 s at 2,
+# 0.0827 s from 3 (= 6); 40 and 4000 Hz alike.  From 3 the step no longer shows.
+ACCURACY = 3.0
+
+
+def substeps_for(model: VehicleModel, tick: float = TICK) -> int:
+    """RK4 steps per control tick: 1 (dt = tick) when tick is within both the vehicle's
+    lowest stable step rate and h_max / ACCURACY, else the fewest steps that are."""
+    sr = step_rate_of(model)
+    if sr is None:
+        return 1
+    need = max(sr.rate_hz, ACCURACY / sr.h_max) if math.isfinite(sr.h_max) else sr.rate_hz
+    if need * tick <= 1.0:
+        return 1
+    return math.ceil(need * tick - 1e-9)
+
+
+def _advance(model, x, cmd, tick, substeps, env, t):
+    """Integrate one tick; ManeuverError naming the time when the state diverged."""
+    h = tick / substeps
+    for _ in range(substeps):
+        model.step(x, cmd, h, env)
+    bad = model.divergence(x)
+    if bad:
+        raise ManeuverError(f"the model diverged by t = {t + tick:.2f} s, integrating at dt = {h:.3g} s: {bad}")
 
 
 def _depth_hold(x, depth_ref, kz=0.4, kth=1.5, kq=0.8, dmax=math.radians(15)):
@@ -52,9 +109,12 @@ def _pack(rows):
     return {k: a[:, i] for i, k in enumerate(keys)}
 
 
-def run_turning(model: VehicleModel, rudder_deg: float, speed: float = 1.0, *, dt: float = 0.01,
-                turns: float = 2.0, max_time: float = 600.0, env=None, depth=DEPTH, record_every=5):
-    """One turning-circle run; returns (metrics dict, series dict)."""
+def run_turning(model: VehicleModel, rudder_deg: float, speed: float = 1.0, *, substeps: int | None = None,
+                tick: float = TICK, turns: float = 2.0, max_time: float = 600.0, env=None, depth=DEPTH,
+                record_every=5):
+    """One turning-circle run; returns (metrics dict, series dict).  ``substeps`` RK4 steps
+    per tick (None: ``substeps_for(model)``)."""
+    substeps = substeps_for(model, tick) if substeps is None else int(substeps)
     env = make_env(model.d.rho) if env is None else env
     n = model.cruise_rps(speed, env)
     x = model.move_with_water(model.initial_state(depth=depth, speed=speed, prop_rps=n), env)
@@ -65,8 +125,9 @@ def run_turning(model: VehicleModel, rudder_deg: float, speed: float = 1.0, *, d
     psi_unwrap = 0.0
     last = 0.0
     cmd = model.command(prop_rps=n)
+    k_exec = round(APPROACH / tick)
     while t < max_time:
-        cmd[0] = dr if t >= APPROACH else 0.0
+        cmd[0] = dr if k >= k_exec else 0.0
         cmd[1] = _depth_hold(x, depth)
         if k % record_every == 0:
             _series_append(rows, t, x, model, env, cmd)
@@ -76,9 +137,9 @@ def run_turning(model: VehicleModel, rudder_deg: float, speed: float = 1.0, *, d
             last = psi
             if abs(psi_unwrap) >= turns * 2 * math.pi + math.pi / 2:
                 break
-        model.step(x, cmd, dt, env)
-        t += dt
+        _advance(model, x, cmd, tick, substeps, env, t)
         k += 1
+        t = k * tick
     s = _pack(rows)
     m = turning_metrics(s["t"], s["north"], s["east"], s["psi"], s["speed"], t_execute=APPROACH)
     out = {"rudder_deg": float(rudder_deg), "radius_m": m["radius_m"], "diameter_m": m["diameter_m"],
@@ -90,10 +151,12 @@ def run_turning(model: VehicleModel, rudder_deg: float, speed: float = 1.0, *, d
 
 
 def run_zigzag(model: VehicleModel, angle_deg: float = 10.0, switch_deg: float | None = None,
-               speed: float = 1.0, *, dt: float = 0.01, reversals: int = 5, max_time: float = 300.0,
-               env=None, depth=DEPTH, record_every=5):
+               speed: float = 1.0, *, substeps: int | None = None, tick: float = TICK, reversals: int = 5,
+               max_time: float = 300.0, env=None, depth=DEPTH, record_every=5):
     """One zig-zag run (IMO Z-test): rudder to +angle at the execute, reversed each
-    time the heading deviation reaches the switch angle; returns (metrics, series)."""
+    time the heading deviation reaches the switch angle; returns (metrics, series).
+    ``substeps`` RK4 steps per tick (None: ``substeps_for(model)``)."""
+    substeps = substeps_for(model, tick) if substeps is None else int(substeps)
     switch_deg = angle_deg if switch_deg is None else switch_deg
     env = make_env(model.d.rho) if env is None else env
     n = model.cruise_rps(speed, env)
@@ -106,8 +169,9 @@ def run_zigzag(model: VehicleModel, angle_deg: float = 10.0, switch_deg: float |
     done = 0
     psi0 = 0.0
     t_end = None
+    k_exec = round(APPROACH / tick)
     while t < max_time:
-        if t >= APPROACH:
+        if k >= k_exec:
             if rud == 0.0:
                 rud = a
             q0, q1, q2, q3 = x[9:13]
@@ -128,9 +192,9 @@ def run_zigzag(model: VehicleModel, angle_deg: float = 10.0, switch_deg: float |
             _series_append(rows, t, x, model, env, cmd)
         if t_end is not None and t >= t_end:
             break
-        model.step(x, cmd, dt, env)
-        t += dt
+        _advance(model, x, cmd, tick, substeps, env, t)
         k += 1
+        t = k * tick
     s = _pack(rows)
     m = zigzag_metrics(s["t"], s["psi"], s["rudder_cmd"], a, sw, t_execute=APPROACH)
     out = {"angle_deg": float(angle_deg), "switch_deg": float(switch_deg),

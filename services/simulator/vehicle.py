@@ -19,6 +19,7 @@ DEFAULT_VEHICLE = Path(__file__).with_name("vehicles") / "pirajuba.toml"
 
 
 MASS_RATIO = (0.5, 1.5)   # mass / displaced water a vehicle file may give (Pirajuba: 0.996)
+VOLUME_RATIO = (0.5, 1.5)  # [buoyancy] volume / the hull's own volume a vehicle file may give
 
 
 class VehicleError(ValueError):
@@ -333,12 +334,28 @@ def parse_vehicle(data: dict, source: str = "<vehicle>") -> Vehicle:
     rho = root.data.get("hydrodynamics", {}).get("water_density", 1025.0) if isinstance(
         root.data.get("hydrodynamics", {}), dict) else 1025.0
     rho = rho if isinstance(rho, (int, float)) and not isinstance(rho, bool) and 900 <= rho <= 1100 else 1025.0
-    vol = buoy.volume if buoy.volume is not None else hull_properties(hull).volume
-    displaced = rho * vol
-    if not (MASS_RATIO[0] <= mass.mass / displaced <= MASS_RATIO[1]):
+    hull_vol = hull_properties(hull).volume
+    vol = buoy.volume if buoy.volume is not None else hull_vol
+
+    def trimmed(v):
+        return MASS_RATIO[0] <= mass.mass / (rho * v) <= MASS_RATIO[1]
+
+    # a stated displaced volume far from the hull's own (a lost decimal: 0.5 for 0.05 m^3) is
+    # the volume's fault, not the mass's; so is one the mass disagrees with while the hull's agrees
+    if buoy.volume is not None:
+        far = not VOLUME_RATIO[0] <= buoy.volume / hull_vol <= VOLUME_RATIO[1]
+        if far or (not trimmed(buoy.volume) and trimmed(hull_vol)):
+            why = (f"it is {buoy.volume / hull_vol:.2g} times that" if far else
+                   f"the mass of {mass.mass:g} kg is near the {rho * hull_vol:.1f} kg of water the hull displaces, "
+                   f"not the {rho * buoy.volume:.1f} kg this volume would")
+            raise VehicleError(f"{source}: [buoyancy.volume] = {buoy.volume:g} m^3: expected a displaced volume "
+                               f"near the hull's own {hull_vol:.4f} m^3 from its Myring profile ({VOLUME_RATIO[0]:g} "
+                               f"to {VOLUME_RATIO[1]:g} times it; omit the key to take the hull's): {why}")
+    if not trimmed(vol):
         where = "mass.mass" if "layout" not in mt.data else "mass.layout"
-        raise VehicleError(f"{source}: [{where}] = {mass.mass:g} kg: expected a mass near the {displaced:.1f} kg of "
-                           f"water the hull displaces ({MASS_RATIO[0]:g} to {MASS_RATIO[1]:g} times it: an AUV is "
+        what = "the hull displaces" if buoy.volume is None else f"buoyancy.volume = {buoy.volume:g} m^3 displaces"
+        raise VehicleError(f"{source}: [{where}] = {mass.mass:g} kg: expected a mass near the {rho * vol:.1f} kg of "
+                           f"water {what} ({MASS_RATIO[0]:g} to {MASS_RATIO[1]:g} times it: an AUV is "
                            f"trimmed near neutral buoyancy)")
 
     pt = root.sub("propeller")

@@ -99,3 +99,84 @@ def test_plot_paths_name_the_file_written(tmp_path):
     out = _hil("maneuver", "zigzag", "--angle", "10", "--plot", str(d))
     assert out.returncode == 0, out.stderr
     assert f"plot: {d / 'zigzag.png'}" in out.stdout and (d / "zigzag.png").read_bytes()[:4] == b"\x89PNG"
+
+
+# --- the integration step follows the vehicle's stable step rate -------------------
+def _stiff_servo_vehicle(tmp_path):
+    """Pirajuba with 400 Hz fin servos: lowest stable rate ~1211 Hz, far above 1/0.01 s."""
+    from services.simulator.vehicle import DEFAULT_VEHICLE
+
+    text = DEFAULT_VEHICLE.read_text()
+    assert "servo_frequency_hz = 4.0 " in text
+    p = tmp_path / "v11.toml"
+    p.write_text(text.replace("servo_frequency_hz = 4.0 ", "servo_frequency_hz = 400.0 "))
+    return p
+
+
+def test_maneuver_cli_integrates_a_stiff_vehicle_at_a_step_it_is_stable_at(tmp_path):
+    """At the fixed dt = 0.01 s RK4 diverged on this vehicle: the turning circle printed
+    '-' for every metric ("the depth changed by up to 65.5 m") and the zig-zag crashed."""
+    v = _stiff_servo_vehicle(tmp_path)
+    out = _hil("maneuver", "turning", "--rudder", "10", "--vehicle", str(v), "--json")
+    assert out.returncode == 0, out.stderr
+    (r,) = json.loads(out.stdout)
+    assert 4.0 < r["radius_m"] < 6.0 and r["max_depth_change_m"] < 0.5, r
+    note = [ln for ln in out.stderr.splitlines() if "integrating at dt" in ln]
+    assert len(note) == 1 and str(v) in note[0] and "28 RK4 steps per 0.01 s" in note[0], out.stderr
+    out = _hil("maneuver", "zigzag", "--angle", "10", "--vehicle", str(v), "--json")
+    assert out.returncode == 0, out.stderr
+    (z,) = json.loads(out.stdout)
+    assert len(z["overshoot_deg"]) >= 3 and z["period_s"] > 0
+    # the default vehicle keeps dt = 0.01 s and says nothing about it
+    out = _hil("maneuver", "zigzag", "--angle", "10")
+    assert out.returncode == 0 and "integrating at" not in out.stderr, out.stderr
+
+
+def test_maneuver_results_do_not_depend_on_the_step_chosen(model, tmp_path):
+    from services.simulator.maneuvers import substeps_for
+
+    assert substeps_for(model) == 1
+    stiff = VehicleModel(load_vehicle(_stiff_servo_vehicle(tmp_path)))
+    n = substeps_for(stiff)
+    assert n == 28
+    for mod, sub in ((model, 1), (stiff, n)):
+        a, sa = run_turning(mod, 10, substeps=sub)
+        b, sb = run_turning(mod, 10, substeps=2 * sub)
+        assert sa["t"].shape == sb["t"].shape and (sa["t"] == sb["t"]).all()     # same record times
+        for k in ("radius_m", "tactical_diameter_m", "advance_m", "transfer_m", "speed_mps"):
+            assert a[k] == pytest.approx(b[k], rel=2e-3), (k, a[k], b[k])
+        za, _ = run_zigzag(mod, 10, substeps=sub)
+        zb, _ = run_zigzag(mod, 10, substeps=2 * sub)
+        assert za["overshoot_deg"] == pytest.approx(zb["overshoot_deg"], abs=0.02)
+        assert za["period_s"] == pytest.approx(zb["period_s"], rel=1e-3)
+    # the servo's stiffness is not the maneuver's: the stiff vehicle turns as Pirajuba does
+    assert run_turning(stiff, 10)[0]["radius_m"] == pytest.approx(run_turning(model, 10)[0]["radius_m"], rel=1e-3)
+
+
+def test_a_diverging_model_is_a_maneuver_error(model):
+    from services.simulator.maneuver_metrics import ManeuverError
+
+    with pytest.raises(ManeuverError, match=r"the model diverged by t = .* s, integrating at dt = 1 s: state field"):
+        run_turning(model, 20, substeps=1, tick=1.0)
+
+
+def test_maneuver_cli_says_a_metric_it_cannot_measure_in_one_line():
+    """ManeuverError from maneuver_metrics left the CLI as a traceback."""
+    out = _hil("maneuver", "zigzag", "--angle", "0.01", "--switch", "89")
+    assert out.returncode == 1 and "Traceback" not in out.stderr, out.stderr
+    (line,) = out.stderr.strip().splitlines()
+    assert line.startswith("hil maneuver zigzag: ") and "pirajuba.toml: --angle 0.01: no result: " in line
+    assert "heading never deviates 89 deg" in line
+
+
+def test_full_rudder_is_allowed():
+    """math.degrees(math.radians(30)) = 29.999999999999996 refused --rudder 30 with
+    "expected a non-zero angle within the fins' +-30 deg"."""
+    out = _hil("maneuver", "turning", "--rudder", "30", "-30", "--json")
+    assert out.returncode == 0, out.stderr
+    assert [r["direction"] for r in json.loads(out.stdout)] == ["port", "starboard"]
+    out = _hil("maneuver", "zigzag", "--angle", "30", "--json")
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)[0]["angle_deg"] == 30.0
+    out = _hil("maneuver", "turning", "--rudder", "30.001")
+    assert out.returncode == 2 and "--rudder 30.001: expected a non-zero angle within the fins' +-30 deg" in out.stderr

@@ -113,3 +113,35 @@ def test_vehicle_check_cli(tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert "missing" in out.stderr and "hull" in out.stderr
+
+
+def _buoyancy(volume, mass=None):
+    def m(d):
+        d.setdefault("buoyancy", {})["volume"] = volume
+        if mass is not None:
+            d["mass"]["mass"] = mass
+    return m
+
+
+def test_a_buoyancy_volume_far_from_the_hulls_is_named_not_the_mass():
+    """[buoyancy] volume = 0.5 (8x the hull's 0.0626 m^3) was reported as
+    "[mass.mass] = 63.9 kg: expected a mass near the 512.5 kg of water the hull displaces"."""
+    msg = bad(_buoyancy(0.5))
+    assert "bad.toml: [buoyancy.volume] = 0.5 m^3: expected a displaced volume near the hull's own 0.0626 m^3" in msg
+    assert "8 times that" in msg and "mass.mass" not in msg
+    # within the volume band but the mass fits the hull's volume, not this one: still the volume
+    msg = bad(_buoyancy(0.035))
+    assert "[buoyancy.volume] = 0.035 m^3" in msg and "mass.mass" not in msg
+    assert "the mass of 63.9 kg is near the 64.2 kg of water the hull displaces" in msg
+    # a consistent pair (500 kg, 0.5 m^3) is still a volume the hull cannot displace
+    assert "[buoyancy.volume] = 0.5 m^3" in bad(_buoyancy(0.5, mass=500.0))
+
+
+def test_a_wrong_mass_is_still_the_mass_with_or_without_a_buoyancy_volume():
+    msg = bad(lambda d: d["mass"].__setitem__("mass", 200.0))
+    assert "[mass.mass] = 200 kg: expected a mass near the 64.2 kg of water the hull displaces" in msg
+    msg = bad(_buoyancy(0.07, mass=200.0))
+    assert "[mass.mass] = 200 kg: expected a mass near the 71.8 kg of water buoyancy.volume = 0.07 m^3" in msg
+    d = copy.deepcopy(pirajuba_dict())
+    _buoyancy(0.064)(d)
+    assert parse_vehicle(d, "ok.toml").buoyancy.volume == 0.064       # a plausible volume loads
