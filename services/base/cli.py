@@ -7,6 +7,7 @@ import math
 import os
 import sys
 
+from services.base.common import OPERATOR_EXAMPLES
 from services.base.deploy import HIL_ROLES
 
 
@@ -18,34 +19,34 @@ def check_run_inputs(d, sc, where: str) -> str | None:
     of file `where`), built once here so that a bad vehicle file or a bad
     [environment], [sensors.*] or [[faults]] table is reported with its file before
     any process starts (None: all good)."""
-    from services.simulator.environment import ConfigError as EnvError
-    from services.simulator.environment import Environment
-    from services.simulator.faults import FaultError
-    from services.simulator.sensors import SensorSuite
     from services.simulator.step_rate import check_step_rate
     from services.simulator.vehicle import VehicleError, load_vehicle
 
+    from services.base.scenario import ScenarioError, check_tables
     from services.base.supervisor import check_role_args
     from services.platform.role import settings as platform_settings
 
     try:
-        veh = load_vehicle(sc.vehicle or d.vehicle_file)
+        load_vehicle(sc.vehicle or d.vehicle_file)
         too_slow = check_step_rate(d.rate, sc.vehicle or d.vehicle_file)   # the simulator's own check
     except VehicleError as e:
         return f"{e} (vehicle of {where if sc.vehicle else d.path})"
     if too_slow:
         return f"{too_slow} ({d.path})"
-    try:
-        Environment.from_config(sc.environment, d.seed)
-        SensorSuite(veh, sc.raw, d.seed)          # its sensor tables and [[faults]]
-    except (EnvError, FaultError) as e:
-        return f"{where}: {e}"
+    try:     # its [environment], sensor tables and [[faults]], as the base and the simulator build them
+        check_tables(sc, d.vehicle_file, d.seed)
+    except ScenarioError as e:
+        return str(e)
     bad = check_role_args(d)
     if bad:
         return bad
     if "platform" in d.start:
-        try:
-            platform_settings(d)
+        notes: list[str] = []
+        try:     # its rate at most the simulator's step rate (said when a run's --rate caps it)
+            file_rate = (d.raw.get("clock") or {}).get("rate", type(d).__dataclass_fields__["rate"].default)
+            platform_settings(d, clock_rate=None if d.rate == file_rate else d.rate, notes=notes)
+            for note in notes:
+                print(f"hil up: warning: {note}", file=sys.stderr)
         except ValueError as e:
             return str(e)
     if "controller_proxy" in d.start:
@@ -241,12 +242,14 @@ def cmd_up(args) -> int:
         else:
             sc = load_scenario(args.scenario, vehicle_file=d.vehicle_file)   # the field, not a child
         where = args.scenario or ("the interactive run" if args.interactive else "the default scenario")
-        if args.duration is not None:   # its commands, criteria and faults must fit the shorter run;
-            # too short: every refusal says the --duration it needs (Scenario.with_duration)
-            sc.with_duration(args.duration, f"{where} with --duration {args.duration:g}", d.vehicle_file)
+        # every error the files have on their own first (a typo in [environment] must not hide
+        # behind a --duration too short), then the --duration against the scenario
         bad = check_run_inputs(d, sc, where)
         if bad is None:     # every address the roles bind here is this machine's, before any starts
             bad = check_local_addresses(d, [r for r in d.start if r in HIL_ROLES])
+        if bad is None and args.duration is not None:   # its commands, criteria and faults must fit
+            # the shorter run; too short: every refusal says the --duration it needs (Scenario.with_duration)
+            sc.with_duration(args.duration, f"{where} with --duration {args.duration:g}", d.vehicle_file)
     except (ConfigError, ScenarioError) as e:
         print(f"hil up: {e}", file=sys.stderr)
         return EXIT_CONFIG
@@ -273,7 +276,8 @@ def cmd_up(args) -> int:
         return EXIT_CONFIG
     extra = {}
     if args.rate is not None:
-        extra = {"simulator": ["--rate", repr(args.rate)], "controller_proxy": ["--rate", repr(args.rate)]}
+        extra = {"simulator": ["--rate", repr(args.rate)], "controller_proxy": ["--rate", repr(args.rate)],
+                 "platform": ["--clock-rate", repr(args.rate)]}     # its pose rate's bound
     sup = Supervisor(d, scenario=args.scenario, duration=args.duration, clock=args.clock or d.clock,
                      headless=args.headless, report=args.report, run_dir=args.run_dir, extra_args=extra,
                      record=args.record, interactive=args.interactive)
@@ -344,8 +348,8 @@ def add_commands(sub, bench) -> None:
     p.add_argument("--run-dir", metavar="DIR", default=None, help="role logs and results (default: a temp dir)")
     p.add_argument("--record", metavar="DIR", default=None, help="also start the recorder, writing MCAP into DIR")
     p.add_argument("--interactive", action="store_true",
-                   help="no scenario: type the operator's commands (auto depth=5 heading=90 speed=1, manual "
-                        "rudder=5 rps=12, idle, fault gps dropout, clear all, quit); the run ends at quit or Ctrl-D")
+                   help="no scenario: type the operator's commands (" + ", ".join(OPERATOR_EXAMPLES)
+                        + "); the run ends at quit or Ctrl-D")
     p.set_defaults(func=cmd_up)
 
     r = sub.add_parser("run", help="start one role, as on a lab machine",

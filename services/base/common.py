@@ -21,6 +21,12 @@ from services.base.deploy import ConfigError, Deploy, HIL_ROLES, host_of, load_d
 
 EXIT_INTERNAL = 70     # EX_SOFTWARE: a role ended by an error of its own (a bug), never a verdict
 
+# what the interactive base (its prompt) and `hil up --interactive --help` suggest typing: each
+# must be taken as it stands by a fresh base, so a set-point command gives every set-point of its
+# mode (the first command in a mode must; tests/unit/test_operator_examples.py checks them)
+OPERATOR_EXAMPLES = ("auto depth=5 heading=90 speed=1", "manual rudder=5 elevator=-2 rps=12", "idle",
+                     "fault gps dropout duration=10", "clear all", "status", "quit")
+
 
 def call_role(main, role: str, *args) -> int:
     """``main(*args)`` of a role, an uncaught exception ending it with EXIT_INTERNAL and its
@@ -209,19 +215,37 @@ class _StopEvent:
         return self._s.wait(timeout)
 
 
+def presence_note(ts: float, t0: float, t_sim: float | None = None) -> str:
+    """When a presence change was noticed, as a person reads it: the wall clock (UTC, as the
+    log lines' own stamps), the seconds since this role started (``t0``, wall time) and, when
+    known, the simulation time then (``t_sim``), e.g. ``22:41:13.224Z, 12.3 s after start,
+    simulation t = 10.02 s``."""
+    ms = int(ts * 1000.0) % 1000
+    clock = time.strftime("%H:%M:%S", time.gmtime(ts)) + f".{ms:03d}Z"
+    note = f"{clock}, {max(ts - t0, 0.0):.1f} s after start"
+    if t_sim is not None:
+        note += f", simulation t = {t_sim:.2f} s"
+    return note
+
+
 class PresenceLog:
     """Presence changes from Zenoh's thread to a queue; the role's loop logs
-    them (``presence: ROLE lost`` / ``presence: ROLE up``)."""
+    them (``presence: ROLE lost (noticed at 22:41:13.224Z, 12.3 s after start,
+    simulation t = 10.02 s)`` / ``presence: ROLE up (...)``, see presence_note).
+    ``lost`` and ``outages`` keep the wall times (time.time()) for reports."""
 
     def __init__(self, node, log: logging.Logger, watch=HIL_ROLES):
         self.q: queue.SimpleQueue = queue.SimpleQueue()
         self.log = log
+        self.t0 = time.time()     # this role's start, near enough: "s after start" in the log
         self.watch = set(watch) - {node.role}     # (its own token is no news)
         self.lost: dict[str, float] = {}
         self.outages: list[dict] = []    # every loss of a watched role: {role, lost, back (None: not back)}
         node.on_presence(lambda role, alive: self.q.put((role, alive, time.time())))
 
-    def poll(self) -> list[tuple[str, bool, float]]:
+    def poll(self, t_sim: float | None = None) -> list[tuple[str, bool, float]]:
+        """The changes since the last poll (role, alive, wall time noticed), each logged;
+        ``t_sim``: the simulation time the role last saw, if it follows one (None: unknown)."""
         out = []
         while True:
             try:
@@ -236,9 +260,9 @@ class PresenceLog:
                         if o["role"] == role and o["back"] is None:
                             o["back"] = ts
                             break
-                self.log.info(f"presence: {role} up (noticed at {ts:.3f})")
+                self.log.info(f"presence: {role} up (noticed at {presence_note(ts, self.t0, t_sim)})")
             else:
                 self.lost[role] = ts
                 self.outages.append({"role": role, "lost": ts, "back": None})
-                self.log.warning(f"presence: {role} lost (noticed at {ts:.3f})")
+                self.log.warning(f"presence: {role} lost (noticed at {presence_note(ts, self.t0, t_sim)})")
             out.append((role, alive, ts))

@@ -40,11 +40,11 @@ import time
 from pathlib import Path
 
 from protocols import topics
-from services.base.common import (PresenceLog, Stopper, add_common_args, load_config,
+from services.base.common import (OPERATOR_EXAMPLES, PresenceLog, Stopper, add_common_args, load_config,
                                   setup_logging, zenoh_options)
 from services.base.deploy import HIL_ROLES
 from services.base.scenario import (MODE_KEYS, CriteriaEvaluator, Envelope, ScenarioError, check_mode,
-                                    load_scenario, scenario_digest, setpoint)
+                                    check_tables, load_scenario, scenario_digest, setpoint)
 from services.base import faultcmd
 from services.base.faultcmd import parse_fault_words
 from services.controller_proxy.operator import refusal_of
@@ -125,8 +125,12 @@ def parse_operator_line(line: str, current: Setpoints, seabed: float | None = No
         if _KEYS[k] not in MODE_KEYS[kw["mode"]]:
             uses = ", ".join(t for t, s in _KEYS.items() if s in MODE_KEYS[kw["mode"]])
             other = "auto" if _KEYS[k] in MODE_KEYS["auto"] else "manual"
+            # the hint is a command this base takes: with the other set-points of that mode
+            # it still needs (given: the session's), as their first command in it must give them
+            rest = [t for t, s in _KEYS.items() if s in MODE_KEYS[other] and t != k
+                    and given is not None and s not in given]
             bad.append(f"{k}={v}: no effect in mode {kw['mode']!r}, which uses {uses or 'no set-point'} "
-                       f"(type '{other} {k}={v}')")
+                       f"(type '{other} {k}={v}" + "".join(f" {t}=..." for t in rest) + "')")
     typed = operator_keys(line)
     if given is not None and not bad:
         missing = [k for k in MODE_KEYS[kw["mode"]] if k not in given | typed]
@@ -139,6 +143,12 @@ def parse_operator_line(line: str, current: Setpoints, seabed: float | None = No
     if bad:
         raise ValueError("; ".join(bad))
     return Setpoints(**kw)
+
+
+def prompt() -> str:
+    """The interactive base's first line: what to type (OPERATOR_EXAMPLES, each taken as it
+    stands by a fresh base: a first command in a mode gives all its set-points)."""
+    return "operator: type e.g. " + ", ".join(f"'{x}'" for x in OPERATOR_EXAMPLES)
 
 
 def operator_keys(line: str) -> set[str]:
@@ -165,6 +175,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.scenario:
         try:
             scenario = load_scenario(args.scenario, vehicle_file=d.vehicle_file)
+            # every error of the file on its own first ([environment], [sensors.*], [[faults]] as
+            # the simulator builds them), then --duration against it: a typo is not hidden behind it
+            check_tables(scenario, d.vehicle_file, d.seed)
         except ScenarioError as e:
             log.error(str(e))
             return 2
@@ -332,7 +345,7 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
             got = [s] if s is not None else []
             h.begin()
         now = time.monotonic()
-        for role, alive, _ in presence.poll():
+        for role, alive, _ in presence.poll(last["t"] if last else None):
             if role == "simulator" and alive and sim_run is not None:
                 recheck_run = True            # a simulator (again): which run is it?
             if role != "controller_proxy":
@@ -472,13 +485,12 @@ def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
     fault_pub = node.publisher(topics.FAULT, block=True)
     faults_sent: list = []    # (simulator's count before, seq, fields, line, when) until its word on each
     last_fault_ask = 0.0
-    print("operator: type e.g. 'auto depth=5 heading=90 speed=1', 'manual rudder=5 rps=12', 'idle', "
-          "'fault gps dropout duration=10', 'clear all', 'status', 'quit'", flush=True)
+    print(prompt(), flush=True)
     while not stopper.stop:
         s = states.latest()
         if s is not None:
             last = s
-        presence.poll()
+        presence.poll(last["t"] if last else None)
         node.health.publish_if_due(last["t"] if last else 0.0, d.health_interval)
         try:
             line = lines.get(timeout=0.05)

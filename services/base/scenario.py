@@ -33,7 +33,8 @@ A scenario is a TOML file::
     quantity = "depth"         # see QUANTITIES
     of = 5.0                   # |value - of| <= within ...
     within = 0.5
-    # or: below = X / above = X
+    # or: below = X / above = X  (signed: roll_deg below 30 passes at -89 deg)
+    # abs = true: the magnitude of a signed quantity (SIGNED), |roll_deg| below 30
     # when: omitted or at = "final" -> the last state; after = T -> every state with t >= T
 
 Every error names the file, the field (``commands[1].mode``), the value and
@@ -67,6 +68,10 @@ QUANTITIES = {
     "speed_error": ("m/s", lambda s, sp: abs(sp.speed - s["speed"])),
     "prop_rps": ("1/s", lambda s, sp: s["prop_rps"]),
 }
+# the quantities that take either sign: below/above test them signed (roll_deg below 30 passes at
+# -89 deg, a capsize); ``abs = true`` on a criterion tests their magnitude instead.  The others
+# are never negative (heading 0..360 deg, speed through the water, the errors)
+SIGNED = ("depth", "u", "pitch_deg", "roll_deg", "north", "east", "prop_rps")
 
 # --- bounds: what the vehicle and its model can represent sensibly ------------------
 # From the vehicle's file (a vehicle is data): Envelope.of(vehicle TOML).  Outside it a
@@ -249,17 +254,24 @@ class Criterion:
     within: float | None = None
     below: float | None = None
     above: float | None = None
+    abs: bool = False               # the quantity's magnitude (a signed one's, SIGNED)
+
+    def value(self, state: Mapping[str, float], sp: Setpoints) -> float:
+        """The quantity this criterion judges, in its unit (its magnitude with ``abs``)."""
+        v = QUANTITIES[self.quantity][1](state, sp)
+        return abs(v) if self.abs else v
 
     def describe(self) -> str:
         unit = QUANTITIES[self.quantity][0]
         when = "final" if self.after is None else f"after t={self.after:g} s,"
+        what = f"|{self.quantity}|" if self.abs else self.quantity
         if self.within is not None:
             test = f"within {self.within:g} {unit} of {self.of:g}"
         elif self.below is not None:
             test = f"< {self.below:g} {unit}"
         else:
             test = f"> {self.above:g} {unit}"
-        return f"{when} {self.quantity} {test}"
+        return f"{when} {what} {test}"
 
     def holds(self, v: float) -> bool:
         if not math.isfinite(v):
@@ -484,7 +496,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>",
         cw = f"{w}criteria[{i}]"
         if not isinstance(c, dict):
             raise ScenarioError(f"{cw} = {c!r}: expected a table")
-        allowed = {"quantity", "at", "after", "of", "within", "below", "above", "name"}
+        allowed = {"quantity", "at", "after", "of", "within", "below", "above", "abs", "name"}
         for k in c:
             if k not in allowed:
                 raise ScenarioError(f"{cw}.{k}: unknown key; expected one of {sorted(allowed)}")
@@ -513,9 +525,41 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>",
         for k in ("below", "above"):
             if k in c:
                 kw[k] = _num(c[k], f"{cw}.{k}")
+        if "abs" in c:
+            if not isinstance(c["abs"], bool):
+                raise ScenarioError(f"{cw}.abs = {c['abs']!r}: expected true (the magnitude of {q}) or false")
+            if c["abs"] and q not in SIGNED:
+                raise ScenarioError(f"{cw}.abs = true: {q} is never negative, so its magnitude is itself; "
+                                    f"abs is for the signed quantities {', '.join(SIGNED)}")
+            kw["abs"] = c["abs"]
         crits.append(Criterion(quantity=q, after=after, **kw))
     return Scenario(name=name, duration=duration, path=source, vehicle=vehicle, initial=initial,
                     environment=env, commands=cmds, criteria=crits, raw=dict(data))
+
+
+def check_tables(sc: Scenario, vehicle_file: str | None = None, seed: int = 1) -> None:
+    """The tables the base passes on as they are, built as the simulator builds them:
+    [environment] (Environment.from_config), [sensors.*] and [[faults]] (SensorSuite of the
+    scenario's vehicle, else `vehicle_file`'s, else Pirajuba's); ScenarioError naming the file.
+    With parse_scenario, every error the file has on its own: checked before a --duration
+    (Scenario.with_duration), so that a typo is not hidden behind a duration too short."""
+    from services.simulator.environment import ConfigError as EnvError
+    from services.simulator.environment import Environment
+    from services.simulator.faults import FaultError, full_scales
+    from services.simulator.sensors import SensorSuite
+    from services.simulator.vehicle import VehicleError, load_vehicle
+
+    try:
+        veh = load_vehicle(sc.vehicle or vehicle_file)
+    except VehicleError as e:
+        raise ScenarioError(f"{e} (vehicle of {sc.path if sc.vehicle else 'the deploy file'})") from None
+    try:
+        env = Environment.from_config(sc.environment, seed)
+        suite = SensorSuite(veh, sc.raw, seed)
+        # a fault's bias or noise within its sensor's full scale, as the simulator holds it
+        suite.faults.hold_to(full_scales(suite.by_name, env.water_column))
+    except (EnvError, FaultError) as e:
+        raise ScenarioError(f"{sc.path}: {e}") from None
 
 
 def load_scenario(path: str | Path | None = None, vehicle_file: str | None = None) -> Scenario:
@@ -547,7 +591,7 @@ class CriterionResult:
     def as_dict(self) -> dict:
         c = self.criterion
         ok = self.passed and self.samples > 0
-        return {"criterion": c.describe(), "quantity": c.quantity, "after": c.after,
+        return {"criterion": c.describe(), "quantity": c.quantity, "abs": c.abs, "after": c.after,
                 "of": c.of, "within": c.within, "below": c.below, "above": c.above,
                 "samples": self.samples, "value": self.worst, "passed": ok}
 
@@ -575,7 +619,7 @@ class CriteriaEvaluator:
             c = r.criterion
             if c.after is None or t + 1e-9 < c.after:
                 continue
-            v = QUANTITIES[c.quantity][1](state, sp)
+            v = c.value(state, sp)
             r.samples += 1
             if r.worst is None or self._badness(c, v) > self._badness(c, r.worst):
                 r.worst = v
@@ -592,7 +636,7 @@ class CriteriaEvaluator:
                     r.samples, r.passed, r.worst = 0, False, None
                 else:
                     sp = self.sc.setpoints_at(s["t"])
-                    v = QUANTITIES[c.quantity][1](s, sp)
+                    v = c.value(s, sp)
                     r.samples, r.worst, r.passed = 1, v, c.holds(v)
             out.append(r.as_dict())
         return out

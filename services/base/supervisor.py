@@ -366,6 +366,21 @@ def wire_line(wire) -> str | None:
     return "controller (wire): " + "; ".join(parts)
 
 
+def faults_line(sim_cfg) -> str | None:
+    """The summary's line on the faults that acted in the run (the simulator's config's
+    ``faults_acted``: {"scenario": n, "bus": m}, services/simulator/role.py FaultLog), or None
+    when none did (or not such counts: a config from the bus)."""
+    acted = sim_cfg.get("faults_acted") if isinstance(sim_cfg, dict) else None
+    if not isinstance(acted, dict):
+        return None
+    sc, bus = (acted.get(k) if _count(acted.get(k)) else 0 for k in ("scenario", "bus"))
+    if not sc and not bus:
+        return None
+    return (f"faults: {sc} from the scenario ([[faults]]) and {bus} from the bus (hil fault, the operator) "
+            "acted (each one's begin and end: the simulator's log and the report's "
+            "roles.simulator.config.fault_log)")
+
+
 class Supervisor:
     def __init__(self, d: Deploy, *, scenario: str | None, duration: float | None, clock: str,
                  headless: bool, report: str | None, run_dir: str | None = None,
@@ -951,6 +966,9 @@ class Supervisor:
             if fs.get("failsafe"):
                 print("  failsafe: ENGAGED at the end of the run (no actuator commands for longer than the "
                       "simulator's command timeout: fins neutral, propeller stopped)", file=out)
+        line = faults_line((rep["roles"].get("simulator") or {}).get("config"))
+        if line:
+            print(f"  {line}", file=out)
         if rep.get("interrupted"):
             print(f"  interrupted by {signal.Signals(rep['exit'] - 128).name if rep['exit'] > 128 else 'a signal'}"
                   + (": the interactive run ended there" if self.interactive else

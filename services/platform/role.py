@@ -6,6 +6,12 @@ filters, so lockstep and realtime give the same cues) and publishes
 topics.PLATFORM_POSE at ``[platform] rate`` Hz of simulation time.  The real
 platform's own encoding goes between this role and the platform later; the
 cueing stays.
+
+A pose is published on a state, so the platform's rate is at most the
+simulator's step rate (``[clock] rate``, or ``--clock-rate`` when the simulator
+runs at another, as ``hil up --rate`` gives it): a rate above it is refused,
+naming that bound; one below it is kept on average (PoseSchedule), each pose on
+the first state at or after its time.
 """
 from __future__ import annotations
 
@@ -27,6 +33,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_common_args(p)
     p.add_argument("--rate", type=float, default=None, help="pose rate, Hz of simulation time")
     p.add_argument("--tilt", action="store_true", help="tilt coordination on")
+    p.add_argument("--clock-rate", type=float, default=None,
+                   help="the simulator's step rate, Hz, the bound of the pose rate (default: the config's "
+                        "[clock] rate; hil up --rate passes its own)")
     return p
 
 
@@ -51,9 +60,14 @@ def washout_from(cfg: dict, where: str) -> Washout:
     return Washout(**kw)
 
 
-def settings(d, rate_arg: float | None = None) -> tuple[Limits, Washout, float]:
+def settings(d, rate_arg: float | None = None, clock_rate: float | None = None,
+             notes: list[str] | None = None) -> tuple[Limits, Washout, float]:
     """The [platform] table of deploy `d` as (limits, washout, rate); ValueError
-    naming the file and key (``hil up`` checks it before any role starts)."""
+    naming the file and key (``hil up`` checks it before any role starts).  The rate
+    (`rate_arg`, --rate, else ``[platform] rate``) is at most the simulator's step rate, one
+    pose per state: a ``[platform] rate`` above the file's ``[clock] rate``, or a --rate above
+    the step rate, is refused naming it; a ``[platform] rate`` above a run's own step rate
+    (`clock_rate`: hil up --rate, below the file's) is that step rate, with a line in `notes`."""
     cfg = d.role(ROLE)
     where = f"{d.path}: platform"
     limits = cfg.get("limits", {})
@@ -67,10 +81,46 @@ def settings(d, rate_arg: float | None = None) -> tuple[Limits, Washout, float]:
     rate = rate_arg if rate_arg else cfg.get("rate", 50.0)
     if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not (rate > 0 and math.isfinite(rate)):
         raise ValueError(f"{where}.rate = {rate!r}: expected a positive number of Hz")
+    # the step rate of the deploy file ([clock] rate) and of the run (hil up --rate: clock_rate)
+    file_clock = (d.raw.get("clock") or {}).get("rate", type(d).__dataclass_fields__["rate"].default)
+    clock = float(file_clock if clock_rate is None else clock_rate)
+    why = "the platform cues on each simulated state, so it can send at most one pose per step"
+    if rate > clock * (1.0 + 1e-9):
+        if rate_arg or rate > file_clock * (1.0 + 1e-9):
+            what = f"--rate {rate:g}" if rate_arg else f"{where}.rate = {rate:g} Hz"
+            src = f"{d.path}: clock.rate" if clock_rate is None else "the run's --rate"
+            raise ValueError(f"{what}: above the simulator's step rate ({src} = {clock:g} Hz); {why}: "
+                             f"give a rate <= {clock:g} Hz")
+        # the file's rate, fine for its own clock, above a run's --rate: one pose per step, said
+        if notes is not None:
+            notes.append(f"{where}.rate = {rate:g} Hz is above this run's step rate ({clock:g} Hz, --rate): "
+                         f"the platform sends a pose on every state, {clock:g} a second")
+        rate = clock
     if "link" in cfg:
         from services.platform.link import PlatformBridge
         PlatformBridge.check(cfg["link"], f"{where}.link")
     return lim, wo, float(rate)
+
+
+class PoseSchedule:
+    """When a pose is due, at `rate` Hz of simulation time, on states that come every step:
+    each pose on the first state at or after its time, the times kept on a fixed grid so
+    that the average rate is `rate` also when it does not divide the step rate (30 Hz on
+    100 Hz steps: 30 a second, not 25); after a gap (or a reset) it starts again from the
+    state that came."""
+
+    def __init__(self, rate: float):
+        self.every = 1.0 / rate
+        self.next: float | None = None
+
+    def reset(self) -> None:
+        self.next = None
+
+    def due(self, t: float) -> bool:
+        if self.next is not None and t + 1e-9 < self.next:
+            return False
+        self.next = (t if self.next is None or t >= self.next + self.every else self.next) + self.every
+        return True
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -80,16 +130,21 @@ def main(argv: list[str] | None = None) -> int:
     if d is None:
         return 2
     try:
-        lim, wo, rate = settings(d, args.rate)
+        if args.clock_rate is not None and not (args.clock_rate > 0 and math.isfinite(args.clock_rate)):
+            raise ValueError(f"--clock-rate {args.clock_rate!r}: expected a positive number of Hz")
+        notes: list[str] = []
+        lim, wo, rate = settings(d, args.rate, args.clock_rate, notes)
     except ValueError as e:
         log.error(str(e))
         return 2
+    for note in notes:
+        log.warning(note)
     cfg = d.role(ROLE)
     where = f"{d.path}: platform"
     if args.tilt:
         wo = Washout(**{**wo.__dict__, "tilt": True})
     cue = MotionCueing(lim, wo)
-    every = 1.0 / rate
+    schedule = PoseSchedule(rate)
 
     from services.runtime.node import Node
     stopper = Stopper()
@@ -125,7 +180,6 @@ def main(argv: list[str] | None = None) -> int:
         h = node.health
         h.period = 0.0     # event-driven (once per state received): cpu is the loop's busy share of wall time
         last_t = None
-        next_pub = 0.0
         fx = 0.0
         n = 0
         odd = Throttled(log)
@@ -142,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
                 fx = lat["ax"]
             n += 1
             if n % 10 == 0:
-                presence.poll()
+                presence.poll(last_t)
                 h.publish_if_due(last_t or 0.0, d.health_interval)
                 if link is not None and time.monotonic() - t_cfg >= 1.0:
                     # the link's counters (rejections by kind, readings) where hil topic config shows them
@@ -156,7 +210,8 @@ def main(argv: list[str] | None = None) -> int:
                 if last_t is not None and t < last_t - 1e-9:
                     log.info(f"simulation time went back ({last_t:.3f} -> {t:.3f} s): cueing reset")
                     cue.reset()
-                    last_t, next_pub = None, 0.0
+                    last_t = None
+                    schedule.reset()
                 if last_t is not None and t <= last_t:
                     continue                      # a re-sent state
                 dt = 0.0 if last_t is None else t - last_t
@@ -167,14 +222,14 @@ def main(argv: list[str] | None = None) -> int:
                     odd(f"state at t={t:.3f} s (phi={s['phi']:.6g}, theta={s['theta']:.6g}, psi={s['psi']:.6g}, "
                         f"z={s['z']:.6g}) gives a non-finite platform pose: skipped, cueing reset")
                     cue.reset()
-                    last_t, next_pub = None, 0.0
+                    last_t = None
+                    schedule.reset()
                     continue
                 last_t = t
-                if t + 1e-9 >= next_pub:
+                if schedule.due(t):
                     pub.put(pose, t)
                     if link is not None:
                         link.exchange(pose, t)
-                    next_pub = t + every
             h.record(time.perf_counter() - t_begin)
     return 0
 

@@ -23,6 +23,15 @@ A ``[[faults]]`` table / bus command (a dict)::
                           # at the jam's start (Fault.describe says a surface's in degrees)
     angle_deg = 5.0       # jam: the held angle in degrees instead of value
 
+A bias or noise ``value`` is held to a bound (:func:`value_bound`): the full scale of the
+sensor's field when the run's sensor declares one (:func:`full_scales`: the gyro's and the
+accelerometer's range, the depth sensor's p_max_pa, the analog node's current ranges, the DVL's
+max_altitude_m), else its unit's (``UNIT_BOUNDS``: an angle within one turn, +-2 pi rad ...);
+the refusal names where (the scenario file's ``faults[i]``, or the command), the value and the
+bound.  Each fault that begins or ends is noted in ``FaultInjector.events`` (with where it came
+from, Fault.origin: the scenario or the bus), for the simulator's log and its config's
+``fault_log``.
+
 A bus command ``{"clear": "imu"}`` (or ``{"clear": "all"}``, or ``{"target": "imu", "kind":
 "clear"}``) ends faults early.  A bus sample's header (``t``, ``seq``) is ignored and an empty
 ``field`` means every field, so a fixed-schema topic can carry these commands.
@@ -55,6 +64,117 @@ class FaultError(ValueError):
     """A fault table or command is wrong: the message names where, the field and the expectation."""
 
 
+G0 = 9.80665
+#: the bound of a bias (+-) or of a noise's standard deviation by the unit of the field it acts
+#: on (protocols/topics.py), when no sensor of the run declares a full scale for that field
+#: (full_scales): well past any error a sensor makes, so that only a slip (a value in the wrong
+#: unit, 1e9 for 1e-9) is refused
+UNIT_BOUNDS: dict[str, tuple[float, str]] = {
+    "rad": (2 * math.pi, "an angle: within one turn, 2 pi rad"),
+    "rad/s": (20 * math.pi, "a rate: within 10 turns a second, 20 pi rad/s"),
+    "m/s^2": (50 * G0, "an acceleration: within 50 g"),
+    "m/s": (100.0, "a speed: within 100 m/s"),
+    "m": (11000.0, "a length: within the ocean's deepest, 11000 m"),
+    "Pa": (1.2e8, "a pressure: within the ocean's deepest, 1.2e8 Pa"),
+    "A": (100.0, "a current: within 100 A"),
+    "": (100.0, "a number without unit: within 100"),
+}
+
+
+def _field_bound(target: str, name: str, limits: Mapping[str, Any] | None) -> tuple[float, str, str]:
+    """(bound, unit, why) of a bias / noise on one float field of a sensor."""
+    f = SENSOR_TOPICS[target].by_name[name]
+    unit = f.unit or ""
+    bound, why = UNIT_BOUNDS.get(unit, (math.inf, ""))
+    fs = (limits or {}).get(f"{target}.{name}")
+    if isinstance(fs, tuple) and len(fs) == 2 and isinstance(fs[0], (int, float)) and 0 < fs[0] < bound:
+        bound, why = float(fs[0]), str(fs[1])
+    return bound, unit, why
+
+
+def value_bound(target: str, field: str | None, limits: Mapping[str, Any] | None = None
+                ) -> tuple[float, str, str, str]:
+    """The bound of a bias (+-) or noise (standard deviation) on ``target``'s ``field`` (None:
+    every float field at once, held to the tightest of them): ``(bound, unit, why, field it is
+    of)``.  ``limits`` (FaultInjector.limits): a sensor's full scale, ``"imu.gz": (bound, why)``
+    (full_scales), when tighter than the unit's (UNIT_BOUNDS)."""
+    topic = SENSOR_TOPICS[target]
+    names = [field] if field else [f.name for f in topic.fields[2:] if f.kind == "float"]
+    best = None
+    for n in names:
+        b, u, why = _field_bound(target, n, limits)
+        if best is None or b < best[0]:
+            best = (b, u, why, n)
+    return best
+
+
+def check_value(where: str, target: str, kind: str, field: str | None, value: float,
+                limits: Mapping[str, Any] | None = None) -> None:
+    """A bias or noise value within its bound (value_bound); FaultError naming `where`, the
+    field, the value and the bound if not."""
+    if kind not in ("bias", "noisy") or target not in SENSOR_TOPICS or value is None:
+        return
+    bound, unit, why, name = value_bound(target, field, limits)
+    if abs(value) <= bound * (1 + 1e-12):
+        return
+    u = f" {unit}" if unit else ""
+    on = (f"{target}.{name}" if field else
+          f"{target} (every float field; {target}.{name}'s bound is the tightest)")
+    lim = (f"a bias within +-{bound:g}{u}" if kind == "bias" else
+           f"noise of a standard deviation up to {bound:g}{u}")
+    raise FaultError(f"{where}.value = {value:g}{u if field else ''}: beyond the bound of {on}: {lim} ({why})")
+
+
+def full_scales(sensors: Mapping[str, Any], water=None) -> dict[str, tuple[float, str]]:
+    """The full scale of each sensor field the run's sensors declare (``sensors``: the
+    SensorSuite's ``by_name``; ``water``: the environment's water column, for the depth at the
+    depth sensor's top pressure), as FaultInjector limits: ``"imu.gz": (bound, why)``."""
+    out: dict[str, tuple[float, str]] = {}
+
+    def put(target, names, hi, key, per=1.0, why=None):
+        """`hi` SI, the declaration's `key` in its own unit: `hi` / `per` (`why`: said so instead)."""
+        try:
+            hi = float(hi)
+        except (TypeError, ValueError):
+            return
+        if math.isfinite(hi) and hi > 0:
+            for n in names:
+                out[f"{target}.{n}"] = (hi, why or f"the sensor's full scale: sensors.{target}.{key} = {hi / per:g}")
+
+    def chan_hi(s, attr):
+        ch = getattr(s, attr, None)
+        return getattr(ch, "hi", None)
+
+    imu = sensors.get("imu")
+    if imu is not None:
+        put("imu", ("gx", "gy", "gz"), chan_hi(imu, "gyro"), "gyro_range_deg_s", math.pi / 180.0)
+        put("imu", ("ax", "ay", "az"), chan_hi(imu, "accel"), "accel_range_g", G0)
+    compass = sensors.get("compass")
+    if compass is not None:
+        put("compass", ("heading",), chan_hi(compass, "head"), "heading_range", math.pi / 180.0)
+        put("compass", ("pitch", "roll"), chan_hi(compass, "tilt"), "tilt_range", math.pi / 180.0)
+    dvl = sensors.get("dvl")
+    if dvl is not None:
+        put("dvl", ("vx", "vy", "vz"), chan_hi(dvl, "out_ch"), "velocity_range")
+        put("dvl", ("altitude",), getattr(dvl, "max_alt", None), "max_altitude_m")
+    depth = sensors.get("depth")
+    p_max = getattr(depth, "p_max", None) if depth is not None else None
+    if isinstance(p_max, (int, float)) and math.isfinite(p_max) and p_max > 0:
+        put("depth", ("pressure",), p_max, "p_max_pa")
+        try:
+            d_max = float(water.depth_from_pressure(p_max)) if water is not None else (p_max - 101325.0) / (1025.0 * G0)
+        except Exception:       # (a water column that cannot say: the unit's bound stands)
+            d_max = math.nan
+        put("depth", ("depth",), d_max, "p_max_pa",
+            why=f"the sensor's full scale: the depth at sensors.depth.p_max_pa = {p_max:g}")
+    analog = sensors.get("analog")
+    if analog is not None:
+        put("analog", ("i_fin_1", "i_fin_2", "i_fin_3", "i_fin_4"), getattr(analog, "fin_range", None),
+            "fin_current_range_a")
+        put("analog", ("i_motor",), getattr(analog, "motor_range", None), "motor_current_range_a")
+    return out
+
+
 @dataclass
 class Fault:
     target: str
@@ -66,11 +186,19 @@ class Fault:
     # a bus command whose asked start t_start had passed when it came: the simulation time it
     # was applied, from which it acts (its end stays t_start + duration, as asked)
     applied_at: float | None = None
+    # where it came from: "scenario" (its [[faults]] table number `index`) or "bus" (a command)
+    origin: str = dc_field(default="bus", compare=False)
+    index: int | None = dc_field(default=None, compare=False)
     # run-time memory (held angle, frozen sample)
     held: Any = dc_field(default=None, repr=False, compare=False)
 
     def active(self, t: float) -> bool:
         return self.t_start <= t < self.t_start + self.duration
+
+    @property
+    def source(self) -> str:
+        """Where it came from, as a person reads it: ``scenario faults[2]`` or ``bus``."""
+        return f"scenario faults[{self.index}]" if self.origin == "scenario" else self.origin
 
     def value_text(self) -> str:
         """The fault's value as a person reads it, with its unit: a surface jam's angle in
@@ -135,7 +263,9 @@ def parse_fault(d: Mapping[str, Any], where: str = "faults", t_now: float | None
                 limits: Mapping[str, float] | None = None) -> Fault:
     """Validate one fault table / command; raise FaultError naming the field.  ``limits``
     (the vehicle's: ``fin`` the fins' stop, rad; ``prop`` the motor's top speed, rev/s)
-    bound what a jam may hold: a surface cannot be held beyond its stop."""
+    bound what a jam may hold: a surface cannot be held beyond its stop; a bias or noise value
+    is held to its field's bound (check_value: the sensor's full scale from ``limits``,
+    ``"imu.gz": (bound, why)``, else its unit's)."""
     if not isinstance(d, Mapping):
         raise FaultError(f"{where}: is a {type(d).__name__}, expected a table")
     extra = sorted(set(d) - _KEYS)
@@ -183,6 +313,7 @@ def parse_fault(d: Mapping[str, Any], where: str = "faults", t_now: float | None
         raise FaultError(f"{where}.value = {value!r}: a standard deviation must be >= 0")
     if kind in ("stick", "dropout", "power_loss", "leak") and value is not None:
         raise FaultError(f"{where}.value: a {kind} fault takes no value")
+    check_value(where, target, kind, fld, value, limits)
     if kind == "jam" and value is not None and limits:
         lim = limits.get("prop" if target == "prop" else "fin")
         if lim is not None and abs(value) > lim + 1e-12:
@@ -204,6 +335,8 @@ class FaultInjector:
         self.limits = dict(limits or {})     # the vehicle's (parse_fault): bus commands are held to them too
         self.rng = rng_for(seed, "faults")
         self.log: list[tuple[float, str]] = []  # (t, "on: ..."/"off: ...") as faults start and end
+        # the same as (t, "began"|"ended", fault), for the simulator's log and config (Fault.origin)
+        self.events: list[tuple[float, str, Fault]] = []
         self._announced: set[int] = set()
         self._ended: set[int] = set()
         self._last: dict[str, dict] = {}  # last healthy output of each sensor (for stick)
@@ -215,7 +348,40 @@ class FaultInjector:
             tables = []
         if not isinstance(tables, list):
             raise FaultError(f"faults: is a {type(tables).__name__}, expected an array of tables ([[faults]])")
-        return cls([parse_fault(d, f"faults[{i}]", limits=limits) for i, d in enumerate(tables)], seed, limits)
+        faults = [parse_fault(d, f"faults[{i}]", limits=limits) for i, d in enumerate(tables)]
+        for i, f in enumerate(faults):
+            f.origin, f.index = "scenario", i
+        return cls(faults, seed, limits)
+
+    def hold_to(self, limits: Mapping[str, Any], where: str = "") -> None:
+        """Add ``limits`` (full_scales: the run's sensors' full scales) to the bounds and check
+        the scenario's faults against them again (FaultError naming ``where``, the scenario
+        file, and the fault's index); bus commands are held to them from now on."""
+        merged = {**self.limits, **dict(limits)}
+        for f in self.faults:
+            if f.origin == "scenario":
+                check_value(f"{where}faults[{f.index}]", f.target, f.kind, f.field, f.value, merged)
+        self.limits = merged
+
+    def acted(self) -> dict[str, int]:
+        """How many faults began to act, by where they came from: {"scenario": n, "bus": m}."""
+        out = {"scenario": 0, "bus": 0}
+        for _, what, f in self.events:
+            if what == "began":
+                out[f.origin] = out.get(f.origin, 0) + 1
+        return out
+
+    def close(self, t: float) -> list[Fault]:
+        """The run ends at ``t``: every fault acting still ends with it (noted as ending at ``t``);
+        returns those."""
+        out = []
+        for i, f in enumerate(self.faults):
+            if i in self._announced and i not in self._ended:
+                self._ended.add(i)
+                self.log.append((t, "off: " + f.describe()))
+                self.events.append((t, "ended", f))
+                out.append(f)
+        return out
 
     # -- bus commands --------------------------------------------------------
     def apply(self, command: Mapping[str, Any], t_now: float) -> Fault | None:
@@ -260,10 +426,12 @@ class FaultInjector:
                     if i not in self._announced:
                         self._announced.add(i)
                         self.log.append((t, "on: " + f.describe()))
+                        self.events.append((t, "began", f))
                     yield f
                 elif i in self._announced and i not in self._ended and t >= f.t_start + f.duration:
                     self._ended.add(i)
                     self.log.append((t, "off: " + f.describe()))
+                    self.events.append((t, "ended", f))
 
     def any_for(self, target: str) -> bool:
         return any(f.target == target for f in self.faults)
@@ -276,7 +444,7 @@ class FaultInjector:
             self._last[sensor] = fields  # a stick commanded later freezes the last healthy output
             return fields
         out = fields
-        for f in self._active(t, sensor):
+        for f in list(self._active(t, sensor)):     # (every one looked at: each start and end is noted)
             if f.kind == "dropout":
                 return None
             if f.kind == "stick":
@@ -296,7 +464,7 @@ class FaultInjector:
         return out
 
     def leak(self, t: float) -> bool:
-        return any(True for _ in self._active(t, "leak")) if self.faults else False
+        return bool(list(self._active(t, "leak"))) if self.faults else False    # (each one noted)
 
     # -- actuators -----------------------------------------------------------
     def transform_command(self, t: float, cmd: Mapping[str, float], achieved: Mapping[str, float] | None = None) -> dict:

@@ -40,8 +40,11 @@ A fault command (``base/fault``) starting at or past the run's end
 (``--duration`` or the scenario's) is refused with the reason, as is every
 fault command once the run has ended; one applied is said as it truly acts: from the
 time it was applied when its start ``at=T`` had passed, and cut short when it would end
-after the run.  A vehicle file (the scenario's or the deploy file's) whose name is not
-the key prefix (the deploy file's ``vehicle``, or --vehicle-name when it names another:
+after the run.  Each fault, the scenario's ``[[faults]]`` and the bus's alike, is said when it
+begins and when it ends (one acting still at the run's end ends with it); a scenario fault's
+begin and end are in the config's ``fault_log`` too (``source`` "scenario", beside the bus
+commands' "bus"), and ``faults_acted`` counts the faults that acted by source.  A vehicle
+file (the scenario's or the deploy file's) whose name is not the key prefix (the deploy file's ``vehicle``, or --vehicle-name when it names another:
 hil up passes the deploy file's own) is said in a warning: the run's samples are filed
 under the prefix.
 
@@ -118,9 +121,19 @@ class Simulation:
         # [initial] speed is through the water: the vehicle starts moving with the water there
         # (current, wave orbits), as one released in it does
         self.model.move_with_water(self.x, self.env, lambda env: self.envm.fill(env, 0.0, self.x[6:9]))
+        from services.simulator.faults import FaultError, full_scales
         from services.simulator.sensors import SensorSuite
 
-        self.suite = SensorSuite(self.vehicle, scenario.raw if scenario else {}, deploy.seed)
+        where = f"{getattr(scenario, 'path', None) or 'scenario'}: "
+        try:
+            self.suite = SensorSuite(self.vehicle, scenario.raw if scenario else {}, deploy.seed)
+            # a bias or noise is held to the full scale its sensor declares (its unit's otherwise),
+            # the scenario's [[faults]] as the bus commands to come
+            self.suite.faults.hold_to(full_scales(self.suite.by_name, getattr(self.envm, "water_column", None)),
+                                      where)
+        except FaultError as e:     # (the scenario's [[faults]]: said with its file)
+            msg = str(e)
+            raise FaultError(msg if msg.startswith(where) else where + msg) from None
         self.cmd = self.model.command(delta_r=0.0, delta_e=0.0, delta_a=0.0, prop_rps=0.0)
         if ini.get("speed", 0.0) > 0.0:
             self.cmd[3] = self.model.cruise_rps(ini["speed"])
@@ -207,18 +220,49 @@ class Simulation:
 
 class FaultLog:
     """The fault commands from the bus this simulator handled (its config's ``fault_commands``,
-    a count, and ``fault_log``, the last ones: n, seq, t, command, result, fault or why),
-    how ``hil fault`` and the operator learn what became of theirs."""
+    a count, and ``fault_log``, the last ones: n, seq, t, command, result, fault or why,
+    ``source`` "bus"), how ``hil fault`` and the operator learn what became of theirs; and,
+    in the same ``fault_log`` in the order they came, each scenario fault's begin and end
+    (``source`` "scenario", index, event "began" / "ended", t, fault: Fault.describe), every
+    one of them kept (a scenario has so many), so that the report shows what the run went
+    through.  ``faults_acted``: how many faults began to act, by source."""
 
     KEEP = 32
 
     def __init__(self):
         self.handled = 0
         self.last: collections.deque = collections.deque(maxlen=self.KEEP)
+        self.scenario: list[tuple[int, dict]] = []
+        self._n = 0           # order of every entry, bus and scenario alike
 
     def add(self, entry: dict) -> None:
         self.handled += 1
-        self.last.append(entry)
+        self._n += 1
+        self.last.append((self._n, {"source": "bus", **entry}))
+
+    def add_scenario(self, entry: dict) -> None:
+        self._n += 1
+        self.scenario.append((self._n, {"source": "scenario", **entry}))
+
+    def entries(self) -> list[dict]:
+        """The config's ``fault_log``: every scenario event and the last bus commands, in order."""
+        return [e for _, e in sorted([*self.last, *self.scenario], key=lambda x: x[0])]
+
+
+def fault_event(event: tuple, cfg: dict | None) -> tuple[str, dict | None]:
+    """A fault's begin or end (FaultInjector.events: t, "began" | "ended", Fault) as the log
+    line and, for a scenario fault, its fault_log entry (None: a bus fault's, whose command
+    has its entry already): said as fault_reply says an applied one (Fault.describe, with the
+    run's end, `cfg`), with the scenario fault's index."""
+    t, what, f = event
+    end = run_end(cfg)
+    text = f.describe(run_end=end)
+    if what == "ended" and t + 1e-9 < f.t_start + f.duration and not f.cut_short(end):
+        text += f", ended with the run at t={t:g} s"        # (FaultInjector.close: one with no set end)
+    line = f"t={t:.2f} s: {f.source if f.origin == 'scenario' else 'fault from the bus'} {what}: {text}"
+    if f.origin != "scenario":
+        return line, None
+    return line, {"index": f.index, "event": what, "t": round(t, 9), "fault": text}
 
 
 def fault_reply(applied, command: dict, cfg: dict | None) -> str:
@@ -456,9 +500,25 @@ def main(argv: list[str] | None = None) -> int:
         node.announce()      # alive once subscribed
         refused = Throttled(log)
         fault_log = FaultLog()
+        injector = sim.suite.faults
+        seen = [0]          # FaultInjector.events said so far
+
+        def faults_seen() -> None:
+            """Each fault's begin and end (scenario and bus alike) in the log; a scenario fault's in
+            the config's fault_log too; the counts of those that acted (faults_acted)."""
+            if len(injector.events) == seen[0]:
+                return
+            for ev in injector.events[seen[0]:]:
+                line, entry = fault_event(ev, node.config)
+                log.info(line)
+                if entry is not None:
+                    fault_log.add_scenario(entry)
+            seen[0] = len(injector.events)
+            node.set_config({**node.config, "fault_log": fault_log.entries(), "faults_acted": injector.acted()})
 
         def faults_from_bus(t: float) -> None:
             """Fault commands from the bus take effect at the next step, whole or not at all."""
+            faults_seen()         # (those that began or ended in the steps before)
             if not fault_sub.pending():
                 return
             from services.simulator.faults import FaultError
@@ -480,7 +540,7 @@ def main(argv: list[str] | None = None) -> int:
                     log.info(f"t={t:.2f} s: fault command applied: {what}")
                     entry.update(result="applied", fault=what)
                 fault_log.add(entry)
-            node.set_config({**node.config, "fault_commands": fault_log.handled, "fault_log": list(fault_log.last)})
+            node.set_config({**node.config, "fault_commands": fault_log.handled, "fault_log": fault_log.entries()})
         health = node.health
         health.period = dt
 
@@ -560,6 +620,9 @@ def main(argv: list[str] | None = None) -> int:
         log.info(f"{'stopped by a signal' if stopper.stop else 'end of run'}: {steps} steps, {steps * dt:.2f} s "
                  f"simulated in {wall:.3f} s wall ({steps * dt / wall if wall > 0 else 0:.1f}x real time{waitf})"
                  + ("" if stopper.stop else "; holding the final state"))
+        # the faults acting still end with the run: said, and in the config before it says "ended"
+        injector.close(t_reached)
+        faults_seen()
         # fault commands from now on are refused with the reason (the run is over), not left unanswered;
         # the closing counts (command_lateness) are in the config already
         node.set_config({**node.config, "ended_at": t_reached, "run": "ended"})

@@ -44,7 +44,7 @@ def test_typed_commands_out_of_range_are_refused_and_not_sent(spawn, mesh):
         assert "command refused: rudder = 500: must be within [-30, 30] deg" in log, log[-3000:]
         assert "rps = -900: must be within [-25, 25] 1/s" in log
         assert "command refused: depth = -50: must be within [0, 99] m" in log
-        assert "speed = 99: must be within [0, 3] m/s" in log
+        assert "speed = 99: must be within [0, 3.3] m/s" in log
         assert "heading = 720: must be within [-360, 360] deg" in log
         assert math.isfinite(c["t"])
     finally:

@@ -129,8 +129,15 @@ def test_failsafe_engages_and_releases(realtime_loop):
 
 
 def _noticed_at(log: str, role: str) -> float | None:
-    m = re.search(rf"presence: {role} lost \(noticed at ([0-9.]+)\)", log)
-    return float(m.group(1)) if m else None
+    """The wall time (epoch) a role's log says it noticed ``role`` lost: the line's date and
+    the note's UTC clock, ``... presence: ROLE lost (noticed at 22:41:13.224Z, ...)``."""
+    from datetime import datetime, timezone
+
+    m = re.search(rf"^(\d{{4}}-\d\d-\d\d)T\S+ \S+ \w+: presence: {role} lost "
+                  rf"\(noticed at (\d\d:\d\d:\d\d\.\d{{3}})Z", log, re.M)
+    if not m:
+        return None
+    return datetime.fromisoformat(f"{m.group(1)}T{m.group(2)}").replace(tzinfo=timezone.utc).timestamp()
 
 
 def test_killed_role_is_noticed_within_a_second(realtime_loop):
@@ -237,7 +244,7 @@ def test_platform_follows_the_vehicle_attitude(realtime_loop):
     node = L["node"]
     poses = node.subscribe(topics.PLATFORM_POSE, maxlen=1000)
     states = node.subscribe(topics.STATE, maxlen=5000)
-    time.sleep(2.0)                                   # diving to 1 m: the vehicle pitches nose down
+    time.sleep(4.0)                                   # diving to 1 m: the vehicle pitches nose down
     ps = poses.drain()
     ss = {round(s["t"], 6): s for s in states.drain()}
     assert len(ps) > 20, len(ps)
@@ -251,7 +258,7 @@ def test_platform_follows_the_vehicle_attitude(realtime_loop):
         if not p["limited"]:
             assert p["pitch"] == pytest.approx(s["theta"], abs=1e-9)
     assert matched > 10
-    assert min(p["pitch"] for p in ps) < -0.02           # the nose-down attitude is cued
+    assert min(p["pitch"] for p in ps) < -0.02, min(p["pitch"] for p in ps)   # the nose-down attitude is cued
 
 
 def test_a_scenario_run_says_how_long_the_failsafe_held(spawn, mesh, tmp_path):
