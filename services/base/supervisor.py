@@ -439,7 +439,7 @@ class Supervisor:
                 a += ["--scenario", self.scenario]
             if self.duration is not None:
                 a += ["--duration", repr(self.duration)]
-        elif role == "controller_proxy":
+        elif role in ("controller_proxy", "platform"):
             a += ["--clock", self.clock]
         elif role == "base":
             if not self.interactive:

@@ -33,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_common_args(p)
     p.add_argument("--rate", type=float, default=None, help="pose rate, Hz of simulation time")
     p.add_argument("--tilt", action="store_true", help="tilt coordination on")
+    p.add_argument("--clock", choices=("realtime", "lockstep"), default=None,
+                   help="the run's clock (default: the config's); in lockstep no pose is dropped")
     p.add_argument("--clock-rate", type=float, default=None,
                    help="the simulator's step rate, Hz, the bound of the pose rate (default: the config's "
                         "[clock] rate; hil up --rate passes its own)")
@@ -129,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     d = load_config(args, ROLE, log)
     if d is None:
         return 2
+    if args.clock:
+        d.clock = args.clock
     try:
         if args.clock_rate is not None and not (args.clock_rate > 0 and math.isfinite(args.clock_rate)):
             raise ValueError(f"--clock-rate {args.clock_rate!r}: expected a positive number of Hz")
@@ -151,8 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         node = Node(role=ROLE, vehicle=d.vehicle, zenoh=zenoh_options(args, d, ROLE),
                     # stand_in: no real platform (without a [platform.link], or with its stand-in)
-                    config={"rate": rate, "limits": lim.__dict__, "washout": wo.__dict__, "stand_in": True,
-                            "link": None},
+                    config={"rate": rate, "clock": d.clock, "limits": lim.__dict__, "washout": wo.__dict__,
+                            "stand_in": True, "link": None},
                     announce="later")
     except Exception as e:
         log.error(f"cannot open the Zenoh session: {e}")
@@ -161,7 +165,10 @@ def main(argv: list[str] | None = None) -> int:
         presence = PresenceLog(node, log)
         sub = node.subscribe(topics.STATE, maxlen=8192)
         imu = node.subscribe(topics.IMU, maxlen=64) if wo.tilt else None   # surge cue only for tilt
-        pub = node.publisher(topics.PLATFORM_POSE)
+        # lockstep: a pose per state, none dropped (the run goes as fast as the loop, ~28x real time,
+        # and a dropping publisher lost bursts of poses to every subscriber); realtime: the newest
+        # wins, a slow subscriber never holds the platform's set-points back
+        pub = node.publisher(topics.PLATFORM_POSE, block=d.clock == "lockstep")
         link = None
         if "link" in cfg:   # [platform.link]: set-points to the platform computer, its sensors back (services/platform/link.py)
             from services.platform.link import PlatformBridge

@@ -62,6 +62,10 @@ def test_the_recording_holds_every_roles_first_and_last_samples(tmp_path):
         assert s[0] == 0 and s == list(range(len(s))), (role, s[:5])           # from the first, none missing
         assert s[-1] == rep["roles"][role]["health"]["seq"], (role, s[-1])     # to the closing one
     assert seqs["hil/pirajuba/simulator/state"][0] == 0
+    # in lockstep the platform blocks rather than drops: every pose, from the first
+    assert rep["roles"]["platform"]["config"]["clock"] == "lockstep"
+    s = seqs["hil/pirajuba/platform/pose"]
+    assert s[0] == 0 and s == list(range(len(s))) and len(s) > 100, s[:5]
     # the recorder's closing counters reached the report: everything it took in is in the file
     assert rep["roles"]["recorder"]["health"]["samples_in"] == n_bus
     assert rep["samples_missed"] == {} and rep["roles"]["recorder"]["exit_code"] == 0
