@@ -556,7 +556,7 @@ def main(argv: list[str] | None = None) -> int:
                 p.put(fields, fields.get("t", t))   # a sensor sample carries its own time (latency)
             pubs["simulator/clock"].put({"k": k, "dt": dt, "mode": mode}, t)
 
-        sim.fill_env(0.0)
+        sim.fill_env(0.0)        # then after each step, for the state it reached (publish, the next step)
         log.info(f"clock {mode} at {rate:g} Hz, " + (f"duration {duration:g} s" if duration is not None
                                                      else "no set duration (until stopped)"))
         # --- wait for the start --------------------------------------------
@@ -676,13 +676,13 @@ def _run_lockstep(node, sim, publish, cmd_sub, k_end, d, stopper, presence, log,
         else:
             sim.set_command(c)
         faults_from_bus(k * sim.dt)
-        sim.fill_env(k * sim.dt)
         sim.step(sim.cmd, k * sim.dt)
         k += 1
         bad = sim.divergence(k)
         if bad:
             log.error(bad)
             return EXIT_DIVERGED
+        sim.fill_env(k * sim.dt)      # the water at the new state's time and place: its samples, the next step
         info["steps"] = k
         publish(k, sim.cmd, False)
         health.end()
@@ -755,7 +755,6 @@ def _run_realtime(node, sim, publish, cmd_sub, k_end, d, dt, cmd_timeout, low_la
                 node.set_config({**node.config, "failsafe_count": fs_count, "failsafe_episodes": list(episodes)})
             cmd = sim.failsafe_command(d.failsafe_fins, d.failsafe_propeller) if failsafe else sim.cmd
             faults_from_bus(k * dt)
-            sim.fill_env(k * dt)
             sim.step(cmd, k * dt)
             deadline.step(k, failsafe)
             k += 1
@@ -763,6 +762,7 @@ def _run_realtime(node, sim, publish, cmd_sub, k_end, d, dt, cmd_timeout, low_la
             if bad:
                 log.error(bad)
                 return EXIT_DIVERGED
+            sim.fill_env(k * dt)      # the water at the new state's time and place: its samples, the next step
             info["steps"] = k
             publish(k, cmd, failsafe)
             if k % 16 == 0:
