@@ -19,7 +19,7 @@ def check_run_inputs(d, sc, where: str) -> str | None:
     of file `where`), built once here so that a bad vehicle file or a bad
     [environment], [sensors.*] or [[faults]] table is reported with its file before
     any process starts (None: all good)."""
-    from services.simulator.step_rate import check_step_rate
+    from services.simulator.step_rate import check_step_rate, step_rate_note
     from services.simulator.vehicle import VehicleError, load_vehicle
 
     from services.base.scenario import ScenarioError, check_tables
@@ -29,10 +29,13 @@ def check_run_inputs(d, sc, where: str) -> str | None:
     try:
         load_vehicle(sc.vehicle or d.vehicle_file)
         too_slow = check_step_rate(d.rate, sc.vehicle or d.vehicle_file)   # the simulator's own check
+        coarse = step_rate_note(d.rate, sc.vehicle or d.vehicle_file)
     except VehicleError as e:
         return f"{e} (vehicle of {where if sc.vehicle else d.path})"
     if too_slow:
         return f"{too_slow} ({d.path})"
+    if coarse:
+        print(f"hil up: warning: {coarse} ({d.path})", file=sys.stderr)
     try:     # its [environment], sensor tables and [[faults]], as the base and the simulator build them
         check_tables(sc, d.vehicle_file, d.seed)
     except ScenarioError as e:

@@ -135,7 +135,8 @@ def _substeps(tool: str, model) -> int | None:
     """RK4 steps per 0.01 s control tick for this vehicle (maneuvers.substeps_for); one line
     on stderr when finer than 0.01 s, and None (with the error said) when the vehicle's
     step rate cannot be found."""
-    from .maneuvers import ACCURACY, TICK, step_rate_of, substeps_for
+    from .maneuvers import TICK, step_rate_of, substeps_for
+    from .step_rate import ACCURACY
     from .vehicle import VehicleError
 
     try:
@@ -147,7 +148,7 @@ def _substeps(tool: str, model) -> int | None:
         sr = step_rate_of(model)
         print(f"hil maneuver {tool}: {model.vehicle.source}: integrating at dt = {TICK / n:.3g} s "
               f"({n} RK4 steps per {TICK:g} s control tick), not {TICK:g} s: {sr.mode} need "
-              f"{max(sr.rate_hz, ACCURACY / sr.h_max):.0f} Hz (lowest stable rate {sr.rate_hz:.1f} Hz, "
+              f"{sr.accurate_hz:.0f} Hz (lowest stable rate {sr.rate_hz:.1f} Hz, "
               f"{ACCURACY:g} x the linear bound {1.0 / sr.h_max:.1f} Hz for accuracy)", file=sys.stderr)
     return n
 

@@ -12,7 +12,7 @@ Time runs in control ticks of TICK = 0.01 s: the rudder logic and the depth hold
 are evaluated once a tick and held over it, and the series is recorded every
 ``record_every`` ticks.  Within a tick the model is integrated with ``substeps``
 RK4 steps: one (dt = TICK) when the vehicle's lowest stable step rate
-(``step_rate.min_step_rate``) and the accuracy margin ACCURACY allow it, else as
+(``step_rate.min_step_rate``) and its accurate rate (``StepRate.accurate_hz``) allow it, else as
 many as they need, so the series and the metrics do not depend on the step
 beyond integration error.  (A vehicle parsed from data, with no file for
 ``min_step_rate``, gets one step per tick.)
@@ -46,23 +46,14 @@ def step_rate_of(model: VehicleModel):
     return min_step_rate(src)
 
 
-# The maneuvers' step is at most h_max / ACCURACY, h_max the vehicle's linear RK4 bound
-# (step_rate.StepRate.h_max).  Its lowest stable rate (SAFETY = 1.3 over 1/h_max) keeps a run
-# bounded but not accurate: there the rate-limited servo's clipped RK4 stages move a fin
-# slower than its max_rate.  Measured on Pirajuba variants, time for a 10 deg rudder step
-# to reach 99 %: 4 Hz servo 0.248 s at 1.3 h_max^-1, 0.161 s at 2, 0.143 s from 3 (= 6);
-# 400 Hz servo: never (the fin stays at 0.02 deg) at 1.3, 0.247 s at 1.8, 0.083 s at 2,
-# 0.0827 s from 3 (= 6); 40 and 4000 Hz alike.  From 3 the step no longer shows.
-ACCURACY = 3.0
-
-
 def substeps_for(model: VehicleModel, tick: float = TICK) -> int:
     """RK4 steps per control tick: 1 (dt = tick) when tick is within both the vehicle's
-    lowest stable step rate and h_max / ACCURACY, else the fewest steps that are."""
+    lowest stable step rate and its accurate one (StepRate.accurate_hz), else the fewest steps
+    that are."""
     sr = step_rate_of(model)
     if sr is None:
         return 1
-    need = max(sr.rate_hz, ACCURACY / sr.h_max) if math.isfinite(sr.h_max) else sr.rate_hz
+    need = sr.accurate_hz
     if need * tick <= 1.0:
         return 1
     return math.ceil(need * tick - 1e-9)

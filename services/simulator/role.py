@@ -431,10 +431,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     # the fixed-step RK4 must resolve the vehicle's fastest damped mode (step_rate.py);
     # the vehicle is the one Simulation builds: the scenario's own, else the deploy file's
-    from services.simulator.step_rate import check_step_rate
+    from services.simulator.step_rate import check_step_rate, step_rate_note
     from services.simulator.vehicle import VehicleError
     try:
         too_slow = check_step_rate(rate, getattr(scenario, "vehicle", None) or d.vehicle_file)
+        coarse = step_rate_note(rate, getattr(scenario, "vehicle", None) or d.vehicle_file)
     except (VehicleError, ValueError) as e:
         log.error(f"cannot build the simulation: {e}")
         return 2
@@ -444,6 +445,8 @@ def main(argv: list[str] | None = None) -> int:
     if too_slow:
         log.warning(f"{too_slow} -- running anyway (--any-rate): expect integration error, "
                     "and a diverging run ends with exit 6")
+    elif coarse:
+        log.warning(coarse)
     for name in ("duration", "command_timeout"):
         v = getattr(args, name)
         if v is not None and not (v > 0 and math.isfinite(v)):

@@ -51,6 +51,13 @@ import numpy as np
 # 30 deg step needs 11.5 Hz (1.23x).  The same file with an 8 Hz servo (bound 18.6 Hz):
 # 10 deg from 22.0 Hz (1.18x), 30 deg from 24.05 Hz (1.29x).  1.3 covers all of them.
 SAFETY = 1.3
+# Stable is not accurate: at SAFETY the rate-limited servo's clipped RK4 stages can move a fin
+# far slower than its max_rate.  Measured on Pirajuba variants, time for a 10 deg rudder step
+# to reach 99 %: 4 Hz servo 0.248 s at 1.3 / h_max, 0.161 s at 2, 0.143 s from 3 (= 6);
+# 400 Hz servo: never (the fin stays at 0.02 deg) at 1.3, 0.247 s at 1.8, 0.083 s at 2,
+# 0.0827 s from 3 (= 6); 40 and 4000 Hz alike.  From ACCURACY / h_max the step no longer shows:
+# the maneuvers integrate there at least, and a run below it is warned (``step_rate_note``).
+ACCURACY = 3.0
 # A mode decaying slower than this (e-folding time above 1e4 s, hours) is neutral over a
 # run; the central differences' rounding leaves ~1e-8 1/s on the truly neutral ones.
 NEUTRAL = 1e-4  # 1/s
@@ -89,6 +96,12 @@ class StepRate:
         return Path(self.vehicle).stem
 
     @property
+    def accurate_hz(self) -> float:
+        """Hz, the rate from which the step no longer shows in the response (ACCURACY / h_max),
+        and at least the stable one."""
+        return max(self.rate_hz, ACCURACY / self.h_max) if math.isfinite(self.h_max) else self.rate_hz
+
+    @property
     def rate_to_use(self) -> int:
         """The whole number of Hz to configure: rate_hz rounded up."""
         return math.ceil(self.rate_hz - 1e-9)
@@ -116,6 +129,19 @@ def check_step_rate(rate_hz: float, vehicle_file: str | Path | None = None) -> s
             f"fixed-step RK4 at dt = {1.0 / rate_hz:.3g} s does not resolve {s.mode} "
             f"(eigenvalue {format_eigenvalue(s.lam)} 1/s {s.operating_point}); "
             f"use --rate {s.rate_to_use} or more (clock.rate in the deploy file)")
+
+
+def step_rate_note(rate_hz: float, vehicle_file: str | Path | None = None) -> str | None:
+    """A warning when ``rate_hz`` is stable (``check_step_rate``) but below the vehicle's
+    accurate rate (StepRate.accurate_hz): the run is bounded, its fast modes are not resolved;
+    None otherwise."""
+    s = min_step_rate(vehicle_file)
+    if rate_hz < s.rate_hz or rate_hz >= s.accurate_hz:
+        return None
+    return (f"step rate {rate_hz:g} Hz is stable for {s.name} but resolves {s.mode} only from "
+            f"{s.accurate_hz:.1f} Hz ({ACCURACY:g} x its RK4 bound of {1.0 / s.h_max:.1f} Hz): below it a "
+            f"rate-limited fin moves slower than its max_rate; --rate {math.ceil(s.accurate_hz - 1e-9)} "
+            f"or more for a run that does not depend on the step")
 
 
 # --- the method --------------------------------------------------------------------

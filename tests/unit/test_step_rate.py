@@ -145,3 +145,21 @@ def test_a_missing_file_is_a_vehicle_error(tmp_path):
     from services.simulator.vehicle import VehicleError
     with pytest.raises(VehicleError, match="cannot read vehicle file"):
         min_step_rate(tmp_path / "nope.toml")
+
+
+def test_stable_is_not_accurate_and_a_run_between_the_two_is_warned(tmp_path):
+    """At its lowest stable rate a stiff, rate-limited servo barely moves its fin (the clipped
+    RK4 stages): 400 Hz servo, a 10 deg step stays near 0 for seconds.  From the accurate rate
+    (ACCURACY / h_max) it follows; between the two, step_rate_note warns, naming the rate."""
+    from services.simulator.step_rate import ACCURACY, step_rate_note
+
+    stiff = servo_variant(tmp_path / "stiff.toml", 400.0)
+    s = min_step_rate(stiff)
+    assert s.accurate_hz == pytest.approx(ACCURACY / s.h_max) and s.accurate_hz > s.rate_hz
+    assert rudder_step(stiff, s.rate_to_use, duration=1.0) < 1.0                  # stable, and wrong
+    assert rudder_step(stiff, math.ceil(s.accurate_hz), duration=1.0) == pytest.approx(10.0, abs=0.1)
+    note = step_rate_note(float(s.rate_to_use), stiff)
+    assert note is not None and "stiff" in note and f"--rate {math.ceil(s.accurate_hz)} or more" in note
+    assert step_rate_note(math.ceil(s.accurate_hz), stiff) is None
+    assert step_rate_note(s.rate_to_use - 1.0, stiff) is None      # below the stable rate: check_step_rate's
+    assert step_rate_note(100.0) is None and step_rate_note(20.0) is not None    # Pirajuba: 27.9 Hz
