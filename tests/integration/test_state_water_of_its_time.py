@@ -5,8 +5,6 @@ behind), and so was every sensor sample built from it."""
 from __future__ import annotations
 
 import json
-import os
-import subprocess
 import sys
 
 import msgpack
@@ -39,27 +37,17 @@ def test_a_states_relative_velocity_is_with_the_water_of_its_own_time(tmp_path):
 
     from services.base.deploy import load_deploy
     from services.base.scenario import load_scenario
-    from services.base.supervisor import REPO
     from services.simulator.environment import Environment
     from services.simulator.model import ENV, rotation_matrix
-    from tests.integration.conftest import bus_config
+    from tests.conftest import run
+    from tests.integration.conftest import bus_config, user_env
 
     cfg = bus_config(tmp_path / "bus.toml")
     (tmp_path / "swell.toml").write_text(SCENARIO)
-    env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
-    p = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--clock", "lockstep", "--headless",
-                          "--config", str(cfg), "--scenario", str(tmp_path / "swell.toml"),
-                          "--record", str(tmp_path / "rec"), "--report", str(tmp_path / "r.json"),
-                          "--run-dir", str(tmp_path / "run")],
-                         cwd=str(REPO), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         start_new_session=True)
-    try:
-        text, _ = p.communicate(timeout=120)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, 9)
-            p.wait()
-    assert p.returncode == 0, text.decode(errors="replace")[-3000:]
+    r = run([sys.executable, "-m", "services.cli", "up", "--clock", "lockstep", "--headless", "--config", str(cfg),
+             "--scenario", "swell.toml", "--record", "rec", "--report", "r.json", "--run-dir", "run"], 120,
+            cwd=str(tmp_path), env=user_env(tmp_path))
+    assert r.returncode == 0, r.stderr[-3000:]
     assert json.loads((tmp_path / "r.json").read_text())["final_state"]["z"] > 7.0
     (f,) = (tmp_path / "rec").glob("*.mcap")
     states = []

@@ -28,18 +28,23 @@ def derived():
     return estimate(load_vehicle(None))
 
 
-def fin_force_numpy(F, ur, vr, wr, p, q, r, delta, k_lift):
-    """Independent numpy account of one fin's force in body axes and its point of action
-    (coefficients' numpy fin coefficients, not the numba twins): local inflow with the
-    rotation, a_eq = (k_int/K_int) delta - a_in, lift k_lift C_L q S normal to the local
-    flow, drag C_D q S along it.  Forward flow, fully immersed fin."""
+def fin_flow(F, ur, vr, wr, p, q, r, delta):
+    """The fin's local flow, in numpy: (r_f, n, u_l, v_n, V_f, a_eq), the inflow with the
+    rotation at r_f and a_eq = (k_int/K_int) delta - a_in."""
     xf, g, rc = F[M.FX], F[M.FGAM], F[M.FRCP]
     rf = np.array([xf, rc * math.sin(g), -rc * math.cos(g)])
     n = np.array([0.0, math.cos(g), math.sin(g)])
     vl = np.array([ur, vr, wr]) + np.cross([p, q, r], rf)
     ul, vn = vl[0], vl @ n
-    V = math.hypot(ul, vn)
-    a_eq = F[M.FKD] * delta - math.atan2(vn, ul)
+    return rf, n, ul, vn, math.hypot(ul, vn), F[M.FKD] * delta - math.atan2(vn, ul)
+
+
+def fin_force_numpy(F, ur, vr, wr, p, q, r, delta, k_lift):
+    """Independent numpy account of one fin's force in body axes and its point of action
+    (coefficients' numpy fin coefficients, not the numba twins): local inflow with the
+    rotation, a_eq = (k_int/K_int) delta - a_in, lift k_lift C_L q S normal to the local
+    flow, drag C_D q S along it.  Forward flow, fully immersed fin."""
+    rf, n, ul, vn, V, a_eq = fin_flow(F, ur, vr, wr, p, q, r, delta)
     cl = float(fin_lift_coefficient(a_eq, F[M.FCLA], F[M.FAE], F[M.FAST]))
     cd = float(fin_drag_coefficient(a_eq, cl, F[M.FCD0], F[M.FOSW], F[M.FAE], F[M.FAST]))
     qS = 0.5 * RHO * V * V * F[M.FAREA]
@@ -53,14 +58,9 @@ def carry_over_numpy(F, ur, vr, wr, p, q, r, delta, k_carry):
     """Independent numpy account of the carry-over of one fin: K_B(W) C_L(a_eq) q S (the
     fin's a_eq and q S) times V_B / V_f, normal to the body's flow v_B = v_r + w x r_B at
     r_B = (x_f, 0, 0) in the fin's (x, n) plane.  Forward flow, fully immersed fin."""
-    xf, g, rc = F[M.FX], F[M.FGAM], F[M.FRCP]
-    rf = np.array([xf, rc * math.sin(g), -rc * math.cos(g)])
-    n = np.array([0.0, math.cos(g), math.sin(g)])
-    vl = np.array([ur, vr, wr]) + np.cross([p, q, r], rf)
-    ul, vn = vl[0], vl @ n
-    V = math.hypot(ul, vn)
-    cl = float(fin_lift_coefficient(F[M.FKD] * delta - math.atan2(vn, ul), F[M.FCLA], F[M.FAE], F[M.FAST]))
-    rb = np.array([xf, 0.0, 0.0])
+    _, n, _, _, V, a_eq = fin_flow(F, ur, vr, wr, p, q, r, delta)
+    cl = float(fin_lift_coefficient(a_eq, F[M.FCLA], F[M.FAE], F[M.FAST]))
+    rb = np.array([F[M.FX], 0.0, 0.0])
     vb = np.array([ur, vr, wr]) + np.cross([p, q, r], rb)
     ub, vnb = vb[0], vb @ n
     L = k_carry * 0.5 * RHO * V * V * F[M.FAREA] * cl / V   # x V_B, normal to (u_B, v_B,n) / V_B
