@@ -47,7 +47,7 @@ import numpy as np
 from protocols import topics
 from protocols.schema import short_repr
 
-from .environment import rng_for
+from .environment import G0, rng_for
 
 SENSOR_TOPICS = {
     "imu": topics.IMU, "compass": topics.COMPASS, "gps": topics.GPS,
@@ -64,7 +64,6 @@ class FaultError(ValueError):
     """A fault table or command is wrong: the message names where, the field and the expectation."""
 
 
-G0 = 9.80665
 #: the bound of a bias (+-) or of a noise's standard deviation by the unit of the field it acts
 #: on (protocols/topics.py), when no sensor of the run declares a full scale for that field
 #: (full_scales): well past any error a sensor makes, so that only a slip (a value in the wrong
@@ -334,8 +333,7 @@ class FaultInjector:
         self.faults: list[Fault] = list(faults or [])
         self.limits = dict(limits or {})     # the vehicle's (parse_fault): bus commands are held to them too
         self.rng = rng_for(seed, "faults")
-        self.log: list[tuple[float, str]] = []  # (t, "on: ..."/"off: ...") as faults start and end
-        # the same as (t, "began"|"ended", fault), for the simulator's log and config (Fault.origin)
+        # (t, "began"|"ended", fault) as faults start and end, for the simulator's log and config
         self.events: list[tuple[float, str, Fault]] = []
         self._announced: set[int] = set()
         self._ended: set[int] = set()
@@ -363,6 +361,11 @@ class FaultInjector:
                 check_value(f"{where}faults[{f.index}]", f.target, f.kind, f.field, f.value, merged)
         self.limits = merged
 
+    @property
+    def log(self) -> list[tuple[float, str]]:
+        """The events as text: (t, "on: ..." / "off: ...", Fault.describe)."""
+        return [(t, ("on: " if what == "began" else "off: ") + f.describe()) for t, what, f in self.events]
+
     def acted(self) -> dict[str, int]:
         """How many faults began to act, by where they came from: {"scenario": n, "bus": m}."""
         out = {"scenario": 0, "bus": 0}
@@ -378,7 +381,6 @@ class FaultInjector:
         for i, f in enumerate(self.faults):
             if i in self._announced and i not in self._ended:
                 self._ended.add(i)
-                self.log.append((t, "off: " + f.describe()))
                 self.events.append((t, "ended", f))
                 out.append(f)
         return out
@@ -425,12 +427,10 @@ class FaultInjector:
                 if f.active(t):
                     if i not in self._announced:
                         self._announced.add(i)
-                        self.log.append((t, "on: " + f.describe()))
                         self.events.append((t, "began", f))
                     yield f
                 elif i in self._announced and i not in self._ended and t >= f.t_start + f.duration:
                     self._ended.add(i)
-                    self.log.append((t, "off: " + f.describe()))
                     self.events.append((t, "ended", f))
 
     def any_for(self, target: str) -> bool:
