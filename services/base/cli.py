@@ -46,8 +46,7 @@ def check_run_inputs(d, sc, where: str) -> str | None:
     if "platform" in d.start:
         notes: list[str] = []
         try:     # its rate at most the simulator's step rate (said when a run's --rate caps it)
-            file_rate = (d.raw.get("clock") or {}).get("rate", type(d).__dataclass_fields__["rate"].default)
-            platform_settings(d, clock_rate=None if d.rate == file_rate else d.rate, notes=notes)
+            platform_settings(d, clock_rate=None if d.rate == d.file_rate else d.rate, notes=notes)
             for note in notes:
                 print(f"hil up: warning: {note}", file=sys.stderr)
         except ValueError as e:

@@ -52,6 +52,12 @@ class Deploy:
     def dt(self) -> float:
         return 1.0 / self.rate
 
+    @property
+    def file_rate(self) -> float:
+        """The step rate the file gives (``[clock] rate``, else the default), whatever a run's
+        --rate has made ``rate``."""
+        return float((self.raw.get("clock") or {}).get("rate", type(self).__dataclass_fields__["rate"].default))
+
     def role(self, name: str) -> dict:
         return self.roles.get(name, {})
 

@@ -84,7 +84,7 @@ def settings(d, rate_arg: float | None = None, clock_rate: float | None = None,
     if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not (rate > 0 and math.isfinite(rate)):
         raise ValueError(f"{where}.rate = {rate!r}: expected a positive number of Hz")
     # the step rate of the deploy file ([clock] rate) and of the run (hil up --rate: clock_rate)
-    file_clock = (d.raw.get("clock") or {}).get("rate", type(d).__dataclass_fields__["rate"].default)
+    file_clock = d.file_rate
     clock = float(file_clock if clock_rate is None else clock_rate)
     why = "the platform cues on each simulated state, so it can send at most one pose per step"
     if rate > clock * (1.0 + 1e-9):
