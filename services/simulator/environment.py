@@ -255,9 +255,11 @@ class Water:
         self._n = len(z)
 
     def rho_at(self, depth: float) -> float:
-        """Density at a depth (fast scalar path, linear interpolation; above the surface: the surface value)."""
+        """Density at a depth (fast scalar path, linear interpolation; above the surface: the surface
+        value, and so for a depth that is not a number: a diverged state's NaN runs on into the
+        state, where the simulator's divergence check names it)."""
         i = depth / self.DZ
-        if i <= 0.0:
+        if not i > 0.0:
             return self._rho_list[0]
         k = int(i)
         if k >= self._n - 1:
@@ -427,7 +429,7 @@ def hull_axis(hn: float, he: float, half: float) -> tuple[float, float, float]:
 def hull_sums(t, n, e, d, omega, kn, ke, eps, amp, k, cb, sb, ux, uy, lh):
     """The sums of Waves.kinematics at the point (returned first; ``_airy_sum``), and
     in the same loop what a hull along the horizontal unit vector (ux, uy), reaching
-    +-lh (m) about the point, feels of the waves.  Returns 19 values:
+    +-lh (m) about the point, feels of the waves.  Returns 24 values:
     [0:7] the point's kinematics and head (Waves.kinematics), [7:10] the point's eta,
     d eta/dN, d eta/dE, [10:13] the hull's surface plane, [13:19] the water velocity
     and acceleration averaged along the hull (NED).
@@ -645,6 +647,21 @@ class Environment:
             c = c * np.array([f, f, 1.0])
         return np.array([c[0] + self._gm[0], c[1] + self._gm[1], c[2]])
 
+    def current_shear(self, depth: float) -> tuple[float, float]:
+        """d c / d depth (1/s, NED north and east) of the current's depth profile at ``depth``:
+        the profile's factor is piecewise linear (``current``), so its slope on the segment there
+        times the base current; (0, 0) without a profile, above its first depth (held at 0) and
+        past its last (held)."""
+        prof = self.current_profile
+        if prof is None or depth <= 0.0:
+            return 0.0, 0.0
+        z, f = prof[:, 0], prof[:, 1]
+        i = int(np.searchsorted(z, depth, side="right"))
+        if i <= 0 or i >= z.size or z[i] == z[i - 1]:
+            return 0.0, 0.0
+        s = (f[i] - f[i - 1]) / (z[i] - z[i - 1])
+        return self.current_base[0] * s, self.current_base[1] * s
+
     def fill(self, env: np.ndarray, t: float, pos_ned) -> np.ndarray:
         """Write the water's velocity and material acceleration (Du/Dt: the local du/dt of the
         waves and their convective (v . grad) u, ``convective_acceleration``), rho and g at the
@@ -671,6 +688,10 @@ class Environment:
             # the point, v the water's velocity there (current and waves); along the hull the
             # local part is averaged, the convective one (second order) is the point's
             cn, ce, cd = convective_acceleration(env[0], env[1], env[2], r[19], r[20], r[21], r[22], r[23])
+            if self.current_profile is not None:   # and the current's shear, carried by the vertical motion
+                sn, se = self.current_shear(d)
+                cn += env[2] * sn
+                ce += env[2] * se
             env[3], env[4], env[5] = r[3] + cn, r[4] + ce, r[5] + cd
             self.wave_head = r[6]
             if size >= ENV_LEN:
@@ -684,11 +705,14 @@ class Environment:
         else:
             env[0], env[1], env[2] = c
             env[3] = env[4] = env[5] = 0.0
+            if self.current_profile is not None and c[2] != 0.0:   # a vertical current through the shear
+                sn, se = self.current_shear(d)
+                env[3], env[4] = c[2] * sn, c[2] * se
             if size >= ENV_SURFACE_LEN:
                 env[ENV_ETA] = env[ENV_ETA_N] = env[ENV_ETA_E] = 0.0
             if size >= ENV_LEN:
                 env[14], env[15], env[16] = c
-                env[17] = env[18] = env[19] = 0.0
+                env[17], env[18], env[19] = env[3], env[4], 0.0
         env[ENV_RHO] = self.water_column.rho_at(d)
         env[ENV_G] = self.g
         return env

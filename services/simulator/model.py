@@ -444,12 +444,13 @@ def fin_force(ur, vr, wr, p, q, r, zpos, R, delta, F, i, k_lift, k_carry, rho):
     fx = -Df * ul / Vf - sgn * Lf * vn / Vf
     fn = -Df * vn / Vf + Lf * abs(ul) / Vf
     # the carry-over, normal to the body's flow at (x_f, 0, 0): (u_B, v_B,n) = (ur, (vr + r x_f)
-    # n_y + (wr - q x_f) n_z), the lift share k_carry C_L q S times (-sgn_B v_B,n, |u_B|) / V_f
+    # n_y + (wr - q x_f) n_z), the lift share k_carry C_L q S times sgn (-v_B,n, u_B) / V_f
     ub = ur
     vnb = (vr + r * xf) * ny + (wr - q * xf) * nz
-    sgb = 1.0 if ub >= 0 else -1.0
-    Lb = k_carry * qS * cl / Vf
-    return fx, fn, -sgb * Lb * vnb, Lb * abs(ub)
+    # with the panel's sense of circulation (sgn: the sign of the fin's own u_l, as cl and the
+    # mirror image take it), so that the carry-over is continuous where u_B and u_l differ in sign
+    Gb = sgn * k_carry * qS * cl / Vf
+    return fx, fn, -Gb * vnb, Gb * ub
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
@@ -905,6 +906,18 @@ def declare_hull_nb(x, env, P):
 
 
 @njit(cache=True, fastmath=FASTMATH)
+def position_rate_nb(x):
+    """The position's rate, R v (NED, m/s), of state ``x`` (the kinematics of ``derivatives``)."""
+    R = rotation(x[9], x[10], x[11], x[12])
+    u, v, w = x[0], x[1], x[2]
+    out = np.empty(3)
+    out[0] = R[0] * u + R[1] * v + R[2] * w
+    out[1] = R[3] * u + R[4] * v + R[5] * w
+    out[2] = R[6] * u + R[7] * v + R[8] * w
+    return out
+
+
+@njit(cache=True, fastmath=FASTMATH)
 def rk4_step_nb(x, cmd, dt, env, P, Minv, MA, I, st, F, kt, kq, buf):
     rk4_step(x, cmd, dt, env, P, Minv, MA, I, st, F, kt, kq, buf)
 
@@ -1251,10 +1264,11 @@ class VehicleModel:
 
         def surge_accel(n):
             x = np.zeros(NX)
-            x[0] = speed
+            x[0] = speed        # through the water: the water's own velocity added (move_with_water)
             x[9] = 1.0
             x[8] = 50.0
             x[I_PROP] = n
+            self.move_with_water(x, env)
             return self.deriv(x, self.command(prop_rps=n), env)[0]
 
         nmax = self.P[P_NMAX]

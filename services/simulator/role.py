@@ -90,6 +90,25 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def step_in_water(model, envm, x, cmd, t: float, dt: float, env, env_mid) -> None:
+    """One RK4 step of ``x`` from t, the water (``envm``: an Environment) held at the step's
+    midpoint: at t + dt/2 and where the vehicle is then, x + (dt/2) R v, filled into
+    ``env_mid`` for the hull ``env`` declares; the hull the step declares goes back to ``env``
+    for its next fill (``env`` itself, the water of the state at t, is left for its samples).
+    Held at the step's start, the water's forcing was first order in dt and left a mean force:
+    a neutral hull in a 1 m, 5 s wave at 3 m sank 1.35 mm/s at 100 Hz (2.6 at 50 Hz) and drifted
+    at 0.75 of a particle's speed; at the midpoint it keeps its depth to 1e-5 m/s.  Still water
+    with a current that does not change with depth or time: the same water, bit for bit."""
+    from services.simulator.model import position_rate_nb
+
+    h = 0.5 * dt
+    mid = x[6:9] + h * position_rate_nb(x)
+    env_mid[11:14] = env[11:14]
+    envm.fill(env_mid, t + h, mid)
+    model.step(x, cmd, dt, env_mid)
+    env[11:14] = env_mid[11:14]
+
+
 class Simulation:
     """The model, its environment and sensors, stepped by the role's loop."""
 
@@ -97,22 +116,25 @@ class Simulation:
         from services.simulator.vehicle import load_vehicle
         from services.simulator.model import VehicleModel, make_env
 
+        from services.simulator.environment import Environment
+
         self.vehicle = load_vehicle(getattr(scenario, "vehicle", None) or deploy.vehicle_file)
         self.model = VehicleModel(self.vehicle)
+        self.envm = Environment.from_config(scenario.environment if scenario else {}, deploy.seed)
         ini = scenario.initial if scenario else {}
-        # no [initial] depth: floating at rest at its waterline (a CB at the mean level, half the
-        # hull out of the water, dropped it 1.1 m and back); a vehicle that does not float: 0
+        # no [initial] depth: floating at rest at its waterline, in the scenario's water (a CB at the
+        # mean level, half the hull out of the water, dropped it 1.1 m and back); a vehicle that
+        # does not float there: its CB at the mean level
         depth = ini.get("depth")
         if depth is None:
-            depth = self.model.floating_depth() or 0.0
+            surface = make_env(rho=self.envm.water_column.rho_at(0.0), g=self.envm.g)
+            depth = self.model.floating_depth(surface) or 0.0
         self.x = self.model.initial_state(depth=depth, heading=ini.get("heading", 0.0),
                                           speed=ini.get("speed", 0.0), north=ini.get("north", 0.0),
                                           east=ini.get("east", 0.0))
         self.env = make_env(rho=1025.0, current_ned=(0.0, 0.0, 0.0))
+        self.env_mid = self.env.copy()      # the water at each step's midpoint (step)
         self.dt = dt
-        from services.simulator.environment import Environment
-
-        self.envm = Environment.from_config(scenario.environment if scenario else {}, deploy.seed)
         if self.envm.waves is not None:
             # [initial] depth is below the free surface where the vehicle starts, at t = 0: a start
             # at the surface floats on the wave there (a start from the mean level in a trough had
@@ -166,7 +188,7 @@ class Simulation:
         return c
 
     def step(self, cmd, t: float) -> None:
-        self.model.step(self.x, self.faulted(cmd, t), self.dt, self.env)
+        step_in_water(self.model, self.envm, self.x, self.faulted(cmd, t), t, self.dt, self.env, self.env_mid)
 
     def divergence(self, k: int) -> str | None:
         """None while the state after step k is sane (one compiled pass over the

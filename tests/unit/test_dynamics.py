@@ -307,6 +307,15 @@ def test_the_power_limit_holds_the_shaft_at_its_rating_and_more_throttle_is_neve
     assert motor_limit(10.0, 1.0, 0.0, model.P, model.kq, 1025.0) == 10.0   # within it: as commanded
 
 
+def test_cruise_speed_is_through_the_water(pirajuba):
+    """cruise_rps(speed, env) is the propeller speed for ``speed`` through the water, whatever
+    current the env holds (it took the speed over ground: 3.41 1/s, the still water's for
+    0.5 m/s, in a 0.5 m/s current from astern)."""
+    still = pirajuba.cruise_rps(1.0)
+    assert pirajuba.cruise_rps(1.0, make_env(current_ned=(0.5, 0.0, 0.0))) == pytest.approx(still, rel=1e-5)
+    assert pirajuba.cruise_rps(1.0, make_env(current_ned=(0.0, -0.4, 0.1))) == pytest.approx(still, rel=1e-5)
+
+
 def test_motor_first_order(pirajuba):
     model = pirajuba
     x = model.initial_state(depth=20.0)

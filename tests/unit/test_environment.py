@@ -244,6 +244,37 @@ def test_the_waters_acceleration_is_its_material_one():
     assert np.all(env[3:6] == 0.0) and np.all(env[17:20] == 0.0)           # no waves: none
 
 
+def test_a_sheared_current_is_carried_by_the_waves_vertical_motion():
+    """With a current that changes with depth, Du/Dt has (u . grad) c = w_down dc/d depth too
+    (first order in the wave: 6 % of the acceleration in a 1 m, 10 s wave at 5 m under a
+    current falling from 0.5 to 0.1 m/s over 10 m); checked against central differences of
+    the whole velocity field, current and waves."""
+    from services.simulator.environment import Waves
+
+    e = Environment(waves=Waves.regular(1.0, 10.0, 0.3), current_speed=0.5, current_dir=0.0,
+                    current_profile=[[0.0, 1.0], [10.0, 0.2]])
+    env = np.zeros(20)
+    h = 1e-4
+
+    def velocity(t, p):
+        return np.array(e.waves.kinematics(t, *p)[0]) + e.current(t, p[2])
+
+    worst = 0.0
+    for t, pos in ((0.0, (0.0, 0.0, 5.0)), (2.2, (3.0, -1.0, 3.0)), (6.1, (0.0, 4.0, 8.5))):
+        e.fill(env, t, pos)
+        G = np.zeros((3, 3))
+        for b in range(3):
+            pp, pm = np.array(pos, dtype=float), np.array(pos, dtype=float)
+            pp[b] += h
+            pm[b] -= h
+            G[:, b] = (velocity(t, pp) - velocity(t, pm)) / (2 * h)
+        acc = (velocity(t + h, pos) - velocity(t - h, pos)) / (2 * h) + G @ env[0:3]
+        assert env[3:6] == pytest.approx(acc, abs=1e-7)
+        worst = max(worst, abs(env[2] * e.current_shear(pos[2])[0]))
+    assert worst > 5e-3                          # (the shear's part is there, and matters)
+    assert e.current_shear(12.0) == (0.0, 0.0) and e.current_shear(-1.0) == (0.0, 0.0)
+
+
 def test_pressure_follows_the_free_surface():
     e = Environment.from_config({"waves": {"spectrum": "pm", "hs_m": 2.0, "tp_s": 8.0}}, 4)
     t = np.arange(0, 200, 0.5)

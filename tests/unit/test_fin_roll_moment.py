@@ -215,3 +215,16 @@ def test_roll_damping_drops_by_about_the_panel_share(derived):
     assert new < 0.0 and old < 0.0 and abs(drag) < 0.01 * abs(old)
     assert new == pytest.approx(drag + s * (old - drag), rel=1e-6)
     assert new / old == pytest.approx(s, rel=5e-3)
+
+
+def test_the_carry_over_is_continuous_where_the_body_and_the_fin_see_opposite_flows(derived):
+    """u_r through 0 while the fin's own u_l = u_r + q z_f - r y_f is not (a fast roll or
+    yaw): the carry-over takes the panel's sense of circulation, so X does not jump (it
+    jumped by 17.5 N at p = 1.7 rad/s when its sign followed u_r)."""
+    F = np.ascontiguousarray(derived.fins)
+    x = np.zeros(M.NX)
+    x[M.I_FIN:M.I_FIN + 4] = np.radians([10.0, -5.0, 8.0, 3.0])
+    for p, q, r in ((1.7, 0.4, -0.6), (0.2, -0.3, 0.5), (0.0, 1.2, 0.0)):
+        a = np.array(M.fin_efforts(1e-9, 0.1, -0.05, p, q, r, 10.0, LEVEL, x, F, 4, RHO))
+        b = np.array(M.fin_efforts(-1e-9, 0.1, -0.05, p, q, r, 10.0, LEVEL, x, F, 4, RHO))
+        assert np.max(np.abs(a - b)) < 1e-3, (p, q, r, a - b)    # (a jump was 0.07 N at 0.2 rad/s)

@@ -41,6 +41,11 @@ def test_a_scenario_without_initial_depth_starts_afloat(tmp_path):
     p = tmp_path / "s.toml"
     p.write_text("duration = 10.0\n")
     sim = Simulation(load_deploy(), load_scenario(p), 0.01, logging.getLogger("test"))
-    assert sim.x[8] == pytest.approx(sim.model.floating_depth(), abs=1e-12)
+    surface = make_env(rho=sim.envm.water_column.rho_at(0.0), g=sim.envm.g)      # the scenario's water
+    assert sim.x[8] == pytest.approx(sim.model.floating_depth(surface), abs=1e-12)
+    assert sim.x[8] != sim.model.floating_depth()              # (not the vehicle file's rho)
+    p.write_text("duration = 10.0\n[environment.water]\nsalinity_psu = 30.0\n")      # fresher: lower
+    fresher = Simulation(load_deploy(), load_scenario(p), 0.01, logging.getLogger("test"))
+    assert fresher.x[8] > sim.x[8] + 2e-3
     p.write_text("duration = 10.0\n[initial]\ndepth = 0.0\n")          # given: as given
     assert Simulation(load_deploy(), load_scenario(p), 0.01, logging.getLogger("test")).x[8] == 0.0

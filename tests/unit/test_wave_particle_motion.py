@@ -13,25 +13,33 @@ import pytest
 
 from services.simulator.environment import Environment, Waves
 from services.simulator.model import ENV, VehicleModel
+from services.simulator.role import step_in_water
 from vehicle_util import variant
 
 A, T, D = 0.5, 10.0, 8.0   # amplitude (m), period (s), depth (m)
 
 
-def idle_in_the_wave(direction=0.0, with_water=True, seconds=90.0, dt=0.01):
-    envm = Environment(waves=Waves.regular(2 * A, T, direction))
+def idle_in_the_wave(direction=0.0, with_water=True, seconds=90.0, dt=0.01, a=A, period=T, depth=D,
+                     midpoint=True):
+    """A neutral Pirajuba idle at ``depth`` under a regular wave, stepped as the simulator role
+    steps it (``step_in_water``: the water at each step's midpoint; ``midpoint`` False: held
+    at the step's start, as before); (environment, positions, times)."""
+    envm = Environment(waves=Waves.regular(2 * a, period, direction))
     probe = VehicleModel(variant())
-    m = VehicleModel(variant(mass__mass=envm.water_column.rho_at(D) * probe.d.volume))  # neutral at D
-    x = m.initial_state(depth=D)
-    env = np.zeros(ENV.SIZE)
+    m = VehicleModel(variant(mass__mass=envm.water_column.rho_at(depth) * probe.d.volume))  # neutral there
+    x = m.initial_state(depth=depth)
+    env, env_mid = np.zeros(ENV.SIZE), np.zeros(ENV.SIZE)
     if with_water:
         m.move_with_water(x, env, lambda e: envm.fill(e, 0.0, x[6:9]))
     cmd = m.neutral_command()
     n = int(round(seconds / dt))
     pos = np.zeros((n, 3))
     for k in range(n):
-        envm.fill(env, k * dt, x[6:9])
-        m.step(x, cmd, dt, env)
+        if midpoint:
+            step_in_water(m, envm, x, cmd, k * dt, dt, env, env_mid)
+        else:
+            envm.fill(env, k * dt, x[6:9])
+            m.step(x, cmd, dt, env)
         pos[k] = x[6:9]
     return envm, pos, np.arange(1, n + 1) * dt
 
@@ -62,3 +70,22 @@ def test_started_at_rest_over_ground_it_would_keep_a_relative_velocity():
     _, pos, t = idle_in_the_wave(with_water=False)
     first, last = period_mean(pos, t, 10.0), period_mean(pos, t, 80.0)
     assert (last[0] - first[0]) / 70.0 < -0.05
+
+
+def test_in_a_short_steep_wave_the_water_at_the_steps_midpoint_keeps_the_depth():
+    """H = 1 m, T = 5 s at 3 m (a particle's orbit 0.31 m): the water held at each step's start
+    made the forcing first order in dt, a mean force that sank the neutral hull 1.35 mm/s at
+    100 Hz and slowed its drift; held at the midpoint it keeps its depth and drifts as a
+    particle does (Stokes: w k a^2 e^(-2kd) = 20 mm/s, less the finite orbit's correction)."""
+    kw = dict(a=0.5, period=5.0, depth=3.0, seconds=60.0)
+    envm, pos, t = idle_in_the_wave(**kw)
+    _, old, _ = idle_in_the_wave(midpoint=False, **kw)
+    P = 5.0
+    sink = (period_mean(pos, t, 50.0)[2] - period_mean(pos, t, 5.0)[2]) / 45.0
+    sink_old = (period_mean(old, t, 50.0)[2] - period_mean(old, t, 5.0)[2]) / 45.0
+    assert sink_old > 1e-3                     # (what it was: over a millimetre a second)
+    assert abs(sink) < 1e-4
+    w = 2 * math.pi / P
+    k = w * w / envm.g
+    drift = (period_mean(pos, t, 50.0)[0] - period_mean(pos, t, 5.0)[0]) / 45.0
+    assert drift == pytest.approx(w * k * 0.25 * math.exp(-2 * k * 3.0), rel=0.2)
