@@ -160,6 +160,11 @@ def health_topic(role: str) -> Topic:
         I("samples_in", "", "cumulative"), I("samples_out", "", "cumulative"),
         I("gaps", "", "seq gaps seen by this role's subscribers"),
         I("rejected", "", "samples or datagrams rejected"),
+        # (optional, as proc_cpu: older recordings, and the recorder's own health, have none)
+        I("dropped", "", "samples this role's subscribers' own buffers threw away, cumulative: the role "
+                         "fell behind its input (not lost on the bus: that is gaps)", optional=True),
+        S("dropped_on", "the subscriptions of those, the most first: 'ROLE/TOPIC N, ...' (empty: none)",
+          optional=True),
     ), f"{role} timing health")
 
 

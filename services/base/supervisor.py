@@ -345,15 +345,29 @@ def deadline_line(cl) -> str | None:
             + (lates if late else f"all {n} commands in time for the next step"))
 
 
+# the wire proxy's counters of what it lost on its own side (services/controller_proxy/wire_io.py,
+# wire_proxy.py), said in the wire line when not zero: (counter, one of it, many of it, why)
+_WIRE_LOST = (
+    ("overflow", "write to a serial port was", "writes to a serial port were",
+     "lost (its queue full, or nobody reading the port: the bytes lost, as on a wire)"),
+    ("send_error", "datagram send", "datagram sends", "failed (the controller's address refused it, or the "
+                                                      "socket's buffer was full)"),
+    ("dropped", "simulator sample was", "simulator samples were",
+     "dropped by the proxy unsent (no clock step came for them for a long while: the newest kept)"),
+)
+
+
 def wire_line(wire) -> str | None:
-    """The summary's line on the wire proxy's ticks (its config's ``wire`` counters), or None
-    when every tick was answered and none skipped."""
+    """The summary's line on the wire proxy's ticks (its config's ``wire`` counters) and what it
+    lost on its side (``overflow``, ``send_error``, ``dropped``), or None when every tick was
+    answered, none skipped and nothing lost."""
     if not isinstance(wire, dict):
         return None
     un, sk, ticks = wire.get("ticks_unanswered"), wire.get("ticks_skipped"), wire.get("ticks")
     un = un if _count(un) else 0
     sk = sk if _count(sk) else 0
-    if not un and not sk:
+    lost = [(wire[k], one, many, why) for k, one, many, why in _WIRE_LOST if _count(wire.get(k)) and wire[k]]
+    if not un and not sk and not lost:
         return None
     parts = []
     if sk:
@@ -363,7 +377,49 @@ def wire_line(wire) -> str | None:
         parts.append(f"{un} of {ticks if _count(ticks) else '?'} ticks had no answer before the next tick "
                      "(the wire's messages carry no step number: an answer that came later was taken as the "
                      "next step's)")
+    for n, one, many, why in lost:
+        parts.append(f"{n} {one if n == 1 else many} {why}")
     return "controller (wire): " + "; ".join(parts)
+
+
+_DROPPED_ON_MAX = 1000    # characters of a health sample's dropped_on read (it comes from the bus)
+
+
+def dropped_counts(h) -> tuple[int, dict[str, int]]:
+    """A role's samples dropped by its own subscribers' buffers, from its health sample
+    (``dropped``, ``dropped_on``: services/runtime/health.py), as (count, {topic: count});
+    (0, {}) when it has none or they are not counts (an older role, a forged sample)."""
+    if not isinstance(h, dict) or not _count(h.get("dropped")) or not h["dropped"]:
+        return 0, {}
+    on: dict[str, int] = {}
+    text = h.get("dropped_on")
+    if isinstance(text, str):
+        for part in text[:_DROPPED_ON_MAX].split(", "):
+            name, _, n = part.rpartition(" ")
+            if name and n.isdigit() and not name.startswith("+"):
+                on[_cut(name)] = on.get(_cut(name), 0) + int(n)
+    return h["dropped"], on
+
+
+def dropped_line(dropped, dropped_on=None) -> str | None:
+    """The summary's line on samples thrown away by the receiving role's own subscriber
+    buffer (it fell behind its input: not lost on the bus, which the seq gaps count), naming
+    each role, its topics and their counts; None when there were none."""
+    if not isinstance(dropped, dict):
+        return None
+    by = {r: n for r, n in dropped.items() if _count(n) and n}
+    if not by:
+        return None
+    dropped_on = dropped_on if isinstance(dropped_on, dict) else {}
+    each = []
+    for r, n in sorted(by.items()):
+        on = dropped_on.get(r)
+        topics_ = ", ".join(f"{t} {k}" for t, k in on.items()) if isinstance(on, dict) and on else ""
+        each.append(f"{r}: {topics_ or n}" + (f" of {n}" if topics_ and sum(on.values()) != n else ""))
+    total = sum(by.values())
+    return (f"data: {_n(total, 'sample')} dropped by the receiver's buffer ({'; '.join(each)}): the role fell "
+            "behind its input and its subscriber's buffer threw the oldest away; not lost on the bus (those "
+            "are the seq gaps, `missed by seq`): the report's roles.ROLE.health.dropped")
 
 
 def faults_line(sim_cfg) -> str | None:
@@ -877,9 +933,20 @@ class Supervisor:
         missed = {r: e["health"].get("gaps", 0) for r, e in roles.items() if (e["health"] or {}).get("gaps")}
         rejected = {r: e["health"].get("rejected", 0) for r, e in roles.items()
                     if (e["health"] or {}).get("rejected")}
+        # samples a role's own subscriber buffers threw away (it fell behind), by role and by topic
+        dropped, dropped_on = {}, {}
+        for r, e in roles.items():
+            n, on = dropped_counts(e["health"])
+            e["samples_dropped"] = n
+            e["samples_dropped_on"] = on
+            if n:
+                dropped[r] = n
+                dropped_on[r] = on
         return {
             "ok": rc == 0,
             "samples_missed": missed,
+            "samples_dropped": dropped,
+            "samples_dropped_on": dropped_on,
             "samples_rejected": rejected,
             "exit": rc,
             "clock": self.clock,
@@ -923,7 +990,7 @@ class Supervisor:
             n_in, n_out = ("-" if e[k] is None else e[k] for k in ("samples_in", "samples_out"))
             print(f"  {r:17s} {state:5s}  in {n_in}  out {n_out}  {tet}", file=out)
         for what, key, where in (
-                ("missed by seq", "samples_missed", "samples lost on the bus, counted by each role's subscribers: "
+                ("missed by seq", "samples_missed", "samples lost on the bus (seq gaps), counted by each role's subscribers: "
                                                     "the report's roles.ROLE.health.gaps"),
                 ("rejected", "samples_rejected", "malformed, out of range or refused (a fault command "
                                                   "that cannot act): the role's log names each")):
@@ -933,6 +1000,9 @@ class Supervisor:
                 print(f"  data: {sum(by.values())} samples {what} ({each}; {where}"
                       + ("; the recording's own: `hil recording info`" if "recorder" in by else "") + ")",
                       file=out)
+        line = dropped_line(rep.get("samples_dropped"), rep.get("samples_dropped_on"))
+        if line:
+            print(f"  {line}", file=out)
         hi = rep.get("health_ignored")
         if hi and hi.get("samples"):
             print(f"  health: {hi['samples']} samples from role names this run did not start were ignored "

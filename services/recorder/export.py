@@ -57,6 +57,9 @@ def export_rrd(path: str | Path, out: str | Path, *, all_fields: bool = False, f
         for m in Recording(f).messages():
             if m.encoding != "msgpack":
                 continue
+            if m.rejected:                  # the recorder found it does not validate: counted, not drawn
+                bad += 1
+                continue
             try:
                 s = msgpack.unpackb(m.data, raw=False)
             except Exception:

@@ -39,11 +39,18 @@ def info(path: str | Path) -> dict:
         c = chans.get(m.topic)
         if c is None:
             c = chans[m.topic] = {"topic": m.topic, "encoding": m.encoding, "schema": m.schema, "count": 0,
-                                  "first_seq": m.sequence, "last_seq": None, "gaps": 0, "resets": 0,
-                                  "gap_list": [], "t0": m.log_time, "t1": m.log_time, "t_range": None,
-                                  # seq counts on a registry topic (it has a schema), and on any other
-                                  # whose first sample has our header (a recording made without schemas)
-                                  "_seq": m.encoding == "msgpack" and (bool(m.schema) or sample_header(m.data) is not None)}
+                                  "rejected": 0, "first_seq": None, "last_seq": None, "gaps": 0, "resets": 0,
+                                  "gap_list": [], "t0": None, "t1": None, "t_range": None, "_seq": None}
+        if m.rejected:
+            # a sample the recorder found not to validate: kept in the file, out of the seq, gap,
+            # rate and sim-time figures (its seq and t are whatever it carried)
+            c["rejected"] += 1
+            continue
+        if c["_seq"] is None:           # the first valid sample of the topic
+            c.update(encoding=m.encoding, schema=m.schema, first_seq=m.sequence, t0=m.log_time,
+                     # seq counts on a registry topic (it has a schema), and on any other
+                     # whose first sample has our header (a recording made without schemas)
+                     _seq=m.encoding == "msgpack" and (bool(m.schema) or sample_header(m.data) is not None))
         c["count"] += 1
         c["t1"] = m.log_time
         if c["_seq"]:
@@ -64,7 +71,7 @@ def info(path: str | Path) -> dict:
                 c["t_range"] = [pt, pt] if tr is None else [min(tr[0], pt), max(tr[1], pt)]
     out_ch = []
     for c in sorted(chans.values(), key=lambda c: c["topic"]):
-        span = (c["t1"] - c["t0"]) / 1e9
+        span = (c["t1"] - c["t0"]) / 1e9 if c["t0"] is not None else 0.0
         c["rate_hz"] = (c["count"] - 1) / span if span > 0.5 and c["count"] > 2 else 0.0
         del c["t0"], c["t1"], c["_seq"]
         c["sim_rate_hz"] = None     # per second of simulation time (a lockstep run's wall rate is not)
@@ -91,6 +98,9 @@ def info(path: str | Path) -> dict:
         "ahead": ahead,
         "channels": out_ch,
         "gaps": sum(c["gaps"] for c in out_ch),
+        # samples the recorder found not to validate against their topic's declaration (kept in
+        # the file on channels of their own; not in count, gaps, rates nor sim time), per channel too
+        "rejected": sum(c["rejected"] for c in out_ch),
         # registry channels whose first sample is not seq 0: that many were published before
         # the recording began (a recorder started after its publisher), as (topic, first seq);
         # none for the second and later files of a rotated recording (they continue the one before)
@@ -134,19 +144,23 @@ def format_info(d: dict) -> str:
                      + (f", scenario {md['scenario']}" if md.get("scenario") else ""))
     for name, mt, size in d["attachments"]:
         lines.append(f"attached:  {name} ({mt}, {size} bytes)")
-    lines.append(f"messages:  {d['messages']} on {len(d['channels'])} channels, {d['gaps']} missing by seq")
+    lines.append(f"messages:  {d['messages']} on {len(d['channels'])} channels, {d['gaps']} missing by seq"
+                 + (f", {d['rejected']} rejected" if d.get("rejected") else ""))
+    if d.get("rejected"):
+        lines.append(f"           {d['rejected']} samples do not validate against their topic's declaration: kept "
+                     "as received (channel metadata rejected=true), not in counts, gaps or sim time")
     late = d.get("late_start") or []
     if late:
         lines.append(f"           {len(late)} channels start after seq 0: {sum(n for _, n in late)} samples were "
                      "published before the recording began (not in the file)")
     w = max([len(c["topic"]) for c in d["channels"]] + [7])
     lines.append(f"  {'channel':<{w}}  {'count':>8}  {'Hz wall':>8}  {'Hz sim':>8}  {'seq':>17}  {'gaps':>6}  "
-                 f"{'resets':>6}")
+                 f"{'resets':>6}  {'rejected':>8}")
     for c in d["channels"]:
         seq = f"{c['first_seq']}..{c['last_seq']}" if c["last_seq"] is not None else "-"
         sim = f"{c['sim_rate_hz']:.1f}" if c.get("sim_rate_hz") is not None else "-"
         lines.append(f"  {c['topic']:<{w}}  {c['count']:>8}  {c['rate_hz']:>8.1f}  {sim:>8}  {seq:>17}  "
-                     f"{c['gaps']:>6}  {c['resets']:>6}")
+                     f"{c['gaps']:>6}  {c['resets']:>6}  {c.get('rejected', 0):>8}")
         if (c["topic"], c["first_seq"]) in set(map(tuple, d.get("late_start") or [])):
             lines.append(f"  {'':<{w}}    starts at seq {c['first_seq']}: {c['first_seq']} earlier not recorded")
         for after, miss in c["gap_list"][:5]:

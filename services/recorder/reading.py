@@ -11,6 +11,8 @@ from mcap.reader import make_reader
 
 from .scan import MAGIC, NotMcap, scan
 
+REJECTED_META = "rejected"      # (services.recorder.writer.REJECTED_META)
+
 
 @dataclass(frozen=True)
 class Msg:
@@ -21,6 +23,7 @@ class Msg:
     publish_time: int   # simulation time t, ns
     sequence: int       # seq (mod 2^32)
     data: bytes
+    rejected: bool = False  # on a channel of samples the recorder found not to validate (metadata rejected=true)
 
     def decode(self) -> dict:
         if self.encoding == "msgpack":
@@ -81,24 +84,31 @@ class Recording:
         return {cid: (c.topic, c.message_encoding, sch[c.schema_id].name if c.schema_id in sch else "")
                 for cid, c in chs.items()}
 
+    def rejected_channels(self) -> set[int]:
+        """Ids of the channels of rejected samples (channel metadata ``rejected`` = ``"true"``):
+        samples of a declared topic that did not validate, kept as received."""
+        chs = self._scan.channels if self._scan is not None else self._summary.channels
+        return {cid for cid, c in chs.items() if (c.metadata or {}).get(REJECTED_META) == "true"}
+
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[Msg]:
         """Every message, in log-time order (ties: file order)."""
         want = None if topics is None else set(topics)
         chans = self.channels()
+        rej = self.rejected_channels()
         if self._scan is not None:
             ms = sorted(self._scan.messages, key=lambda m: m.log_time)
             for m in ms:
                 c = chans.get(m.channel_id)
                 if c is None or (want is not None and c[0] not in want):
                     continue
-                yield Msg(c[0], c[1], c[2], m.log_time, m.publish_time, m.sequence, m.data)
+                yield Msg(c[0], c[1], c[2], m.log_time, m.publish_time, m.sequence, m.data, m.channel_id in rej)
             return
         with open(self.path, "rb") as fh:
             r = make_reader(fh)
             for schema, ch, m in r.iter_messages(topics=list(want) if want is not None else None,
                                                  log_time_order=True):
                 yield Msg(ch.topic, ch.message_encoding, schema.name if schema else "",
-                          m.log_time, m.publish_time, m.sequence, m.data)
+                          m.log_time, m.publish_time, m.sequence, m.data, ch.id in rej)
 
 
 def recording_files(path: str | Path) -> list[Path]:

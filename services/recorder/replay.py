@@ -29,6 +29,7 @@ from .scan import NotMcap
 class ReplayStats:
     published: int = 0
     skipped: int = 0
+    rejected: int = 0         # of the skipped: samples the recorder marked rejected (never replayed)
     loops: int = 0
     late_max: float = 0.0     # s, the worst lateness of a put against its schedule
     keys: dict = field(default_factory=dict)
@@ -108,6 +109,10 @@ def replay(files: list[Path], put: Callable[[str, bytes], None], *, speed: float
             for m in Recording(f).messages():
                 if stop.is_set():
                     return st
+                if m.rejected:              # a sample the recorder found not to validate: not put back
+                    st.skipped += 1
+                    st.rejected += 1
+                    continue
                 if not selected(m, match, rep, include_recorder):
                     st.skipped += 1
                     continue
@@ -279,5 +284,6 @@ def cmd_replay(args) -> int:
                 pass
         node.close()
     print(f"replayed {st.published} samples on {len(st.keys)} keys in {wall:.2f} s "
-          f"({st.skipped} skipped, {st.loops} pass(es), worst lateness {st.late_max * 1e3:.1f} ms)")
+          f"({st.skipped} skipped{f', of them {st.rejected} the recorder rejected' if st.rejected else ''}, "
+          f"{st.loops} pass(es), worst lateness {st.late_max * 1e3:.1f} ms)")
     return 0

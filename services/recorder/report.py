@@ -41,6 +41,8 @@ def load_series(path: str | Path, notes: dict | None = None) -> tuple[dict, dict
     md = Recording(files[0]).metadata().get("hil", {})
     other: dict[str, list[str]] = {}
     refused: dict[str, int] = {}       # samples the declaration refuses (forged, broken), by topic
+    undecodable: dict[str, int] = {}   # samples that are not a msgpack map with a t, by topic
+    rejected: dict[str, int] = {}      # samples the recorder marked rejected (of those above), by topic
     types: dict = {}
     complete = True
     for f in files:
@@ -49,11 +51,17 @@ def load_series(path: str | Path, notes: dict | None = None) -> tuple[dict, dict
         for m in rec.messages():
             if m.encoding != "msgpack" or not m.topic.startswith("hil/"):
                 continue
+            if m.rejected:   # (the reasons below say why each is not drawn, as for an older recording)
+                sfx = m.topic.split("/", 2)[2] if m.topic.count("/") >= 2 else m.topic
+                rejected[sfx] = rejected.get(sfx, 0) + 1
             try:
                 s = msgpack.unpackb(m.data, raw=False)
             except Exception:
-                continue
+                s = None
             if not isinstance(s, dict) or "t" not in s:
+                # not a msgpack map with a t (garbage bytes, an empty sample): nothing to draw, but said
+                suffix = m.topic.split("/", 2)[2] if m.topic.count("/") >= 2 else m.topic
+                undecodable[suffix] = undecodable.get(suffix, 0) + 1
                 continue
             if t0 is None:
                 t0 = m.log_time
@@ -108,7 +116,8 @@ def load_series(path: str | Path, notes: dict | None = None) -> tuple[dict, dict
         d["_gaps"] = after
         out[suffix] = d
     if notes is not None:
-        notes.update(gaps=gaps, other_format=other, complete=complete, refused=refused)
+        notes.update(gaps=gaps, other_format=other, complete=complete, refused=refused,
+                     undecodable=undecodable, rejected=rejected)
     return out, md
 
 
@@ -149,7 +158,8 @@ def make_report(path: str | Path, out: str | Path, dpi: int = 120) -> dict:
     summary = {"file": str(path), "figures": files, "metadata": {k: v for k, v in md.items() if k != "config"},
                "topics": {k: int(len(v["_rx"])) for k, v in series.items()},
                "complete": notes["complete"], "gaps": notes["gaps"], "other_format": notes["other_format"],
-               "refused": notes["refused"]}
+               "refused": notes["refused"], "undecodable": notes["undecodable"],
+               "rejected_by_recorder": notes["rejected"]}
     if st:
         summary["state"] = {
             "samples": int(len(st["t"])), "t": _rng(st["t"]),
@@ -180,6 +190,13 @@ def report_notes(summary: dict) -> list[str]:
     for k, n in summary.get("refused", {}).items():
         out.append(f"{k}: {n} samples its declaration refuses (forged or broken), or with other fields than "
                    "the first: not drawn")
+    for k, n in summary.get("undecodable", {}).items():
+        out.append(f"{k}: {n} samples are not a msgpack map with a t (garbage or empty): not drawn")
+    rej = summary.get("rejected_by_recorder") or {}
+    if rej:
+        out.append(f"{sum(rej.values())} samples the recorder marked rejected (they do not validate against their "
+                   "topic's declaration; " + ", ".join(f"{k} {n}" for k, n in sorted(rej.items())[:6])
+                   + "): among those above")
     for k, lacks in summary.get("other_format", {}).items():
         out.append(f"{k}: its samples lack {', '.join(lacks[:6])}{' ...' if len(lacks) > 6 else ''} "
                    "(a recording of another format): not drawn")

@@ -11,7 +11,8 @@ time the sample was drained (at most ~2 ms late).  ``--rx callback`` writes
 from Zenoh's callback (log time = arrival).  The same loop closes chunks on
 time (``--flush-interval``), writes the stats file and publishes the
 recorder's health (``hil/{vehicle}/recorder/health``: ``samples_in``,
-``rate_in``, ``gaps``, ``rejected`` = samples without t/seq, TET = duration
+``rate_in``, ``gaps``, ``rejected`` = samples that do not validate against
+their topic's declaration (or have no t/seq), TET = duration
 of a drain with period = the drain interval, and ``cpu`` = the process's CPU
 time / wall time over the health window, Zenoh's threads included).
 
@@ -269,9 +270,9 @@ def run(args, d, zopts, log) -> int:
         # hot path: raw payload + receive time to the writer, nothing decoded
         if zs.kind != PUT:
             return
-        write(str(zs.key_expr), zs.payload.to_bytes(), time_ns())
         n_rx[0] += 1
         cset(n_rx[0])
+        write(str(zs.key_expr), zs.payload.to_bytes(), time_ns())
 
     def drain() -> None:
         # poll mode: Zenoh queued the samples without the GIL; take them all in one go.
@@ -288,12 +289,14 @@ def run(args, d, zopts, log) -> int:
                     add((str(zs.key_expr), payload))
         finally:
             if batch:
-                write_batch(batch, time_ns())
-                n_rx[0] += len(batch)
+                n_rx[0] += len(batch)       # received, whether or not the file takes them
                 cset(n_rx[0])
+                write_batch(batch, time_ns())
 
     health_iv = args.health_interval or d.health_interval
-    hpub = node.publisher(topics.HEALTH[ROLE])
+    # blocking, as every role's health (services/runtime/health.py): the closing sample, with the
+    # final counters the supervisor's report reads, must not be dropped under congestion
+    hpub = node.publisher(topics.HEALTH[ROLE], block=True)
     poll = args.rx == "poll"
     tets: deque[float] = deque(maxlen=2000)   # drain durations: the TET of the poll loop
     cpu0, wall0, rx0 = time.process_time(), time.monotonic(), 0
@@ -316,13 +319,13 @@ def run(args, d, zopts, log) -> int:
                       "overruns": 0, "steps": snap["chunks"],  # cpu: process CPU / wall
                       "rate_in": (snap["received"] - rx0) / dt, "rate_out": 0.0,
                       "samples_in": snap["received"], "samples_out": hpub.sent,
-                      "gaps": min(snap["gaps"], INT_MAX), "rejected": min(snap["invalid"], INT_MAX)},
+                      "gaps": min(snap["gaps"], INT_MAX), "rejected": min(snap["bad"], INT_MAX)},
                      t=max(-T_MAX, min(T_MAX, rec.last_t_ns / 1e9)))   # (a forged seq or t must not silence it)
         except Exception as e:   # never let the health sample stop the recording
             log.warning(f"health: {e}")
         cpu0, wall0, rx0 = cpu1, wall1, snap["received"]
 
-    failure: OSError | None = None
+    failure: Exception | None = None
     try:
         if poll:
             sub = node.session.declare_subscriber(key, zenoh.handlers.FifoChannel(200_000))
@@ -332,6 +335,19 @@ def run(args, d, zopts, log) -> int:
         if not side:
             node.announce()  # alive once subscribed: a run that waits for the recorder loses nothing
         log.info(f"recording {key} -> {rec.path}")
+        rot_said = [None]
+
+        def say_rotation() -> None:
+            # the next file of a rotation could not be opened: said once per episode, not per attempt
+            err = rec.rotate_error
+            if err is not None and rot_said[0] is None:
+                rot_said[0] = err
+                log.warning(f"cannot start the next file {err.filename}: {err.strerror or err}; recording goes on "
+                            f"into {rec.path} (nothing is lost; it grows past --rotate-mb/--rotate-min), "
+                            "trying again every 5 s")
+            elif err is None and rot_said[0] is not None:
+                rot_said[0] = None
+                log.info(f"rotation works again: recording into {rec.path}")
         last_house = 0.0
         t_start = time.monotonic()
         last_stats = last_health = 0.0
@@ -349,6 +365,7 @@ def run(args, d, zopts, log) -> int:
                     continue
                 last_house = now
                 rec.tick()
+                say_rotation()
                 if args.stats and now - last_stats >= 0.2:
                     last_stats = now
                     snap = rec.snapshot()
@@ -370,29 +387,51 @@ def run(args, d, zopts, log) -> int:
         try:
             rec.close()
             finished = True
-        except OSError as e:
+        except Exception as e:       # (OSError: the disk; anything else is said, not a traceback)
             failure = failure or e
-        if failure is None and not side:
-            publish_health(time.monotonic())   # the final counters, for the supervisor's report
+        if not side:
+            publish_health(time.monotonic())   # the final counters (a failure too), for the supervisor's report
         node.close()
     snap = rec.snapshot()
     if failure is not None:
         where = getattr(failure, "filename", None) or rec.path
-        if finished:
+        why = getattr(failure, "strerror", None) or failure
+        lost = snap["not_written"]
+        done = snap["finished_files"]
+        complete = (f"complete: {', '.join(done)}" if done else "no file is complete")
+        if rec.dead is not None:
+            # the next file of a rotation was created but could not be written (the old one is finished)
+            then = (f"the recording stopped there; {complete} ({snap['flushed']} samples, sim time up to "
+                    f"{rec.on_disk_t_ns / 1e9:.3f} s); {lost} samples received after that could not be written")
+        elif finished:
             then = (f"the recording stopped there and is complete up to that moment: {snap['received']} "
                     f"samples, sim time up to {rec.last_t_ns / 1e9:.3f} s, in {', '.join(snap['files'])}")
         else:
+            unf = rec._unfinished or rec.path
+            earlier = [f for f in done if f != str(unf)]
             then = (f"{snap['flushed']} of {snap['received']} samples are in closed chunks on disk (sim time up "
-                    f"to {rec.on_disk_t_ns / 1e9:.3f} s); the file is unfinished: `hil recording recover {rec.path}` "
-                    "keeps its complete chunks")
-        log.error(f"cannot write {where}: {failure.strerror or failure}; {then}")
+                    f"to {rec.on_disk_t_ns / 1e9:.3f} s), {lost} could not be written; "
+                    + (f"complete: {', '.join(earlier)}; " if earlier else "")
+                    + f"{unf} is unfinished: `hil recording recover {unf}` keeps its complete chunks")
+        log.error(f"cannot write {where}: {why}; {then}")
         return 1
     if args.stats:
         snap["closed"] = True
         _write_json_atomic(args.stats, snap)
     late = snap["late_start"]
     log.info(f"recorded {snap['received']} samples on {snap['channels']} channels "
-             f"({snap['invalid']} without t/seq, {snap['gaps']} missing by seq) -> {', '.join(snap['files'])}")
+             f"({snap['rejected']} rejected, {snap['invalid']} without t/seq, {snap['gaps']} missing by seq) "
+             f"-> {', '.join(snap['files'])}")
+    rej = snap["rejected_by_key"]
+    if rej:
+        log.warning(f"{snap['rejected']} samples do not validate against their topic's declaration: kept in the "
+                    "file on a channel of their own (metadata rejected=true), not counted in seq gaps: "
+                    + ", ".join(f"{k} {n}" for k, n in sorted(rej.items())[:8]) + (" ..." if len(rej) > 8 else ""))
+    if rec.rotate_failures:
+        err = rec.rotate_error
+        log.warning(f"rotation failed {rec.rotate_failures} times"
+                    + (f" (last: {err.filename}: {err.strerror or err})" if err is not None else "")
+                    + f"; every sample is in {', '.join(snap['files'])}, the last file past the rotation size")
     if late:
         log.info(f"{len(late)} channels start after seq 0 ({sum(n for _, n in late)} samples were published "
                  "before the recorder subscribed, and are not in the file): "

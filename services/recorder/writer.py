@@ -23,12 +23,26 @@ when ``chunk_bytes`` are buffered; a SIGKILLed recorder loses only the chunk
 in progress (at most ``flush_interval`` of data).  ``hil recording recover``
 makes such a file valid again.
 
-The hot path (:meth:`McapRecorder.write`) does not decode the sample: ``t``
-and ``seq`` are read from the payload's first bytes (``protocols.schema``
-packs them first); a payload that is not in that form is unpacked to find
-them, and one that is not a msgpack map with a numeric ``t`` and integer
-``seq`` is still recorded (publish time 0, sequence 0) and counted in
-``invalid``.
+Validation: every sample of a declared topic is checked against its
+declaration (``services.runtime.codec.Decoder``: msgspec in C for a clean
+sample, a few us; the declared path for the rest).  A sample that does not
+validate is still recorded, byte for byte, on the same topic but on a channel
+of its own, marked by the channel metadata ``rejected`` = ``"true"`` (no
+schema); it is counted in ``rejected`` (per key too) and does not enter the
+seq/gap accounting nor the run's sim time.  ``t`` and ``seq`` are read from
+the payload's first bytes (``protocols.schema`` packs them first); a payload
+that is not in that form is unpacked to find them, and one that is not a
+msgpack map with a numeric ``t`` and integer ``seq`` gets publish time 0,
+sequence 0 and is counted in ``invalid`` too.  A key of no declared topic is
+not validated (its samples go on its one channel, as received).
+
+Rotation: the next file is opened before the current one is finished.  If it
+cannot be opened (its folder is unwritable, gone, ...), the recorder keeps
+writing into the current file (nothing is lost; the file grows past the
+rotation size), says why in :attr:`McapRecorder.rotate_error` and tries
+again every ``ROTATE_RETRY_S`` seconds.  If a file cannot be written at all
+(a full disk), :meth:`write` raises ``OSError``; the samples received that are
+not in a closed chunk are ``snapshot()["not_written"]``.
 """
 from __future__ import annotations
 
@@ -51,6 +65,8 @@ import msgpack
 from protocols.schema import MAX_GAP
 from protocols.topics import REGISTRY
 
+from services.runtime.codec import MS_ERRORS, Decoder
+
 from .mcapw import FastWriter
 
 PROFILE = ""            # no ROS profile: our own msgpack channels
@@ -62,6 +78,8 @@ POSE_TOPIC = "/vehicle/pose"
 WORLD_FRAME = "world"          # NED inertial frame
 BODY_FRAME = "base_link"       # body frame: x forward, y starboard, z down
 
+REJECTED_META = "rejected"      # channel metadata key of a channel of rejected samples ("true")
+ROTATE_RETRY_S = 5.0            # s between two attempts to open the next file of a rotation
 _U32 = 0xFFFFFFFF
 _U64 = (1 << 64) - 1
 _BE_D = struct.Struct(">d")
@@ -247,11 +265,24 @@ def default_vehicle_file() -> str | None:
 
 
 # -- the writer ----------------------------------------------------------------------
+def _discard(fh, p: Path) -> None:
+    """Close and remove a file that was opened but never became part of the recording."""
+    try:
+        fh.close()
+    except OSError:
+        pass
+    try:
+        p.unlink()
+    except OSError:
+        pass
+
+
 @dataclass
 class ChannelStats:
     key: str
     count: int = 0
-    invalid: int = 0
+    invalid: int = 0                # without a readable t / seq (also in rejected when of a declared topic)
+    rejected: int = 0               # did not validate against the topic's declaration (kept, on the rejected channel)
     last_seq: int | None = None
     first_seq: int | None = None    # the first sample's seq: > 0, that many were published before we began
     gaps: int = 0
@@ -262,6 +293,9 @@ class WriterStats:
     received: int = 0          # write() calls
     written: int = 0           # messages handed to the MCAP writer (all samples + Foxglove)
     invalid: int = 0           # samples without a readable t / seq (recorded anyway)
+    rejected: int = 0          # samples that do not validate against their topic's declaration (recorded anyway)
+    invalid_rejected: int = 0  # of the invalid, those of a declared topic (in rejected too)
+    lost: int = 0              # samples received but never handed to the writer (a write failed in their batch)
     flushed: int = 0           # sample messages in closed chunks (on disk, survive a kill)
     foxglove: int = 0          # derived Foxglove messages
     chunks: int = 0
@@ -312,6 +346,14 @@ class McapRecorder:
         self.on_disk_t_ns = 0       # last_t_ns when the last chunk closed (on disk; survives a kill)
         self._clock_seen = False
         self._index = 0
+        self.rotate_error: OSError | None = None   # why the next file of a rotation could not be opened
+        self.rotate_failures = 0                   # attempts that failed
+        self.rotate_resumed = 0                    # times rotation worked again after failing
+        self._rotate_retry_ns = 0
+        self.dead: OSError | None = None           # the next file was created but could not be written
+        self._unfinished: Path | None = None       # a file whose finishing failed (not valid: recover it)
+        self.finished_files: list[str] = []        # files closed complete (summary + footer)
+        self._w = None
         self._open_file()
 
     # -- files --------------------------------------------------------------
@@ -322,33 +364,50 @@ class McapRecorder:
         stem = name[:-5] if name.endswith(".mcap") else name
         return self.base.with_name(f"{stem}.{index:03d}.mcap")
 
-    def _open_file(self) -> None:
+    def _open_file(self, fh=None) -> None:
+        """Make file ``self._index`` the current one (``fh``: already opened for it).  On an
+        OSError the file is closed and removed, and the recorder has no current file."""
         p = self._file_path(self._index)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(p, "wb")
+        if fh is None:
+            fh = self._create(p)
+        try:
+            w = FastWriter(fh, chunk_size=self.chunk_bytes, compression=self.compression)
+            w.start(profile=PROFILE, library=f"{LIBRARY} {project_version()}")
+            now = time.time_ns()
+            md = dict(self.metadata)
+            md["file_index"] = str(self._index)
+            w.add_metadata("hil", md)
+            if self.vehicle_toml is not None:
+                w.add_attachment(create_time=now, log_time=now, name=self.vehicle_toml_name,
+                                 media_type="application/toml", data=self.vehicle_toml)
+            for name, media_type, data in self.attachments:
+                w.add_attachment(create_time=now, log_time=now, name=name, media_type=media_type, data=data)
+            fh.flush()
+        except OSError as e:
+            self._w = None              # no current file: what comes is counted as not written
+            self.dead = e
+            _discard(fh, p)
+            if getattr(e, "filename", None) is None:
+                e.filename = str(p)
+            raise
+        self._fh = fh
         self.path = p
         self.stats.files.append(str(p))
-        w = FastWriter(self._fh, chunk_size=self.chunk_bytes, compression=self.compression)
-        w.start(profile=PROFILE, library=f"{LIBRARY} {project_version()}")
-        now = time.time_ns()
-        md = dict(self.metadata)
-        md["file_index"] = str(self._index)
-        w.add_metadata("hil", md)
-        if self.vehicle_toml is not None:
-            w.add_attachment(create_time=now, log_time=now, name=self.vehicle_toml_name,
-                             media_type="application/toml", data=self.vehicle_toml)
-        for name, media_type, data in self.attachments:
-            w.add_attachment(create_time=now, log_time=now, name=name, media_type=media_type, data=data)
         self._w = w
         self._add = w.add_message
-        self._hot: dict[str, tuple[int, ChannelStats, bool]] = {}
+        self._hot: dict[str, tuple] = {}
         self._ch: dict[str, int] = {}
+        self._rej_ch: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._file_t0: int | None = None
         self._last_flush = -(1 << 62)   # the first sample closes a chunk at once (and starts the clock)
         self._pending = 0
         self._last_fox = -(1 << 62)
-        self._fh.flush()
+
+    @staticmethod
+    def _create(p: Path):
+        p.parent.mkdir(parents=True, exist_ok=True)
+        return open(p, "wb")
 
     def _rotate_due(self, now_ns: int) -> bool:
         if self.rotate_bytes and self._w.tell() >= self.rotate_bytes:
@@ -357,19 +416,49 @@ class McapRecorder:
             return True
         return False
 
-    def _rotate(self) -> None:
-        self._finish_file()
+    def _rotate(self, now_ns: int | None = None) -> None:
+        """Start the next file.  It is opened before the current one is finished: if it
+        cannot be (an unwritable or vanished folder), the current file goes on (nothing
+        lost), ``rotate_error`` says why, and the next attempt is ROTATE_RETRY_S later."""
+        now_ns = time.time_ns() if now_ns is None else now_ns
+        if now_ns < self._rotate_retry_ns:
+            return
+        nxt = self._file_path(self._index + 1)
+        try:
+            fh = self._create(nxt)
+        except OSError as e:
+            if getattr(e, "filename", None) is None:
+                e.filename = str(nxt)
+            self.rotate_error = e
+            self.rotate_failures += 1
+            self._rotate_retry_ns = now_ns + int(ROTATE_RETRY_S * 1e9)
+            return
+        try:
+            self._finish_file()
+        except BaseException:
+            _discard(fh, nxt)           # the current file could not be finished: no empty next one
+            raise
+        if self.rotate_error is not None:
+            self.rotate_resumed += 1
+        self.rotate_error = None
         self._index += 1
-        self._open_file()
+        self._open_file(fh)
 
     def _finish_file(self) -> None:
+        w = self._w
+        if w is None:                     # no current file (its opening failed), or finished already
+            return
         pending, self._pending = self._pending, 0
         self.stats.received += pending
-        self._w.finish()                  # (raises on a full disk: those samples are not on disk)
+        self._w = None                    # (a second attempt after a failure would write into a closed file)
+        self._unfinished = self.path
+        w.finish()                        # (raises on a full disk: those samples are not on disk)
         self.stats.flushed += pending
         self.on_disk_t_ns = self.last_t_ns
-        self.stats.bytes_closed += self._w.tell()
+        self.stats.bytes_closed += w.tell()
         self._fh.close()
+        self._unfinished = None
+        self.finished_files.append(str(self.path))
 
     # -- channels -----------------------------------------------------------------
     def _schema_id(self, name: str, schema: dict) -> int:
@@ -394,6 +483,19 @@ class McapRecorder:
             self.channels[key] = ChannelStats(key)
         return cid
 
+    def _rejected_channel(self, key: str) -> int:
+        """The channel of the samples of ``key`` that do not validate: same topic, no
+        schema (they do not follow it), channel metadata ``rejected`` = ``"true"``."""
+        cid = self._rej_ch.get(key)
+        if cid is None:
+            topic = REGISTRY.for_key(key)
+            meta = {"topic": topic.suffix, "role": topic.role, "vehicle": key.split("/")[1]} if topic else {}
+            meta[REJECTED_META] = "true"
+            meta["why"] = "does not validate against the topic's declaration; kept as received"
+            cid = self._rej_ch[key] = self._w.register_channel(topic=key, message_encoding="msgpack",
+                                                              schema_id=0, metadata=meta)
+        return cid
+
     def _fox_channels(self) -> tuple[int, int]:
         cid_tf = self._ch.get(TF_TOPIC)
         if cid_tf is None:
@@ -413,13 +515,25 @@ class McapRecorder:
 
     def write_batch(self, items, recv_ns: int) -> None:
         """Record the (key, payload) samples taken from the queue together at ``recv_ns``
-        (poll mode): one lock and one clock reading for the batch."""
+        (poll mode): one lock and one clock reading for the batch.  On an OSError (the
+        file cannot be written) the samples of the batch not yet handed to the writer
+        are counted in ``lost`` (``not_written`` of the snapshot) before it is raised."""
         with self._lock:
             w = self._write_locked
-            for key, payload in items:
-                w(key, payload, recv_ns)
+            i = 0
+            try:
+                for key, payload in items:
+                    i += 1
+                    w(key, payload, recv_ns)
+            except OSError:
+                self.stats.lost += len(items) - i
+                raise
 
     def _write_locked(self, key: str, payload: bytes, recv_ns: int) -> None:
+        if self._w is None:             # no file to write into (a failure said already)
+            if not self._closed:
+                self.stats.lost += 1
+            return
         hdr = sample_header(payload)
         ent = self._hot.get(key)
         if ent is None:
@@ -427,9 +541,23 @@ class McapRecorder:
                 return
             clock = is_clock_key(key)
             self._clock_seen = self._clock_seen or clock
-            ent = self._hot[key] = (self._channel(key), self.channels[key], clock)
-        cid, cs, clock = ent
+            topic = REGISTRY.for_key(key)
+            dec = Decoder(topic) if topic is not None else None
+            ent = self._hot[key] = (self._channel(key), self.channels[key], clock,
+                                    dec, dec.fast if dec is not None else None)
+        cid, cs, clock, dec, fast = ent
         cs.count += 1
+        if dec is not None:             # a declared topic: the sample must validate
+            try:
+                if fast is None:        # (a topic with optional fields: the declared path)
+                    raise MS_ERRORS[0]
+                fast(payload)           # msgspec, in C: the clean sample
+            except MS_ERRORS:
+                try:
+                    dec(payload)        # the declared path decides (an int for a float is fine)
+                except Exception:
+                    self._write_rejected(key, cs, payload, hdr, recv_ns)
+                    return
         if hdr is None:
             pub_ns = seq = 0
             cs.invalid += 1
@@ -455,6 +583,23 @@ class McapRecorder:
         if recv_ns - self._last_fox >= self.fox_period_ns and key.endswith("/simulator/state"):
             self._last_fox = recv_ns
             self._write_foxglove(payload, recv_ns, pub_ns)
+
+    def _write_rejected(self, key: str, cs: ChannelStats, payload: bytes, hdr, recv_ns: int) -> None:
+        """Keep a sample that does not validate, on its key's rejected channel: publish
+        time and sequence as read (0 without), out of the seq and sim-time accounting."""
+        cs.rejected += 1
+        self.stats.rejected += 1
+        if hdr is None:
+            cs.invalid += 1
+            self.stats.invalid += 1
+            self.stats.invalid_rejected += 1
+            pub_ns = seq = 0
+        else:
+            pub_ns, seq = hdr
+        self._add(self._rejected_channel(key), recv_ns, payload, pub_ns, seq & _U32)
+        self._pending += 1
+        if recv_ns - self._last_flush >= self.flush_ns:
+            self._flush_locked(recv_ns)
 
     def _write_foxglove(self, payload: bytes, recv_ns: int, pub_ns: int) -> None:
         try:
@@ -483,7 +628,7 @@ class McapRecorder:
         self._pending = 0
         self._last_flush = now_ns
         if self._rotate_due(now_ns):
-            self._rotate()
+            self._rotate(now_ns)
 
     def tick(self, now_ns: int | None = None) -> None:
         """Call periodically (e.g. every 50 ms): closes the chunk when the
@@ -492,14 +637,16 @@ class McapRecorder:
         with self._lock:
             if self._closed:
                 return
+            if self._w is None:
+                return
             if self._pending and now_ns - self._last_flush >= self.flush_ns:
                 self._flush_locked(now_ns)
-            elif self.rotate_ns and self._rotate_due(now_ns):
-                self._rotate()
+            elif self.rotate_ns and self._w is not None and self._rotate_due(now_ns):
+                self._rotate(now_ns)
 
     def flush(self) -> None:
         with self._lock:
-            if not self._closed:
+            if not self._closed and self._w is not None:
                 self._flush_locked(time.time_ns())
 
     @property
@@ -526,8 +673,18 @@ class McapRecorder:
     def snapshot(self) -> dict:
         with self._lock:
             st = self.stats
-            received = st.received + self._pending
-            return {"received": received, "written": received + st.foxglove, "invalid": st.invalid,
+            received = st.received + self._pending + st.lost
+            return {"received": received, "written": received - st.lost + st.foxglove, "invalid": st.invalid,
+                    "rejected": st.rejected,
+                    # every sample the recorder could not take as valid: rejected, and those without
+                    # t/seq on a key of no declared topic (the health's "rejected")
+                    "bad": st.rejected + st.invalid - st.invalid_rejected,
+                    # samples received that are not in a closed chunk of a file (after a write failure)
+                    "not_written": received - st.flushed,
+                    "rejected_by_key": {k: c.rejected for k, c in self.channels.items() if c.rejected},
+                    "finished_files": list(self.finished_files),
+                    "rotate_error": (f"{self.rotate_error.filename}: {self.rotate_error.strerror or self.rotate_error}"
+                                     if self.rotate_error is not None else None),
                     "flushed": st.flushed, "foxglove": st.foxglove, "chunks": st.chunks,
                     "files": list(st.files), "channels": len(self.channels),
                     "gaps": sum(c.gaps for c in self.channels.values()),

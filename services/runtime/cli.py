@@ -215,7 +215,13 @@ class RateMeter:
         self.gaps: dict[str, int] = {}
         self.resets: dict[str, int] = {}
         self.prev: dict[str, float] = {}
-        self.rejected = 0
+        self.rejected = 0                        # undecodable samples, all keys, since the start
+        self.bad: dict[str, int] = {}            # undecodable samples this window, by key
+
+    def add_undecodable(self, key: str) -> None:
+        """A sample that is not msgpack: counted (and said), not in the rate nor the intervals."""
+        self.rejected += 1
+        self.bad[key] = self.bad.get(key, 0) + 1
 
     def add(self, key: str, t_rx: float, seq: int | None) -> None:
         self.t.setdefault(key, []).append(t_rx)
@@ -229,6 +235,8 @@ class RateMeter:
 
     def report(self, window: float) -> dict:
         out = {}
+        for key in self.bad:
+            self.t.setdefault(key, [])
         for key, ts in self.t.items():
             seq = ([self.prev[key]] if key in self.prev else []) + ts
             d = np.diff(seq) if len(seq) > 1 else np.array([])
@@ -240,11 +248,13 @@ class RateMeter:
                 "max_dt": float(d.max()) if d.size else float("nan"),
                 "gaps": self.gaps.get(key, 0),
                 "resets": self.resets.get(key, 0),
+                "undecodable": self.bad.get(key, 0),
             }
         for k, ts in self.t.items():
             if ts:
                 self.prev[k] = ts[-1]  # the next window's first interval starts here
         self.t = {k: [] for k in self.t}
+        self.bad = {}
         return out
 
 
@@ -258,14 +268,14 @@ def cmd_hz(args) -> int:
     meter = RateMeter()
 
     def on_raw(item):
-        seq = None
+        t = time.perf_counter()
         try:
             obj = msgpack.unpackb(item.payload, raw=False)
-            s = obj.get("seq") if isinstance(obj, dict) else None
-            seq = s if isinstance(s, int) and not isinstance(s, bool) else None
         except Exception:
-            meter.rejected += 1
-        meter.add(item.key, time.perf_counter(), seq)
+            meter.add_undecodable(item.key)     # said, not in the rate
+            return
+        s = obj.get("seq") if isinstance(obj, dict) else None
+        meter.add(item.key, t, s if isinstance(s, int) and not isinstance(s, bool) else None)
 
     node.subscribe_raw(key, callback=on_raw)
     reports = 0
@@ -279,13 +289,16 @@ def cmd_hz(args) -> int:
             if not rep:
                 print(f"{key}: no samples in {args.window:g} s", flush=True)
             for k, r in sorted(rep.items()):
+                bad = (f"  undecodable {r['undecodable']} (not msgpack: not in the rate)"
+                       if r.get("undecodable") else "")
                 if r["n"] == 0:
-                    print(f"{k}: no samples in {args.window:g} s (last seen before)", flush=True)
+                    print(f"{k}: no {'decodable ' if bad else ''}samples in {args.window:g} s"
+                          f"{bad if bad else ' (last seen before)'}", flush=True)
                     continue
                 rs = f"  resets {r['resets']} (publisher restarted)" if r["resets"] else ""
                 print(f"{k}: {r['rate_hz']:8.2f} Hz  mean dt {r['mean_dt'] * 1e3:7.3f} ms  "
                       f"jitter(std) {r['jitter_std'] * 1e3:7.3f} ms  max dt {r['max_dt'] * 1e3:7.3f} ms  "
-                      f"gaps {r['gaps']}{rs}", flush=True)
+                      f"gaps {r['gaps']}{rs}{bad}", flush=True)
     except KeyboardInterrupt:
         pass
     finally:

@@ -29,6 +29,7 @@ def cpu_use(tet: float, period: float) -> float:
     return 1.0 - (period - tet) / period
 
 
+DROPPED_NAMED = 4     # subscriptions named in the health's dropped_on (the most samples dropped first)
 ACTIVE_SLACK = 0.05   # s: an event-driven loop whose last active step is this recent is running
 #                       (a loop with a period: 3 periods)
 
@@ -123,6 +124,30 @@ class HealthMeter:
         rej = sum(getattr(s, "rejected", 0) for s in subs) + self._extra_rejected
         return s_in, s_out, gaps, rej
 
+    def _dropped(self) -> tuple[int, str]:
+        """Samples this role's subscribers' own buffers threw away (the role fell behind its
+        input: a ring or queue full, the oldest dropped), and by whom: ``"ROLE/TOPIC N, ..."``
+        (the subscribed key without ``hil/VEHICLE/``; the most first, at most DROPPED_NAMED)."""
+        n = self._node
+        if n is None:
+            return 0, ""
+        by: dict[str, int] = {}
+        for s in list(n._subs):
+            d = getattr(s, "dropped", 0)
+            if isinstance(d, int) and d > 0:
+                key = str(getattr(s, "key", "?"))
+                pre = f"hil/{getattr(n, 'vehicle', '')}/"
+                name = key[len(pre):] if key.startswith(pre) else key
+                name = name if len(name) <= 60 else name[:57] + "..."
+                by[name] = by.get(name, 0) + d
+        if not by:
+            return 0, ""
+        worst = sorted(by.items(), key=lambda kv: (-kv[1], kv[0]))
+        text = ", ".join(f"{k} {v}" for k, v in worst[:DROPPED_NAMED])
+        if len(worst) > DROPPED_NAMED:
+            text += f", +{len(worst) - DROPPED_NAMED} more"
+        return sum(by.values()), text
+
     def snapshot(self) -> dict:
         """The HEALTH topic fields except t and seq."""
         with self._lock:
@@ -141,12 +166,14 @@ class HealthMeter:
                 cpu = cpu_max = self._busy_frac
         # counters of 64 bits at most (the topic's int): a count past it must not stop the health
         s_in, s_out, gaps, rej = (min(c, INT_MAX) for c in self._counts())
+        dropped, dropped_on = self._dropped()
         return {
             "period": period, "tet_p50": p50, "tet_p99": p99, "tet_max": tmax,
             "cpu": cpu, "cpu_max": cpu_max, "proc_cpu": self._proc_cpu, "tet_max_run": self.tet_max_run,
             "overruns": overruns, "steps": steps,
             "rate_in": self._rate_in, "rate_out": self._rate_out,
             "samples_in": s_in, "samples_out": s_out, "gaps": gaps, "rejected": rej,
+            "dropped": min(dropped, INT_MAX), "dropped_on": dropped_on,
         }
 
     def _update_rates(self, now: float) -> None:

@@ -276,6 +276,66 @@ class _Waker:
             self._cv.notify()
 
 
+PROBE_INTERVAL = 0.02   # s between the probe's looks at ring subscribers that have taken no sample yet
+PROBE_FOR = 5.0         # s after its subscription a subscriber is looked at at most (a topic never
+                        # published, e.g. the faults, does not keep a thread waking in a realtime role)
+
+
+class _Probe:
+    """One daemon thread per Node that takes the first sample of each ring subscriber.
+
+    A ring channel drops its oldest sample silently when full: a subscriber knows what it
+    lost only from the seq of the sample it takes after the last it took.  Before its first
+    take there is no last one, so a ring that overflowed then would hide how much (a loop
+    slow to start, a tool that subscribes and takes later).  Every PROBE_INTERVAL this
+    thread pumps (as a counter read does: decoded, kept in order for the loop) the ring
+    subscribers that have counted no sample yet, so that each has a seq to follow before
+    its ring could fill (more than 1024 samples in PROBE_INTERVAL would be needed); a
+    subscriber leaves the probe at its first sample (nothing per sample, ever), or PROBE_FOR
+    after it subscribed (the joining is over: a publisher that starts later starts at seq 0),
+    and the thread ends when none is left.  What overflows before even that is counted from
+    the publisher's first sample, seq 0 (Subscriber._count)."""
+
+    def __init__(self):
+        self._cv = threading.Condition(threading.Lock())
+        self._subs: list = []
+        self._thread: threading.Thread | None = None
+        self._closed = False
+
+    def add(self, sub: "Subscriber") -> None:
+        with self._cv:
+            if self._closed:
+                return
+            self._subs.append(sub)
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="hil-runtime-probe", daemon=True)
+                self._thread.start()
+
+    def _run(self) -> None:
+        cv = self._cv
+        with cv:
+            try:
+                while not self._closed and self._subs:
+                    subs = list(self._subs)
+                    cv.release()
+                    try:
+                        done = [s for s in subs if s._probe()]
+                    finally:
+                        cv.acquire()
+                    if done:
+                        self._subs = [s for s in self._subs if not any(s is d for d in done)]
+                    if self._subs and not self._closed:
+                        cv.wait(PROBE_INTERVAL)
+            finally:
+                self._thread = None
+
+    def close(self) -> None:
+        with self._cv:
+            self._closed = True
+            self._subs.clear()
+            self._cv.notify()
+
+
 class Subscriber:
     """Decoded, validated samples of one topic (or a key expression of registry topics).
 
@@ -318,6 +378,7 @@ class Subscriber:
         self._deadline = 0.0                # its deadline (time.perf_counter()), when it has one
         self._armed_at: float | None = None # the earliest waker entry for this subscriber (_Waker)
         self._overflow = False
+        self._closed = False
         self._node = node
         self._decoder = codec.Decoder(self.topic) if self.topic is not None else None
         self._decoders: dict[int, codec.Decoder] = {}
@@ -336,6 +397,8 @@ class Subscriber:
             self._sub = self._ring
             self._try_recv = self._ring.try_recv
             self._recv = self._ring.recv
+            self._made = time.monotonic()
+            node._probe.add(self)      # a first sample taken soon, its seq followed (see _Probe)
 
     # counters (reading one first takes what the channel holds, so they are current)
     @property
@@ -428,11 +491,18 @@ class Subscriber:
         if last is not None:
             if seq != last + 1:
                 self._seq_jump(seq, last)
-        elif guest:
-            guests = self._guests
-            if len(guests) >= MAX_SEQ_KEYS:
-                self._forget_key()
-            guests[key] = None
+        else:
+            if self._overflow and 0 < seq <= MAX_GAP:
+                # the ring overflowed before this key's first sample was taken: what it threw away
+                # were this publisher's samples before this one (counted from its first, seq 0; the
+                # probe takes a first sample soon after it comes, so that a subscriber that joined a
+                # publisher already running rarely gets here, see _Probe)
+                self._dropped += seq
+            if guest:
+                guests = self._guests
+                if len(guests) >= MAX_SEQ_KEYS:
+                    self._forget_key()
+                guests[key] = None
         self._overflow = False
         last_seq[key] = seq
 
@@ -536,6 +606,14 @@ class Subscriber:
             it = self._decode(zs)
             if it is not None and type(it) is not int:   # not rejected, not a wake-up
                 self._keep(it)
+
+    def _probe(self) -> bool:
+        """The probe's look (_Probe): True once this subscriber follows a seq, is closed, or was
+        made PROBE_FOR ago."""
+        if self._closed or self._last_seq or time.monotonic() - self._made > PROBE_FOR:
+            return True
+        self._pump_nowait()
+        return self._closed or bool(self._last_seq)
 
     def _pump_nowait(self) -> None:
         if self._ring is not None and self._take.acquire(blocking=False):
@@ -649,6 +727,7 @@ class Subscriber:
         return len(self._buf)
 
     def close(self) -> None:
+        self._closed = True
         try:
             self._sub.undeclare()
         except Exception:
@@ -749,6 +828,7 @@ class Node:
         _install_exit_hook()
         self.session = open_session(self.zenoh_options)
         self._waker = _Waker(self.session)
+        self._probe = _Probe()
         _OPEN_NODES.add(self)
         try:
             prefix = f"hil/{vehicle}/alive/"
@@ -924,6 +1004,7 @@ class Node:
         except Exception as e:
             log.debug("final health: %s", e)
         self._waker.close()
+        self._probe.close()
         try:
             self.session.close()
         except Exception as e:
