@@ -647,6 +647,13 @@ class Environment:
             c = c * np.array([f, f, 1.0])
         return np.array([c[0] + self._gm[0], c[1] + self._gm[1], c[2]])
 
+    @property
+    def uniform(self) -> bool:
+        """The same water everywhere and always, but for its density: no waves, and a current
+        that changes with neither depth nor time (fill gives the same velocity and acceleration
+        wherever and whenever)."""
+        return self.waves is None and self.current_profile is None and not self.gm_sigma > 0
+
     def current_shear(self, depth: float) -> tuple[float, float]:
         """d c / d depth (1/s, NED north and east) of the current's depth profile at ``depth``:
         the profile's factor is piecewise linear (``current``), so its slope on the segment there

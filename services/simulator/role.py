@@ -98,9 +98,13 @@ def step_in_water(model, envm, x, cmd, t: float, dt: float, env, env_mid) -> Non
     Held at the step's start, the water's forcing was first order in dt and left a mean force:
     a neutral hull in a 1 m, 5 s wave at 3 m sank 1.35 mm/s at 100 Hz (2.6 at 50 Hz) and drifted
     at 0.75 of a particle's speed; at the midpoint it keeps its depth to 1e-5 m/s.  Still water
-    with a current that does not change with depth or time: the same water, bit for bit."""
+    with a current that does not change with depth or time: the same water, bit for bit, and
+    ``env`` is used as it is (Environment.uniform: no second fill)."""
     from services.simulator.model import position_rate_nb
 
+    if envm.uniform:
+        model.step(x, cmd, dt, env)
+        return
     h = 0.5 * dt
     mid = x[6:9] + h * position_rate_nb(x)
     env_mid[11:14] = env[11:14]

@@ -89,3 +89,21 @@ def test_in_a_short_steep_wave_the_water_at_the_steps_midpoint_keeps_the_depth()
     k = w * w / envm.g
     drift = (period_mean(pos, t, 50.0)[0] - period_mean(pos, t, 5.0)[0]) / 45.0
     assert drift == pytest.approx(w * k * 0.25 * math.exp(-2 * k * 3.0), rel=0.2)
+
+
+def test_in_uniform_water_the_step_is_the_models_own_bit_for_bit():
+    """No waves, a current constant in depth and time: the water is the same at the midpoint,
+    so step_in_water is model.step on env itself (and costs no second fill)."""
+    envm = Environment(current_speed=0.3, current_dir=1.0)
+    assert envm.uniform and not Environment(waves=Waves.regular(1.0, 8.0)).uniform
+    assert not Environment(current_speed=0.3, current_profile=[[0.0, 1.0], [10.0, 0.5]]).uniform
+    m = VehicleModel(variant())
+    a, b = m.initial_state(depth=5.0, speed=1.0), m.initial_state(depth=5.0, speed=1.0)
+    env_a, env_b, env_mid = np.zeros(ENV.SIZE), np.zeros(ENV.SIZE), np.zeros(ENV.SIZE)
+    cmd = m.command(delta_r=0.1, prop_rps=m.cruise_rps(1.0))
+    for k in range(200):
+        envm.fill(env_a, k * 0.01, a[6:9])
+        envm.fill(env_b, k * 0.01, b[6:9])
+        m.step(a, cmd, 0.01, env_a)
+        step_in_water(m, envm, b, cmd, k * 0.01, 0.01, env_b, env_mid)
+    assert np.array_equal(a, b)
