@@ -61,11 +61,35 @@ from pathlib import Path
 from typing import Any
 
 import msgpack
+import msgspec
 
 from protocols.schema import MAX_GAP
 from protocols.topics import REGISTRY
 
 from services.runtime.codec import MS_ERRORS, Decoder
+
+_SHAPES: dict = {}
+
+
+def _shape_ok(topic, payload) -> bool:
+    """A sample of a topic without the C path (optional fields: the health topics) has the
+    topic's shape: a map whose keys are declared fields, every required one present, with a
+    float t and an int seq, decoded in C into a Struct of that shape (the other fields' own
+    kinds are not checked here, which the declared path costs 6.5 us a sample for).  False:
+    the declared path decides."""
+    dec = _SHAPES.get(id(topic))       # (by identity: a Topic's own hash walks its fields)
+    if dec is None:
+        spec = [("t", float), ("seq", int)]
+        spec += [(f.name, Any) for f in topic.fields[2:] if not f.optional]
+        spec += [(f.name, Any, None) for f in topic.fields[2:] if f.optional]
+        st = msgspec.defstruct(f"Shape_{topic.name.replace('/', '_')}", spec, kw_only=True,
+                               forbid_unknown_fields=True)
+        dec = _SHAPES[id(topic)] = msgspec.msgpack.Decoder(st).decode
+    try:
+        dec(payload)
+    except MS_ERRORS:
+        return False
+    return True
 
 from .mcapw import FastWriter
 
@@ -534,7 +558,6 @@ class McapRecorder:
             if not self._closed:
                 self.stats.lost += 1
             return
-        hdr = sample_header(payload)
         ent = self._hot.get(key)
         if ent is None:
             if self._closed:
@@ -547,17 +570,25 @@ class McapRecorder:
                                     dec, dec.fast if dec is not None else None)
         cid, cs, clock, dec, fast = ent
         cs.count += 1
+        hdr = None
         if dec is not None:             # a declared topic: the sample must validate
             try:
-                if fast is None:        # (a topic with optional fields: the declared path)
-                    raise MS_ERRORS[0]
-                fast(payload)           # msgspec, in C: the clean sample
+                if fast is None:        # (a topic with optional fields, health: its shape, in C)
+                    if not _shape_ok(dec.topic, payload):
+                        raise MS_ERRORS[0]
+                else:
+                    st = fast(payload)  # msgspec, in C: the clean sample, its header read off it
+                    t, seq = st.t, st.seq
+                    if seq >= 0:
+                        hdr = (round(t * 1e9) if 0.0 < t < 1.8e10 else _t_ns(t)), seq
             except MS_ERRORS:
                 try:
                     dec(payload)        # the declared path decides (an int for a float is fine)
                 except Exception:
-                    self._write_rejected(key, cs, payload, hdr, recv_ns)
+                    self._write_rejected(key, cs, payload, sample_header(payload), recv_ns)
                     return
+        if hdr is None:
+            hdr = sample_header(payload)
         if hdr is None:
             pub_ns = seq = 0
             cs.invalid += 1
