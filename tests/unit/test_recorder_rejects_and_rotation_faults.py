@@ -202,3 +202,26 @@ def test_a_batch_cut_by_a_write_failure_counts_what_it_could_not_write(tmp_path)
     snap = rec.snapshot()
     assert snap["flushed"] == 2 and snap["not_written"] == 9 and snap["finished_files"] == [str(tmp_path / "f.mcap")]
     assert [m.sequence for m in Recording(tmp_path / "f.mcap").messages([K_STATE])] == [0, 1]
+
+
+def test_a_health_sample_is_checked_for_its_shape():
+    """A topic with optional fields (health) has no C path of its own: the recorder checks its
+    shape in C (declared names only, the required ones present, a float t and an int seq)."""
+    import msgpack
+
+    from protocols.topics import REGISTRY
+    from services.recorder.writer import _shape_ok
+    from services.runtime.codec import Decoder
+    from services.runtime.probe import blank
+
+    h = REGISTRY.for_key("hil/pirajuba/simulator/health")
+    assert Decoder(h).fast is None                       # (the case this is for)
+    good = {**blank(h), "t": 1.5, "seq": 3}
+    assert _shape_ok(h, msgpack.packb(good))
+    assert not _shape_ok(h, msgpack.packb({**good, "foo": 1.0}))             # an unknown field
+    req = next(f.name for f in h.fields[2:] if not f.optional)
+    assert not _shape_ok(h, msgpack.packb({k: v for k, v in good.items() if k != req}))
+    assert not _shape_ok(h, msgpack.packb({**good, "seq": "3"}))
+    assert not _shape_ok(h, b"\x00garbage")
+    opt = next(f.name for f in h.fields if f.optional)
+    assert _shape_ok(h, msgpack.packb({k: v for k, v in good.items() if k != opt}))   # optional: may be left out
