@@ -321,18 +321,19 @@ def deadline_line(cl) -> str | None:
     worst = cl.get("max_steps_late")
     lates = (f"{late} of {n} commands came after the next step had begun (the worst "
              f"{_n(worst, 'step') if _count(worst) else '?'} late)")
+    cmds = lates if late else f"all {n} commands in time for the next step"
     steps, stale = cl.get("steps"), cl.get("stale_steps")
     if not (_count(steps) and steps > 0 and _count(stale) and stale < steps):
         # (a simulator that counts the commands only)
         if not n:
             return "controller: no command reached the simulator during the run"
-        return f"controller: {lates}" if late else f"controller: all {n} commands in time for the next step"
+        return f"controller: {cmds}"
     if not n:
         return (f"controller: no command reached the simulator during the run (its {_n(steps, 'step')} ran on "
                 "the command it started with, or the failsafe's)")
     fresh = steps - 1 - stale
     if not stale:
-        head = (f"controller: all {n} commands in time for the next step" if not late else f"controller: {lates}")
+        head = f"controller: {cmds}"
         if steps == 1:
             return head + "; its one step was the first, on the command the run started with"
         return head + f"; each of the {steps} steps but the first ran on the command for the state before it"
@@ -341,8 +342,7 @@ def deadline_line(cl) -> str | None:
            " (that command never came)" if not sl else f" (for {sl} that command came late, for {stale - sl} "
                                                        "it never came)")
     return (f"controller: {fresh} of {steps} steps ran on the command for the state before them, {stale} on an "
-            f"older one{why} and the first on the command the run started with; "
-            + (lates if late else f"all {n} commands in time for the next step"))
+            f"older one{why} and the first on the command the run started with; {cmds}")
 
 
 # the wire proxy's counters of what it lost on its own side (services/controller_proxy/wire_io.py,

@@ -695,10 +695,6 @@ class Environment:
             # the point, v the water's velocity there (current and waves); along the hull the
             # local part is averaged, the convective one (second order) is the point's
             cn, ce, cd = convective_acceleration(env[0], env[1], env[2], r[19], r[20], r[21], r[22], r[23])
-            if self.current_profile is not None:   # and the current's shear, carried by the vertical motion
-                sn, se = self.current_shear(d)
-                cn += env[2] * sn
-                ce += env[2] * se
             env[3], env[4], env[5] = r[3] + cn, r[4] + ce, r[5] + cd
             self.wave_head = r[6]
             if size >= ENV_LEN:
@@ -712,14 +708,22 @@ class Environment:
         else:
             env[0], env[1], env[2] = c
             env[3] = env[4] = env[5] = 0.0
-            if self.current_profile is not None and c[2] != 0.0:   # a vertical current through the shear
-                sn, se = self.current_shear(d)
-                env[3], env[4] = c[2] * sn, c[2] * se
             if size >= ENV_SURFACE_LEN:
                 env[ENV_ETA] = env[ENV_ETA_N] = env[ENV_ETA_E] = 0.0
             if size >= ENV_LEN:
                 env[14], env[15], env[16] = c
-                env[17], env[18], env[19] = env[3], env[4], 0.0
+                env[17] = env[18] = env[19] = 0.0
+        if self.current_profile is not None:
+            # and the current's shear, carried by the water's vertical motion (waves, a vertical
+            # current): (v . grad) c = v_D dc/d depth, at the CB, along the hull too
+            sn, se = self.current_shear(d)
+            if sn or se:
+                vd = env[2]
+                env[3] += vd * sn
+                env[4] += vd * se
+                if size >= ENV_LEN:
+                    env[17] += vd * sn
+                    env[18] += vd * se
         env[ENV_RHO] = self.water_column.rho_at(d)
         env[ENV_G] = self.g
         return env

@@ -523,6 +523,18 @@ def kt_kq(J, kt, kq):
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
+def advance_ratio(ur, an, P):
+    """(J, held): the advance ratio J = u_a / (|n| D), u_a = (1 - w) u_r, at |n| = ``an`` > 0,
+    held inside [0, J0] (first-quadrant curves), and whether it was held."""
+    J = (1.0 - P[P_WAKE]) * ur / (an * P[P_PD])
+    if J < 0.0:
+        return 0.0, True
+    if J > P[P_J0]:
+        return P[P_J0], True
+    return J, False
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def propeller_efforts(ur, n, P, kt, kq, rho):
     """F_T (Lewis 1967): thrust (1 - t) rho n^2 D^4 KT(J) along x and the residual
     torque -rho n|n| D^5 KQ(J) about x, J = u_a / (n D), u_a = (1 - w) u_r.
@@ -531,12 +543,7 @@ def propeller_efforts(ur, n, P, kt, kq, rho):
     D = P[P_PD]
     if abs(n) < 1e-9:
         return 0.0, 0.0, 0.0, 0.0
-    ua = (1.0 - P[P_WAKE]) * ur
-    J = ua / (abs(n) * D)
-    if J < 0.0:
-        J = 0.0
-    if J > P[P_J0]:
-        J = P[P_J0]
+    J, _ = advance_ratio(ur, abs(n), P)
     KT, KQ = kt_kq(J, kt, kq)
     D4 = D * D * D * D
     T = rho * n * abs(n) * D4 * KT
@@ -617,6 +624,12 @@ def fluid_acceleration_efforts(R, ax, ay, az, vcx, vcy, vcz, p, q, r, MA, vsub, 
     #                     compiler then still fuses into the sums: deep, bit for bit the closed form)
     return (mv * abx + MA[0, 0] * dcx, mv * aby + MA[1, 1] * dcy, mv * abz + MA[2, 2] * dcz,
             0.0, MA[4, 2] * dcz, MA[5, 1] * dcy, -mx * abz, mx * aby)
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def position_rate(R, u, v, w):
+    """The kinematics of the position, d(N, E, D)/dt = R v (R row-major, ``rotation``)."""
+    return (R[0] * u + R[1] * v + R[2] * w, R[3] * u + R[4] * v + R[5] * w, R[6] * u + R[7] * v + R[8] * w)
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
@@ -716,9 +729,7 @@ def derivatives(x, cmd, env, P, Minv, MA, I, st, F, kt, kq, dx, wrk):
             s += Minv[i, j] * tau[j]
         dx[i] = s
     # kinematics: position rate R v, quaternion rate 1/2 q (x) (0, w)
-    dx[6] = R[0] * u + R[1] * v + R[2] * w
-    dx[7] = R[3] * u + R[4] * v + R[5] * w
-    dx[8] = R[6] * u + R[7] * v + R[8] * w
+    dx[6], dx[7], dx[8] = position_rate(R, u, v, w)
     dx[9] = 0.5 * (-q1 * p - q2 * q - q3 * r)
     dx[10] = 0.5 * (q0 * p + q2 * r - q3 * q)
     dx[11] = 0.5 * (q0 * q + q3 * p - q1 * r)
@@ -752,12 +763,7 @@ def shaft_power(n, ur, P, kq, rho):
     ``propeller_efforts`` holds it, and its log slope 3 - J KQ'(J) / KQ (dJ/d ln n = -J;
     3 where J is held)."""
     D = P[P_PD]
-    J = (1.0 - P[P_WAKE]) * ur / (n * D)
-    held = False
-    if J < 0.0:
-        J, held = 0.0, True
-    if J > P[P_J0]:
-        J, held = P[P_J0], True
+    J, held = advance_ratio(ur, n, P)
     KQ = 0.0
     dKQ = 0.0
     for i in range(kq.shape[0] - 1, -1, -1):
@@ -822,11 +828,7 @@ def motor_limit(nc, ur, n, P, kq, rho):
         return nc
     # within the limit at the command (the common case): its power alone, no slope
     D = P[P_PD]
-    J = (1.0 - P[P_WAKE]) * ur / (an * D)
-    if J < 0.0:
-        J = 0.0
-    if J > P[P_J0]:
-        J = P[P_J0]
+    J, _ = advance_ratio(ur, an, P)
     KQ = 0.0
     for i in range(kq.shape[0] - 1, -1, -1):
         KQ = KQ * J + kq[i]
@@ -907,14 +909,8 @@ def declare_hull_nb(x, env, P):
 
 @njit(cache=True, fastmath=FASTMATH)
 def position_rate_nb(x):
-    """The position's rate, R v (NED, m/s), of state ``x`` (the kinematics of ``derivatives``)."""
-    R = rotation(x[9], x[10], x[11], x[12])
-    u, v, w = x[0], x[1], x[2]
-    out = np.empty(3)
-    out[0] = R[0] * u + R[1] * v + R[2] * w
-    out[1] = R[3] * u + R[4] * v + R[5] * w
-    out[2] = R[6] * u + R[7] * v + R[8] * w
-    return out
+    """The position's rate, R v (NED, m/s, a tuple: nothing allocated), of state ``x``."""
+    return position_rate(rotation(x[9], x[10], x[11], x[12]), x[0], x[1], x[2])
 
 
 @njit(cache=True, fastmath=FASTMATH)

@@ -106,7 +106,8 @@ def step_in_water(model, envm, x, cmd, t: float, dt: float, env, env_mid) -> Non
         model.step(x, cmd, dt, env)
         return
     h = 0.5 * dt
-    mid = x[6:9] + h * position_rate_nb(x)
+    rn, re, rd = position_rate_nb(x)
+    mid = (x[6] + h * rn, x[7] + h * re, x[8] + h * rd)
     env_mid[11:14] = env[11:14]
     envm.fill(env_mid, t + h, mid)
     model.step(x, cmd, dt, env_mid)
