@@ -77,6 +77,7 @@ def test_a_late_subscriber_counts_only_what_its_buffer_threw_away(pair):
     pub = b.publisher(topics.ACTUATOR_CMD, block=True)
     for k in range(500):                       # nobody subscribed: gone, not dropped by anyone here
         pub.put(cmd(k), 0.0)
+    time.sleep(0.5)     # (puts still in flight when the subscriber is declared reach it: 1 run in 4)
     sub = a.subscribe(topics.ACTUATOR_CMD, maxlen=8)
     seen = [0]
     a.subscribe(topics.ACTUATOR_CMD, callback=lambda s: seen.__setitem__(0, seen[0] + 1))
