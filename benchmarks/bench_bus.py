@@ -18,7 +18,7 @@ them alike:
 - msgpack:  the sample dict msgpack-packed -> callback, unpacked, no validation
             (what any msgpack bus costs)
 - codec:    our codec alone (the topic's Struct: convert + pack in C; unpack +
-            check in C, as a dict), RingChannel -> loop thread: the cost of the
+            check in C, into a dict), RingChannel -> loop thread: the cost of the
             sample format plus its validation, without the runtime around it
 - runtime:  Node publisher .put(fields, t) -> Node subscriber -> the role's loop,
             sub.get_item(); time read when the loop has the dict
@@ -119,7 +119,6 @@ def check_args(n: int, cpus: str) -> str | None:
 
 # --------------------------------------------------------------------------- child
 def _child(opts_json: str, cpu: str | None) -> int:
-    import msgspec
     import zenoh
 
     from services.runtime import codec
@@ -155,11 +154,10 @@ def _child(opts_json: str, cpu: str | None) -> int:
     node.session.declare_subscriber(CTL_KEY, lambda zs: done.set())
     rings = {(kind, name): node.session.declare_subscriber(f"{key}/{name}", zenoh.handlers.RingChannel(100000))
              for name in PATHS for kind, key in (("raw_loop", RAWLOOP_KEY), ("codec", CODEC_KEY))}
-    asdict = msgspec.structs.asdict
 
     def ring_loop(kind, name):
         ring, out = rings[kind, name], lat[f"{kind}_{name}"]
-        dec = codec.Decoder(_topic(name)).fast
+        head, dec = codec.Decoder(_topic(name)).fast_dict
         while True:
             zs = ring.recv()
             b = zs.payload.to_bytes()
@@ -167,8 +165,8 @@ def _child(opts_json: str, cpu: str | None) -> int:
                 return
             if kind == "raw_loop":
                 out.append(pc() - struct.unpack_from("<d", b)[0])
-            else:
-                s = asdict(dec(b))
+            elif b.startswith(head):
+                s = dec(b)
                 out.append(pc() - s["t"])
     subs = {name: node.subscribe(_topic(name), maxlen=100000) for name in PATHS}
 

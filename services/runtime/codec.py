@@ -15,7 +15,7 @@ from __future__ import annotations
 import sys
 from itertools import compress
 from operator import itemgetter
-from typing import Annotated, Any, Mapping
+from typing import Annotated, Any, Mapping, TypedDict
 
 import msgpack
 import msgspec
@@ -127,6 +127,35 @@ def _struct_type(topic: Topic, header_defaults: bool = False):
     return st
 
 
+_DICTS: dict[int, tuple[Topic, Any]] = {}
+
+
+def _map_head(n: int) -> bytes:
+    """The msgpack header of a map of n entries, as msgpack writes it (the shortest form)."""
+    return bytes([0x80 | n]) if n < 16 else b"\xde" + n.to_bytes(2, "big") if n < 1 << 16 else b"\xdf" + n.to_bytes(4, "big")
+
+
+def _dict_path(topic: Topic):
+    """(map header, decode) of the topic's declaration decoded straight into a dict, or None
+    for a topic with optional fields: a TypedDict of the Struct's fields and kinds (every
+    field required, floats finite), decoded in C in one pass (no Struct, no asdict).  A
+    TypedDict ignores unknown keys, so the payload must also begin with the header of a map
+    of exactly as many entries as declared fields: with all of them required, that is
+    exactly the declared set.  (A map of the right size written in a longer header form
+    fails the check, and goes to the paths behind it, which decide.)"""
+    hit = _DICTS.get(id(topic))
+    if hit is not None and hit[0] is topic:
+        return hit[1]
+    st = _struct_type(topic)
+    out = None
+    if st is not None:
+        td = TypedDict(f"Dict_{topic.role}_{topic.name}".replace("/", "_"),
+                       {f.name: f.type for f in msgspec.structs.fields(st)})
+        out = (_map_head(len(topic.fields)), msgspec.msgpack.Decoder(td).decode)
+    _DICTS[id(topic)] = (topic, out)
+    return out
+
+
 def _pack_error(topic: Topic, e: Exception) -> SampleError:
     return SampleError(f"{topic.suffix}: cannot be packed as msgpack ({e})")
 
@@ -173,28 +202,35 @@ class Encoder:
 class Decoder:
     """``decode`` for one topic (any thread).
 
-    The hot path unpacks into the topic's Struct with msgspec, which checks in C
-    what the declaration asks (every field present, no unknown one, each of its
-    kind, floats finite), and returns it as a dict in the declared order.  A
-    payload it refuses goes to the declared path, which accepts it (an int for a
-    float) or raises the SampleError that names topic and field."""
+    The hot path decodes into a dict with msgspec, which checks in C what the
+    declaration asks (every field present, no unknown one, each of its kind,
+    floats finite): see ``_dict_path``.  A payload it refuses goes to the
+    declared path, which accepts it (an int for a float) or raises the
+    SampleError that names topic and field."""
 
-    __slots__ = ("topic", "_plan", "fast")
+    __slots__ = ("topic", "_plan", "fast", "fast_dict")
 
     def __init__(self, topic: Topic):
         self.topic = topic
         self._plan = _plan(topic)
         st = _struct_type(topic)
-        #: the C path (payload -> Struct; asdict it), or None: a receive loop may
-        #: inline it, sending everything it refuses (MS_ERRORS) through __call__
+        #: payload -> the topic's Struct, checked in C, or None (for a reader that needs
+        #: a few fields, not the dict: the recorder reads the header off it); everything
+        #: it refuses (MS_ERRORS) goes through __call__
         self.fast = msgspec.msgpack.Decoder(st).decode if st is not None else None
+        #: (map header, payload -> dict) of the C path to a dict, or None: a receive loop
+        #: may inline it (a payload that begins with the header), sending everything it
+        #: refuses (MS_ERRORS) or that begins otherwise through __call__
+        self.fast_dict = _dict_path(topic)
 
     def __call__(self, payload) -> dict:
-        ms = self.fast
-        if ms is not None:
+        fd = self.fast_dict
+        if fd is not None:
+            head, dec = fd
             try:
-                return _asdict(ms(payload))
-            except _MS_ERRORS:
+                if payload[:len(head)] == head:
+                    return dec(payload)
+            except (TypeError, *_MS_ERRORS):   # (TypeError: not bytes; the paths behind decide)
                 pass
         try:
             obj = _unpackb(payload, **_UNPACK_KW)
@@ -207,7 +243,6 @@ class Decoder:
 
 
 _convert = msgspec.convert
-_asdict = msgspec.structs.asdict
 _unpackb = msgpack.unpackb
 # raw=False and strict_map_key=True are msgpack >= 1.0's defaults: passing no keywords is cheaper
 _UNPACK_KW = {} if msgpack.version >= (1, 0) else {"raw": False, "strict_map_key": True}

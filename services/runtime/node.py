@@ -57,7 +57,6 @@ class Received(NamedTuple):
 
 
 _convert = msgspec.convert
-_asdict = msgspec.structs.asdict
 _MS_ERRORS = codec.MS_ERRORS
 _received = tuple.__new__      # Received without the namedtuple's Python-level __new__
 _pc = time.perf_counter
@@ -382,7 +381,8 @@ class Subscriber:
         self._node = node
         self._decoder = codec.Decoder(self.topic) if self.topic is not None else None
         self._decoders: dict[int, codec.Decoder] = {}
-        self._fast = self._decoder.fast if self._decoder is not None else None
+        # (map header, payload -> dict) of the decoder's C path, or None (see codec._dict_path)
+        self._fast = self._decoder.fast_dict if self._decoder is not None else None
         self._unsettled: tuple[str, int] | None = None   # see get_item's hot path
         self._wake_key = None if callback is not None else _wake_key(self.key)
         if callback is not None or self._wake_key is None:
@@ -461,10 +461,10 @@ class Subscriber:
                 key = self.key
                 topic = self.topic
             try:
-                fast = dec.fast          # Decoder.__call__'s C path, inlined (every received sample)
-                if fast is not None:
+                fast = dec.fast_dict     # Decoder.__call__'s C path, inlined (every received sample)
+                if fast is not None and b.startswith(fast[0]):
                     try:
-                        sample = _asdict(fast(b))
+                        sample = fast[1](b)
                     except _MS_ERRORS:
                         sample = dec(b)
                 else:
@@ -662,7 +662,7 @@ class Subscriber:
                 if (at is None or t_end < at) and not self._node._waker.arm(t_end, self):
                     return None
             recv = self._recv
-            fast = self._fast
+            head, fast = self._fast or (None, None)
             while True:
                 try:
                     zs = recv()                  # GIL released while blocked
@@ -672,12 +672,12 @@ class Subscriber:
                     b = zs.payload.to_bytes()
                 except Exception:
                     b = None                     # _decode names it
-                if b and fast is not None:       # (a wake-up or a DELETE has no payload)
+                if b and fast is not None and b.startswith(head):   # (a wake-up or a DELETE has no payload)
                     # the hot path: a clean sample of the one topic, counted (and its seq
                     # checked) on the next call, before anything else is taken from the
                     # channel, so that the loop has it a few statements after the wake-up
                     try:
-                        sample = _asdict(fast(b))
+                        sample = fast(b)
                     except Exception:            # a refused payload: _decode decides
                         pass
                     else:

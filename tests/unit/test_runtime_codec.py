@@ -136,3 +136,31 @@ def test_any_payload_is_a_sample_or_a_sample_error(payload):
         assert str(e).startswith("controller_proxy/actuators:")
     else:
         assert topics.ACTUATOR_CMD.validate(out) == out
+
+
+def _map(pairs, head=None):
+    """A msgpack map of these (key, value) pairs, duplicates kept, with its own header."""
+    n = len(pairs)
+    head = head if head is not None else (bytes([0x80 | n]) if n < 16 else b"\xde" + n.to_bytes(2, "big"))
+    return head + b"".join(msgpack.packb(k) + msgpack.packb(v) for k, v in pairs)
+
+
+@pytest.mark.parametrize("topic,sample", [(topics.ACTUATOR_CMD, cmd()), (topics.STATE, None)])
+def test_the_dict_path_takes_exactly_the_declared_set(topic, sample):
+    # the C path to a dict ignores unknown keys by itself; the map's size is what keeps them out
+    sample = sample or {**blank(topic), "t": 1.0, "seq": 2}
+    dec = codec.Decoder(topic)
+    assert dec.fast_dict is not None
+    pairs = list(sample.items())
+    assert dec(_map(pairs)) == sample
+    # every declared field and one more: refused by name (the TypedDict alone would drop it)
+    for extra in (pairs + [("bogus", 1.0)], pairs[:-1] + [("bogus", 1.0)]):
+        with pytest.raises(SampleError, match="unknown field 'bogus'"):
+            dec(_map(extra))
+    # a declared key twice and another missing (same count): refused, as the declaration does
+    dup = pairs[:-1] + [pairs[0]]
+    with pytest.raises(SampleError, match=f"missing field {pairs[-1][0]!r}"):
+        dec(_map(dup))
+    # the same map in a longer header form than msgpack writes: the path behind decides (accepted)
+    n = len(pairs)
+    assert dec(_map(pairs, head=b"\xdf" + n.to_bytes(4, "big"))) == sample
