@@ -38,6 +38,7 @@ from services.controller_proxy.reference import Gains, ReferenceController, Setp
 from services.controller_proxy.wire_io import Counters, Inbox, RateLimitedLog, StreamFramer, UdpEndpoint
 
 log = logging.getLogger("hil.wire_controller")
+NEUTRAL = {"delta_r": 0.0, "delta_e": 0.0, "delta_a": 0.0, "prop_rps": 0.0}   # fins neutral, propeller stopped
 
 
 class Estimate:
@@ -49,6 +50,15 @@ class Estimate:
         self.s = {"z": 0.0, "phi": 0.0, "theta": 0.0, "psi": 0.0, "p": 0.0, "q": 0.0, "r": 0.0,
                   "u": 0.0, "u_r": 0.0}
         self.seen: set[str] = set()
+
+    @staticmethod
+    def reads(topic: str) -> bool:
+        """Whether ``update`` takes this topic's samples (what the law needs from it)."""
+        from protocols.topics import REGISTRY
+
+        if topic in ("simulator/sensors/compass", "simulator/sensors/imu"):
+            return True
+        return topic in REGISTRY and "depth" in REGISTRY[topic].by_name
 
     def update(self, topic: str, x: dict) -> None:
         s = self.s
@@ -105,6 +115,13 @@ class WireController:
                 self.act = (ep, profile.messages[actuator_message])
         if self.act is None:
             raise ProfileError(f"no endpoint carries {actuator_message!r} to the testbench")
+        #: the sensor topics the profile sends that the law reads: until each has been
+        #: seen once, the law does not run (its inputs would be the estimate's zeros: a
+        #: start heading south read as north is a hard-over the wrong way)
+        self.needed = {tp for name in self.inboxes.keys() | self.serial.keys()
+                       for m in profile.endpoints[name].send if m not in (tick_message, command_message)
+                       for tp in profile.messages[m].topics if Estimate.reads(tp)}
+        self._waiting_said = False
 
     def addresses(self) -> dict:
         return {n: {"udp": list(ep.address)} for n, ep in self.udp.items()}
@@ -171,13 +188,21 @@ class WireController:
         return self.act[0].name
 
     def cycle(self) -> None:
-        s = dict(self.est.s)
-        u = self.sp.speed if self.sp.mode == "auto" else 0.0
-        s["u"] = s["u_r"] = u
-        cmd = self.ctrl.update(s, self.sp, self.dt).as_dict()
-        if not all(math.isfinite(v) for v in cmd.values()):
-            self.ctrl.reset()
-            cmd = dict(delta_r=0.0, delta_e=0.0, delta_a=0.0, prop_rps=0.0)
+        missing = self.needed - self.est.seen
+        if missing:
+            # the law's inputs are not all known yet: neutral, the law not run (its integrators untouched)
+            if not self._waiting_said:
+                self._waiting_said = True
+                log.info(f"fins neutral, propeller stopped until the first samples of {', '.join(sorted(missing))}")
+            cmd = dict(NEUTRAL)
+        else:
+            s = dict(self.est.s)
+            u = self.sp.speed if self.sp.mode == "auto" else 0.0
+            s["u"] = s["u_r"] = u
+            cmd = self.ctrl.update(s, self.sp, self.dt).as_dict()
+            if not all(math.isfinite(v) for v in cmd.values()):
+                self.ctrl.reset()
+                cmd = dict(NEUTRAL)
         ep, m = self.act
         ctx = {"seq": self.seq}
         self.seq = (self.seq + 1) % 65536
