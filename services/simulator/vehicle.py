@@ -9,6 +9,7 @@ Every error names the file, the field, the value and what was expected.
 """
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -149,8 +150,11 @@ class _Table:
         self.used.add(key)
         if key not in self.data:
             if default is ...:
+                # a key of this table nobody asked for that looks like this one: its typo, said
+                like = difflib.get_close_matches(key, [k for k in self.data if k not in self.used], n=1, cutoff=0.8)
                 raise VehicleError(f"{self.src}: [{self.path or 'the top level'}] missing "
-                                   f"{'table' if not self.path else 'field'} {key!r}")
+                                   f"{'table' if not self.path else 'field'} {key!r}"
+                                   + (f" (the file has {like[0]!r}: a typo?)" if like else ""))
             return default
         return self.data[key]
 

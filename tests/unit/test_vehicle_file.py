@@ -32,6 +32,15 @@ def test_missing_field_named():
     assert "bad.toml" in msg and "hull" in msg and "'diameter'" in msg
 
 
+def test_a_misspelt_field_is_named_with_the_one_it_should_be():
+    # a required key misspelt is missing first; the message names the spelling the file has
+    msg = bad(lambda d: d["fins"].__setitem__("max_angel_deg", d["fins"].pop("max_angle_deg")))
+    assert "missing field 'max_angle_deg'" in msg and "'max_angel_deg'" in msg
+    # a key merely alike (another field) is not taken for a typo
+    msg = bad(lambda d: d["mass"].pop("Iyy"))
+    assert "missing field 'Iyy'" in msg and "typo" not in msg
+
+
 def test_wrong_type_named_with_value():
     msg = bad(lambda d: d["fins"].__setitem__("span", "wide"))
     assert "fins.span" in msg and "'wide'" in msg and "number" in msg
