@@ -4,8 +4,13 @@
 * :func:`heading_rudder` - heading (full line) with the rudder (dashed), Fig. 5;
 * :func:`depth_elevator` - depth (down positive, drawn downwards) with the elevator;
 * :func:`speed_rpm` - speed through the water and propeller rpm;
-* :func:`cpu_per_role` - CPU use of every role over time, Eq. (10) (Fig. 7);
+* :func:`cpu_per_role` - CPU use of every role over time, Eq. (10) (Fig. 7); in a
+  lockstep run the share of the real-time budget that Eq. (10) is there;
 * :func:`tet_per_role` - task execution time of every role over time.
+
+Health samples a role published after its run ended, while it held its final
+state and waited to be stopped (``holding`` true), are left out of those two
+and of :func:`cpu_summary` (:func:`running`).
 
 Each takes the series of a run (``dict`` topic suffix -> ``dict`` field ->
 numpy array, plus ``_rx``: receive time in s since the first sample, and
@@ -20,6 +25,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from dashboards.headings import near_deg  # noqa: E402
 
 Series = dict[str, dict[str, np.ndarray]]
 FIGSIZE = (8.0, 5.5)
@@ -75,6 +82,15 @@ def _setpoints(s: Series, field: str, scale=lambda v: v):
     return t, v
 
 
+def heading_setpoints_deg(t_sp, sp_rad, t, psi) -> tuple[np.ndarray, np.ndarray]:
+    """Heading set-points (rad, at times ``t_sp``) in degrees, each on the turn nearest
+    the unwrapped truth heading (``psi`` at times ``t``) at its time, as the live
+    dashboard draws them: a set-point of 200 deg beside a truth at 190 deg reads 200,
+    not -160."""
+    ref = np.interp(np.asarray(t_sp, float), np.asarray(t, float), heading_deg(psi))
+    return np.asarray(t_sp, float), near_deg(np.asarray(sp_rad, float), ref)
+
+
 def _step(ax, t, v, t_end, **kw):
     """Set-points as steps, up to the end of the state (later ones are not drawn)."""
     keep = t <= t_end
@@ -125,9 +141,10 @@ def heading_rudder(s: Series, subtitle: str | None = None):
         return _finish(_empty(fig, a1, "simulator/state"), "Heading and rudder", subtitle)
     t = st["t"]
     a1.plot(*_gapped(st, t, heading_deg(st["psi"])), color=C_TRUTH, lw=1.8, label="heading ψ (truth)")
-    sp = _setpoints(s, "heading", _deg)
+    sp = _setpoints(s, "heading")
     if sp is not None:
-        _step(a1, *sp, t[-1], color=C_SP, lw=1.0, ls=":", label="heading set-point")
+        _step(a1, *heading_setpoints_deg(sp[0], sp[1], t, st["psi"]), t[-1], color=C_SP, lw=1.0, ls=":",
+              label="heading set-point")
     comp = s.get("simulator/sensors/compass")
     if comp and len(comp["t"]):
         a1.plot(*_gapped(comp, comp["t"], heading_deg(comp["heading"])), color="0.6", lw=0.8, alpha=0.8, label="compass (magnetic)")
@@ -199,34 +216,108 @@ def speed_rpm(s: Series, subtitle: str | None = None):
     return _finish(fig, "Speed and propeller rpm (dashed: command)", subtitle)
 
 
+def holding(h: dict) -> np.ndarray:
+    """Per health sample: published after its role's run ended, while the role held
+    its final state and waited to be stopped (``holding`` true; absent, None or NaN,
+    as in older recordings: false)."""
+    n = len(h.get("_rx", h.get("t", ())))
+    v = h.get("holding")
+    if v is None or len(v) != n:
+        return np.zeros(n, bool)
+    return np.array([x is not None and x == x and bool(x) for x in v], bool)
+
+
+def running(h: dict) -> dict:
+    """One health topic's series without its ``holding`` samples (:func:`holding`):
+    an idle loop's timing after the run is not the run's.  ``_gaps`` follows the
+    samples kept; where samples were taken out between kept ones the line breaks."""
+    hold = holding(h)
+    if not hold.any():
+        return h
+    keep = ~hold
+    n = keep.size
+    out = {k: np.asarray(v)[keep] for k, v in h.items() if k != "_gaps" and np.ndim(v) == 1 and len(v) == n}
+    new = np.cumsum(keep) - 1                   # old index -> new index of the last kept sample up to it
+    kept = np.flatnonzero(keep)
+    g = {int(new[i]) for i in np.asarray(h.get("_gaps", ()), int) if 0 <= new[i] < kept.size - 1}
+    g |= {int(new[a]) for a, b in zip(kept[:-1], kept[1:]) if b - a > 1}
+    out["_gaps"] = np.array(sorted(g), int)
+    return out
+
+
+def _health(s: Series) -> dict[str, dict]:
+    """role -> its health series without the ``holding`` samples (:func:`running`)."""
+    return {k.split("/")[0]: running(v) for k, v in s.items() if k.endswith("/health")}
+
+
 def _health_roles(s: Series, field: str) -> list[str]:
-    """The roles whose health samples (with ``field``) the recording holds."""
-    return sorted(k.split("/")[0] for k, v in s.items() if k.endswith("/health") and len(v.get(field, [])))
+    """The roles whose health samples of the run (with ``field``) the recording holds."""
+    return sorted(r for r, v in _health(s).items() if len(v.get(field, [])))
 
 
-def cpu_per_role(s: Series, subtitle: str | None = None):
+def _finite_mean_pct(a) -> float | None:
+    a = np.asarray(a if a is not None else [], float)
+    a = a[np.isfinite(a)]
+    return float(100.0 * a.mean()) if a.size else None
+
+
+def cpu_summary(s: Series) -> dict[str, dict]:
+    """role -> Eq. (10) over its run, in %: ``mean`` and ``max`` of ``cpu``, ``process_mean``
+    of ``proc_cpu`` (None: no value), the ``samples`` they are of and the ``holding``
+    samples left out (:func:`holding`).  What the legend of :func:`cpu_per_role` says,
+    and ``summary.json``'s ``cpu_pct``."""
+    out = {}
+    for k, v in s.items():
+        if not k.endswith("/health") or not len(v.get("cpu", [])):
+            continue
+        h = running(v)
+        if not len(h.get("cpu", [])):
+            continue
+        cpu = np.asarray(h["cpu"], float)
+        out[k.split("/")[0]] = {"mean": float(100.0 * np.mean(cpu)), "max": float(100.0 * np.max(cpu)),
+                                "process_mean": _finite_mean_pct(h.get("proc_cpu")), "samples": int(cpu.size),
+                                "holding": int(len(v["cpu"]) - cpu.size)}
+    return out
+
+
+def _cpu_words(clock: str | None) -> tuple[str, str, str]:
+    """(title, title with nothing to draw, axis label) of Eq. (10) under the recording's
+    clock: in lockstep TET/T_TS is the share of the real-time budget a role's step
+    takes, not its CPU use (None, an older recording: CPU use, as it was titled)."""
+    if clock == "lockstep":
+        # (the dashed lines are said in the subtitle: the title is as long as the figure is wide)
+        return ("Share of the real-time budget (TET/T_TS), Eq. (10)", "Share of the real-time budget per role",
+                "share of the real-time budget [%]")
+    return "CPU use per role, Eq. (10): TET / T_TS (dashed: the whole process)", "CPU use per role", "CPU use [%]"
+
+
+def cpu_per_role(s: Series, subtitle: str | None = None, clock: str | None = None):
+    """Eq. (10) of every role over the run; ``clock``: the recording's (its ``hil``
+    metadata's ``clock``), "lockstep" titles it the share of the real-time budget."""
     fig, ax = plt.subplots(figsize=FIGSIZE)
-    roles = _health_roles(s, "cpu")
+    title, title_empty, ylabel = _cpu_words(clock)
+    health = _health(s)
+    means = cpu_summary(s)
+    roles = sorted(means)
     if not roles:
-        return _finish(_empty(fig, ax, "*/health samples"), "CPU use per role", subtitle)
+        return _finish(_empty(fig, ax, "*/health samples"), title_empty, subtitle)
     for r in roles:
-        h = s[f"{r}/health"]
-        (ln,) = ax.plot(h["_rx"], 100.0 * h["cpu"], lw=1.6, marker=".", ms=4,
-                        label=f"{r} (mean {100.0 * float(np.mean(h['cpu'])):.1f} %)")
+        h = health[r]
+        (ln,) = ax.plot(*_gapped(h, h["_rx"], 100.0 * h["cpu"]), lw=1.6, marker=".", ms=4,
+                        label=f"{r} (mean {means[r]['mean']:.1f} %)")
         pc = np.asarray(h.get("proc_cpu", []), float)
-        if pc.size and np.isfinite(pc).any():
+        if means[r]["process_mean"] is not None:
             # the process's CPU (every thread: Zenoh's, the clock's spin), what Eq. (10) leaves out
-            ax.plot(h["_rx"], 100.0 * pc, lw=1.0, ls="--", color=ln.get_color(),
-                    label=f"{r} process (mean {100.0 * float(np.nanmean(pc)):.1f} %)")
+            ax.plot(*_gapped(h, h["_rx"], 100.0 * pc), lw=1.0, ls="--", color=ln.get_color(),
+                    label=f"{r} process CPU (mean {means[r]['process_mean']:.1f} %)")
     ax.set_xlabel("time since the start of the recording [s]")
-    ax.set_ylabel("CPU use [%]")
-    top = max(float(np.nanmax(100.0 * np.fmax(s[f"{r}/health"]["cpu"], s[f"{r}/health"].get("proc_cpu", 0.0))))
-              for r in roles)
+    ax.set_ylabel(ylabel)
+    top = max(float(np.nanmax(100.0 * np.fmax(health[r]["cpu"], health[r].get("proc_cpu", 0.0)))) for r in roles)
     ax.set_ylim(0, max(10.0, 1.1 * top))
     ax.grid(True, alpha=0.4)
     # below the axes: two entries a role, twelve for a full run, never over the lines
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), fontsize=8, ncol=3, frameon=False)
-    return _finish(fig, "CPU use per role, Eq. (10): TET / T_TS (dashed: the whole process)", subtitle or
+    return _finish(fig, title, subtitle or
                    "full: Eq. (10) (event-driven loops: busy share; recorder: process CPU); "
                    "dashed: every thread's CPU")
 
@@ -235,11 +326,12 @@ def tet_per_role(s: Series, subtitle: str | None = None):
     """Task execution time per role over the run (paper §5.3): p99 (full) and max (dotted)
     of each health window, in ms, log scale, against each role's period (dashed)."""
     fig, ax = plt.subplots(figsize=FIGSIZE)
+    health = _health(s)
     roles = _health_roles(s, "tet_p99")
     if not roles:
         return _finish(_empty(fig, ax, "*/health samples"), "Task execution time per role", subtitle)
     for r in roles:
-        h = s[f"{r}/health"]
+        h = health[r]
         def ms(a):                   # in ms; a window with no iteration yet (TET 0) is not drawn
             a = 1e3 * np.asarray(a, float)
             return np.where(a > 0, a, np.nan)

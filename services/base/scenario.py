@@ -117,6 +117,8 @@ class Envelope:
     fin_max_deg: float      # deg
     prop_rps_max: float     # 1/s
     trim: str = ""          # a word on a vehicle far from neutral buoyancy (its speeds are then a sink's)
+    top_speed: float = math.inf   # m/s, the steady speed at full power ahead as run, not rounded (speed_ahead is
+                                  # it rounded up to 0.1 m/s): an approach speed above it is never reached
 
     @classmethod
     def of(cls, vehicle_file: str | Path | None = None) -> "Envelope":
@@ -140,14 +142,14 @@ class Envelope:
         v = load_vehicle(path)
         rps = v.motor.max_rpm / 60.0
         m, e = VehicleModel(v), make_env()
-        speeds = []
+        steady = []
         for n in (rps, -rps):        # full power ahead / astern from rest, 60 s at 10 Hz
             x = m.initial_state(depth=20.0)     # (the steady speed agrees with 100 Hz's to 1e-9)
             c = m.command(prop_rps=n)
             for _ in range(600):
                 m.step(x, c, 0.1, e)
-            # the steady speed, rounded up to 0.1 m/s
-            speeds.append(math.ceil(abs(float(x[0])) * 10.0) / 10.0 if np.isfinite(x[0]) else 0.0)
+            steady.append(abs(float(x[0])) if np.isfinite(x[0]) else 0.0)
+        speeds = [math.ceil(sp * 10.0) / 10.0 for sp in steady]   # the scenario bounds: rounded up to 0.1 m/s
         depth_max = math.inf
         depth = SensorSuite(v, {}, 0).by_name.get("depth")   # the vehicle's depth sensor, defaults filled in
         if depth is not None and depth.enabled and math.isfinite(depth.p_max):
@@ -160,7 +162,7 @@ class Envelope:
                 depth_max = math.floor(lo)
         from services.simulator.cli import trim_note
         return cls(str(path), speeds[0], speeds[1], depth_max, round(math.degrees(v.fins.max_angle), 9), rps,
-                   trim_note(m) or "")
+                   trim_note(m) or "", steady[0])
 
     @property
     def initial(self) -> dict[str, Bound | None]:

@@ -27,6 +27,7 @@ import numpy as np
 import rerun as rr
 
 from dashboards import blueprint as bp
+from dashboards.headings import near_deg
 from protocols.schema import SampleError
 from protocols.topics import REGISTRY, ROLES, health_topic
 
@@ -42,7 +43,7 @@ _STYLE: dict[str, tuple[str, tuple[int, int, int]]] = {
     f"{bp.DEPTH}/sensor": ("depth sensor", (255, 170, 60)),
     f"{bp.DEPTH}/setpoint": ("set-point", (200, 200, 200)),
     f"{bp.HEADING}/truth": ("heading (truth)", (80, 170, 255)),
-    f"{bp.HEADING}/compass": ("compass", (255, 170, 60)),
+    f"{bp.HEADING}/compass": ("compass (magnetic)", (255, 170, 60)),
     f"{bp.HEADING}/setpoint": ("set-point", (200, 200, 200)),
     f"{bp.SPEED}/water": ("speed through water", (80, 170, 255)),
     f"{bp.SPEED}/surge": ("surge u", (120, 220, 120)),
@@ -73,20 +74,6 @@ MAX_OTHER_ROLES = 32
 _ROLE_NAME = re.compile(r"[A-Za-z0-9_\-]{1,64}")
 
 
-def _wrap_deg(a_rad: float) -> float:
-    """Heading in degrees, 0 <= h < 360 (a person reads compass headings)."""
-    return math.degrees(a_rad) % 360.0
-
-
-def _near_deg(a_rad: float, ref_deg: float | None) -> float:
-    """The heading in degrees, as the turn of ``a_rad`` nearest ``ref_deg``
-    (so a plot runs on through north instead of jumping 360 deg);
-    0 <= h < 360 when there is no reference yet."""
-    if ref_deg is None:
-        return _wrap_deg(a_rad)
-    return ref_deg + ((math.degrees(a_rad) - ref_deg + 180.0) % 360.0 - 180.0)
-
-
 @dataclass
 class _Series:
     t: list = field(default_factory=list)
@@ -100,6 +87,7 @@ class Stats:
     ignored: int = 0          # topics the dashboard does not draw
     other_roles: int = 0      # roles outside the dashboard's own whose health is drawn (<= MAX_OTHER_ROLES)
     over_cap: int = 0         # health samples of roles beyond those: counted, not drawn
+    holding: int = 0          # health samples published while a role held after its run: not drawn
     decimated: int = 0        # dropped by max_rate
     flushes: int = 0
     rows: int = 0             # rows sent to Rerun
@@ -262,6 +250,11 @@ class Dashboard:
         if topic.role not in self._others and suffix not in REGISTRY:
             self._admit(topic)
         name = topic.name
+        if name == "health" and s.get("holding"):
+            # published after the role's run ended, while it waits to be stopped: an idle
+            # loop's timing, not the run's (absent, as in older samples: the run's)
+            self.stats.holding += 1
+            return False
         if self.max_rate is not None and name != "health" and suffix != "base/command":
             last = self._last_kept.get(suffix)
             # (a thousandth of the interval of slack: sample times are sums of float steps)
@@ -494,7 +487,7 @@ def _state(d: Dashboard, s: dict, t: float, role: str) -> None:
     d._fin_d.append(tuple(s.get(f"delta_{i}", 0.0) for i in range(1, len(d.fins) + 1)))
     d.scalar(f"{bp.DEPTH}/truth", t, z)
     # continuous through north (unwrapped): starts in 0..360, then follows the turns
-    d._heading_deg = _near_deg(s["psi"], d._heading_deg)
+    d._heading_deg = near_deg(s["psi"], d._heading_deg)
     d.scalar(f"{bp.HEADING}/truth", t, d._heading_deg)
     d.scalar(f"{bp.SPEED}/water", t, s["speed"])
     d.scalar(f"{bp.SPEED}/surge", t, s["u"])
@@ -533,7 +526,7 @@ def _depth_sensor(d: Dashboard, s: dict, t: float, role: str) -> None:
 
 def _compass(d: Dashboard, s: dict, t: float, role: str) -> None:
     if s["valid"]:
-        d.scalar(f"{bp.HEADING}/compass", t, _near_deg(s["heading"], d._heading_deg))
+        d.scalar(f"{bp.HEADING}/compass", t, near_deg(s["heading"], d._heading_deg))
 
 
 def _gps(d: Dashboard, s: dict, t: float, role: str) -> None:
@@ -593,7 +586,7 @@ def _draw_setpoint(d: Dashboard, t: float, cmd) -> None:
     mode, depth, heading, speed = cmd
     if mode == "auto":
         d.scalar(f"{bp.DEPTH}/setpoint", t, depth)
-        d.scalar(f"{bp.HEADING}/setpoint", t, _near_deg(heading, d._heading_deg))
+        d.scalar(f"{bp.HEADING}/setpoint", t, near_deg(heading, d._heading_deg))
         d.scalar(f"{bp.SPEED}/setpoint", t, speed)
 
 

@@ -121,15 +121,6 @@ def load_series(path: str | Path, notes: dict | None = None) -> tuple[dict, dict
     return out, md
 
 
-def _nanmean_pct(a) -> float | None:
-    """Mean in %, of the finite values (an optional field may be NaN: 'no value'); None if none."""
-    if a is None:
-        return None
-    a = np.asarray(a, float)
-    a = a[np.isfinite(a)]
-    return float(100 * a.mean()) if a.size else None
-
-
 def _rng(a) -> list[float] | None:
     a = np.asarray(a, float)
     return [float(np.nanmin(a)), float(np.nanmax(a))] if a.size else None
@@ -149,7 +140,10 @@ def make_report(path: str | Path, out: str | Path, dpi: int = 120) -> dict:
         sub += f"  ·  {md['started_utc']}"
     files = {}
     for name, fn in rp.FIGURES.items():
-        fig = fn(series, None if name in ("cpu", "tet") else sub)
+        if name == "cpu":            # (Eq. 10 is CPU use in realtime, a budget share in lockstep)
+            fig = fn(series, None, clock=md.get("clock"))
+        else:
+            fig = fn(series, None if name == "tet" else sub)
         p = out / f"{name}.png"
         fig.savefig(p, dpi=dpi)
         rp.plt.close(fig)
@@ -168,10 +162,7 @@ def make_report(path: str | Path, out: str | Path, dpi: int = 120) -> dict:
             "elevator_deg": _rng(np.degrees(st["delta_e"])), "speed_m_s": _rng(st["speed"]),
             "rpm": _rng(60.0 * st["prop_rps"]),
         }
-    summary["cpu_pct"] = {k.split("/")[0]: {"mean": float(100 * np.mean(v["cpu"])), "max": float(100 * np.max(v["cpu"])),
-                                            "process_mean": _nanmean_pct(v.get("proc_cpu")),
-                                            "samples": int(len(v["cpu"]))}
-                          for k, v in series.items() if k.endswith("/health") and len(v.get("cpu", []))}
+    summary["cpu_pct"] = rp.cpu_summary(series)   # (health published while holding after the run left out)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
 

@@ -111,7 +111,9 @@ def _plot(fn, runs, path, title) -> bool:
 def _speed_error(tool: str, speed: float, vehicle_file, name: str) -> str | None:
     """An approach speed the vehicle cannot reach, or None.  Above its speed at full
     power the propeller saturates and the maneuver runs slower than it says (a
-    5 m/s turning circle of a 3 m/s vehicle read as a 47 % speed loss)."""
+    5 m/s turning circle of a 3 m/s vehicle read as a 47 % speed loss).  The bound is
+    the steady speed itself (``Envelope.top_speed``), not the scenarios' bound rounded
+    up to 0.1 m/s, and is said to the 0.1 mm/s below it: that figure is accepted."""
     if not 0 < speed <= 5:
         return f"hil maneuver {tool}: --speed {speed}: expected 0 < speed <= 5 m/s"
     from services.base.scenario import Envelope, ScenarioError
@@ -119,9 +121,10 @@ def _speed_error(tool: str, speed: float, vehicle_file, name: str) -> str | None
         env = Envelope.of(vehicle_file)
     except ScenarioError:
         return None                       # (the model's own load names a broken file)
-    if speed > env.speed_ahead:
+    top = min(env.top_speed, env.speed_ahead)
+    if speed > top:
         return (f"hil maneuver {tool}: --speed {speed:g}: above what {name} reaches at full power "
-                f"({env.speed_ahead:.2f} m/s)")
+                f"(its steady speed, {math.floor(top * 1e4) / 1e4:.4f} m/s)")
     return None
 
 
@@ -170,6 +173,17 @@ def _progress(i, n, what):
         print(f"\r{what} {i}/{n}", end="" if i < n else "\n", file=sys.stderr, flush=True)
 
 
+def turning_run(rudder_deg: float, m: dict, s: dict) -> dict:
+    """One run of the turning plot (dashboards.maneuver_plots.plot_turning): its legend
+    names the side and the steady diameter (``diameter_m``, the fitted circle's) as such,
+    beside the table's tactical one; no metrics go with it (run_turning has no circle
+    centre to draw, and the plot's own label would say a bare "D")."""
+    label = f"rudder {rudder_deg:g} deg, {m['direction']}"
+    if m.get("diameter_m") is not None:
+        label += f"  (steady D = {m['diameter_m']:.1f} m)"
+    return dict(t=s["t"], north=s["north"], east=s["east"], psi=s["psi"], rudder=s["rudder"], label=label)
+
+
 def cmd_turning(args) -> int:
     from .maneuvers import run_turning
 
@@ -197,8 +211,7 @@ def cmd_turning(args) -> int:
             return 1
         m, s = out
         results.append(m)
-        runs.append(dict(t=s["t"], north=s["north"], east=s["east"], psi=s["psi"], rudder=s["rudder"],
-                         label=f"rudder {r:g} deg", metrics=m | {"center_north_m": None}))
+        runs.append(turning_run(r, m, s))
     _progress(len(args.rudder), len(args.rudder), "turning")
     if args.plot:
         from dashboards.maneuver_plots import plot_turning
@@ -210,10 +223,11 @@ def cmd_turning(args) -> int:
     if args.json:
         print(json.dumps(results, indent=2))
     else:
-        print(f"{'rudder':>7} {'radius':>7} {'diameter':>9} {'tactical':>9} {'advance':>8} {'transfer':>9} {'speed':>6}")
-        print(f"{'deg':>7} {'m':>7} {'m':>9} {'m':>9} {'m':>8} {'m':>9} {'m/s':>6}")
+        print(f"{'rudder':>7} {'side':>9} {'radius':>7} {'diameter':>9} {'tactical':>9} {'advance':>8} "
+              f"{'transfer':>9} {'speed':>6}")
+        print(f"{'deg':>7} {'':>9} {'m':>7} {'m':>9} {'m':>9} {'m':>8} {'m':>9} {'m/s':>6}")
         for m in results:
-            print(f"{m['rudder_deg']:7.1f} {_fmt(m['radius_m']):>7} {_fmt(m['diameter_m']):>9} "
+            print(f"{m['rudder_deg']:7.1f} {m['direction']:>9} {_fmt(m['radius_m']):>7} {_fmt(m['diameter_m']):>9} "
                   f"{_fmt(m['tactical_diameter_m']):>9} {_fmt(m['advance_m']):>8} {_fmt(m['transfer_m']):>9} "
                   f"{_fmt(m['speed_mps']):>6}")
         for m in results:

@@ -137,7 +137,8 @@ def run_turning(model: VehicleModel, rudder_deg: float, speed: float = 1.0, *, s
            "tactical_diameter_m": m["tactical_diameter_m"], "advance_m": m["advance_m"],
            "transfer_m": m["transfer_m"], "speed_mps": m["speed_mps"], "approach_speed_mps": speed,
            "direction": "port" if m["direction"] < 0 else "starboard",
-           "max_depth_change_m": float(np.max(np.abs(s["depth"] - depth)))}
+           # from the rudder step on: the approach's own settling is the same at every rudder angle
+           "max_depth_change_m": float(np.max(np.abs(s["depth"][s["t"] >= APPROACH] - depth)))}
     return out, s
 
 

@@ -312,3 +312,29 @@ def test_platform_plate_follows_the_pose(run):
     assert len(t) == 20                                          # the pose samples, 10 Hz for 2 s
     assert np.allclose(q, euler_to_quaternion(0.1, -0.1, 0.0), atol=1e-6)
     assert {"platform", "platform/plate", "platform/plate/forward"} <= rb.entity_paths
+
+
+def test_the_compass_series_is_named_magnetic(run):
+    """The compass reads magnetic heading (declination, hard iron): its legend said
+    "compass" beside the truth, as if the two measured the same thing."""
+    path, _, _ = run
+    _, names = read_rrd(path)._rows("plots/heading/compass", "SeriesLines:names")
+    assert names == [["compass (magnetic)"]], names
+
+
+def test_health_published_while_holding_after_the_run_is_not_drawn(tmp_path):
+    """The simulator publishes health while it holds the final state after its run
+    (holding = true): an idle loop's timing, drawn as if it were the run's."""
+    d, rec = new_dash(tmp_path / "hold.rrd")
+    for k, (cpu, hold) in enumerate([(0.30, None), (0.40, False), (0.01, True), (0.02, True)]):
+        h = blank(HEALTH["simulator"], t=0.5 * k, seq=k, period=0.01, tet_p50=1e-4, tet_p99=2e-4,
+                  tet_max=5e-4, cpu=cpu)
+        h.pop("holding", None)
+        if hold is not None:
+            h["holding"] = hold
+        assert d.log_sample("simulator/health", h) is (hold is not True)
+    d.flush()
+    close(d, rec)
+    assert d.stats.holding == 2 and d.stats.rejected == 0
+    t, cpu = read_rrd(tmp_path / "hold.rrd").scalars("health/cpu/simulator")
+    assert np.allclose(t, [0.0, 0.5]) and np.allclose(cpu, [30.0, 40.0])

@@ -5,7 +5,11 @@ import sys
 
 import pytest
 
-from services.simulator.maneuvers import run_turning, run_zigzag
+import math
+
+import numpy as np
+
+from services.simulator.maneuvers import APPROACH, DEPTH, run_turning, run_zigzag
 from services.simulator.model import VehicleModel
 from services.simulator.vehicle import load_vehicle
 
@@ -18,7 +22,7 @@ def model():
 
 
 def test_turning_radius_falls_with_rudder_and_is_of_the_papers_order(model):
-    radii = {}
+    radii, dz = {}, {}
     for d in (5, 10, 15, 20):
         m, s = run_turning(model, d)
         radii[d] = m["radius_m"]
@@ -26,6 +30,11 @@ def test_turning_radius_falls_with_rudder_and_is_of_the_papers_order(model):
         assert m["advance_m"] > 0
         assert m["speed_mps"] < 1.0  # speed loss in the turn
         assert m["max_depth_change_m"] < 0.5  # depth held
+        # measured from the rudder step on (it took in the approach, the same at every angle)
+        turn = s["t"] >= APPROACH
+        assert m["max_depth_change_m"] == pytest.approx(float(np.max(np.abs(s["depth"][turn] - DEPTH))))
+        dz[d] = m["max_depth_change_m"]
+    assert len(set(dz.values())) == 4, dz
     assert radii[5] > radii[10] > radii[15] > radii[20]
     # the model is not fitted to Table 1; it must land in its neighbourhood (factor 1.6)
     for d, r in PAPER_TABLE1.items():
@@ -80,11 +89,41 @@ def test_maneuver_cli_rejects_bad_input():
 def test_maneuver_cli_refuses_a_speed_the_vehicle_cannot_reach():
     """5 m/s was taken: the propeller saturated, the run went at 3 m/s and the output
     said 5 m/s (a 47 % speed loss that was not there)."""
+    from services.base.scenario import Envelope
+
+    top = Envelope.of().top_speed
+    said = f"{math.floor(top * 1e4) / 1e4:.4f}"
+    assert 3.25 < top < 3.26 and said == "3.2569", top
     out = _hil("maneuver", "turning", "--rudder", "10", "--speed", "5")
     assert out.returncode == 2
-    assert "--speed 5: above what pirajuba reaches at full power (3.30 m/s)" in out.stderr, out.stderr
+    assert f"--speed 5: above what pirajuba reaches at full power (its steady speed, {said} m/s)" in out.stderr, \
+        out.stderr
     out = _hil("maneuver", "zigzag", "--speed", "3.6")
     assert out.returncode == 2 and "above what pirajuba reaches at full power" in out.stderr
+    # 3.3 m/s was taken (the bound was the steady speed rounded up to 0.1 m/s); the run went at 3.27
+    out = _hil("maneuver", "turning", "--rudder", "20", "--speed", "3.3")
+    assert out.returncode == 2 and f"--speed 3.3: above what pirajuba reaches at full power (its steady speed, " \
+        f"{said} m/s)" in out.stderr, out.stderr
+    out = _hil("maneuver", "turning", "--rudder", "20", "--speed", said, "--json")      # the figure said: taken
+    assert out.returncode == 0, out.stderr
+    (r,) = json.loads(out.stdout)
+    assert r["approach_speed_mps"] == float(said) and r["speed_mps"] < float(said)
+
+
+def test_turning_table_says_the_side_and_the_plot_the_steady_diameter(model):
+    """--rudder -10 printed a table identical to +10's, no side said; the plot's legend
+    said "D = 16.8 m" beside the table's tactical 16.96 m, not which diameter it was."""
+    from services.simulator.cli import turning_run
+
+    out = _hil("maneuver", "turning", "--rudder", "10", "-10")
+    assert out.returncode == 0, out.stderr
+    head, units, pos, neg = out.stdout.splitlines()[:4]
+    assert head.split()[:2] == ["rudder", "side"], head
+    assert pos.split()[:2] == ["10.0", "port"] and neg.split()[:2] == ["-10.0", "starboard"], out.stdout
+    m, s = run_turning(model, 5)
+    run = turning_run(5, m, s)
+    assert run["label"] == f"rudder 5 deg, port  (steady D = {m['diameter_m']:.1f} m)"
+    assert "metrics" not in run           # (the plot adds a bare "D = ..." to a run with metrics)
 
 
 def test_plot_paths_name_the_file_written(tmp_path):

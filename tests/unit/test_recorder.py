@@ -583,6 +583,39 @@ def test_a_report_of_health_with_no_process_cpu_value_stays_valid_json(tmp_path)
     assert s["cpu_pct"]["simulator"]["process_mean"] == pytest.approx(40.0)
 
 
+def test_a_report_leaves_out_the_hold_and_names_eq_10_after_the_clock(tmp_path):
+    """Health published while holding after the run (idle) is not in the summary's means, and a
+    lockstep recording's cpu.png is titled a share of the real-time budget, not CPU use."""
+    from services.recorder.report import make_report
+
+    p = tmp_path / "hold.mcap"
+    rec = McapRecorder(p, metadata=run_metadata(vehicle=V, extra={"clock": "lockstep"}))
+    for j in range(6):
+        h = health_sample("simulator", j, 0.3 if j < 4 else 0.001)
+        h["proc_cpu"] = 0.5 if j < 4 else 0.005
+        if j >= 4:
+            h["holding"] = True
+        rec.write(T.HEALTH["simulator"].key(V), encode(T.HEALTH["simulator"], h), T0_NS + j * 10**9)
+    rec.close()
+    titles = []
+    import matplotlib.figure
+    real = matplotlib.figure.Figure.savefig
+
+    def spy(fig, *a, **kw):
+        titles.extend(ax.get_title() for ax in fig.axes)
+        titles.append(fig._suptitle.get_text() if fig._suptitle is not None else "")
+        return real(fig, *a, **kw)
+    matplotlib.figure.Figure.savefig = spy
+    try:
+        s = make_report(p, tmp_path / "rep")
+    finally:
+        matplotlib.figure.Figure.savefig = real
+    c = s["cpu_pct"]["simulator"]
+    assert c["mean"] == pytest.approx(30.0) and c["process_mean"] == pytest.approx(50.0)
+    assert c["samples"] == 4 and c["holding"] == 2
+    assert any("real-time budget" in t for t in titles) and not any("CPU use" in t for t in titles)
+
+
 def test_a_forged_sample_in_a_recording_is_not_drawn_nor_fatal(tmp_path):
     """The recorder keeps what the roles refuse: a state with an extra field first made the
     report draw one sample of 200; a health with proc_cpu 'abc' ended it with a ValueError."""
