@@ -146,9 +146,9 @@ def health_topic(role: str) -> Topic:
         F("period", "s", "nominal loop period"),
         F("tet_p50", "s", "task execution time, median over the window"),
         F("tet_p99", "s"), F("tet_max", "s"),
-        F("cpu", "", "CPU use, Eq. (10): TET/T_TS, mean over the window (period 0: the loop's busy "
-                     "share of wall time)"),
-        F("cpu_max", "", "CPU use, max over the window"),
+        F("cpu", "", "CPU use, Eq. (10): TET/T_TS, mean over the window (pace 'input', or period 0: "
+                     "the loop's busy share of wall time)"),
+        F("cpu_max", "", "CPU use, max over the window (pace 'input': the busy share again)"),
         # (optional: health recorded, or published by a role, before they were declared stays readable)
         F("proc_cpu", "", "the process's CPU time (every thread: Zenoh's, the clock's spin) / wall time, "
                           "over the last health interval; what Eq. (10) leaves out shows here", optional=True),
@@ -164,6 +164,27 @@ def health_topic(role: str) -> Topic:
         I("dropped", "", "samples this role's subscribers' own buffers threw away, cumulative: the role "
                          "fell behind its input (not lost on the bus: that is gaps)", optional=True),
         S("dropped_on", "the subscriptions of those, the most first: 'ROLE/TOPIC N, ...' (empty: none)",
+          optional=True),
+        # (optional, as the ones above: health recorded before them stays readable; absent: as said)
+        S("pace", "what paces the loop: 'wall' (once per period of wall time: a realtime clock, the "
+                  "interface's tick; cpu is Eq. (10), an overrun a missed deadline), 'steps' (once per "
+                  "simulation step, lockstep: cpu is Eq. (10) of the simulated step, the share of a "
+                  "real-time budget, not the machine's load), 'input' (as its input comes, taking the newest "
+                  "and skipping what it is behind on: cpu is the loop's busy share of wall time, sum of "
+                  "TET / wall over the health interval, at most 1); absent: 'input' when period is 0, "
+                  "else not said", optional=True),
+        I("window_steps", "", "iterations the window's figures (tet_*, cpu, cpu_max, late_*) cover: the "
+                              "last ones (absent: the last 1000 at most)", optional=True),
+        F("late_p99", "s", "how late the loop woke up after its deadlines, 99th percentile over the window "
+                           "(a realtime clock's loop only): a step can overrun with a small TET when its "
+                           "wake-up was late", optional=True),
+        F("late_max", "s", "the latest wake-up of the window", optional=True),
+        B("holding", "published after the role's run ended, while it waits to be stopped (the simulator "
+                     "holding its final state): not the run's figures (absent: false)", optional=True),
+        F("wall_s", "s", "the publisher's monotonic clock (time.perf_counter) where proc_cpu's window "
+                         "ends: between two samples of one process, the wall time", optional=True),
+        F("proc_cpu_s", "s", "the process's CPU time (every thread) at wall_s: between two samples of one "
+                             "process, d(proc_cpu_s) / d(wall_s) is its CPU share over that span",
           optional=True),
     ), f"{role} timing health")
 

@@ -297,6 +297,120 @@ def _cut(name: str, n: int = 60) -> str:
 _PROC_CPU_MAX = 2.0 * (os.cpu_count() or 1)
 
 
+class RunCpu:
+    """Each started role's process CPU over the run (the report's ``proc_cpu_run``): its CPU
+    time over wall time from the run's start (every role alive) to its end (the base ended),
+    every health window weighted by its length, none of a hold (``holding``: the run was over
+    for the role), none before the start (the roles' own start-up, a loop waiting for its first
+    step) but for the part of the first window that lies inside the run.
+
+    A window is the span between two samples of one role: with the health's ``wall_s`` and
+    ``proc_cpu_s`` (its process's clock and CPU time) exactly d(proc_cpu_s) / d(wall_s) over
+    d(wall_s); without them (older roles, the recorder's own health) the sample's ``proc_cpu``
+    over the time since the role's previous sample came.  A role's first sample (no window
+    before it: its proc_cpu is 0.0) counts nothing.  Two numbers a role, whatever its rate."""
+
+    def __init__(self):
+        self._prev: dict[str, tuple] = {}   # role -> (arrival, (wall_s, proc_cpu_s) | None)
+        self._acc: dict[str, list] = {}     # role -> [CPU s, wall s] of the run's windows
+
+    @staticmethod
+    def _clock(sample) -> tuple[float, float] | None:
+        w, c = sample.get("wall_s"), sample.get("proc_cpu_s")
+        if isinstance(w, float) and isinstance(c, float) and math.isfinite(w) and math.isfinite(c):
+            return w, c
+        return None
+
+    def add(self, role: str, sample: dict, now: float, t_start: float | None, t_end: float | None) -> None:
+        """A health sample of `role` that came at `now` (time.monotonic(), as the run's bounds)."""
+        prev = self._prev.get(role)
+        clock = self._clock(sample)
+        self._prev[role] = (now, clock)
+        if (prev is None or t_start is None or now <= t_start or t_end is not None
+                or sample.get("holding") is True):
+            return
+        a0, clock0 = prev
+        gap = now - a0
+        if gap <= 0:
+            return
+        wall = share = None
+        if clock is not None and clock0 is not None:
+            dw, dc = clock[0] - clock0[0], clock[1] - clock0[1]
+            # the same process (its CPU time did not go back) and a span the arrivals bear out
+            if 0 < dw <= 2 * gap + 0.5 and dc >= 0:
+                wall, share = dw, dc / dw
+        if wall is None:
+            pc = sample.get("proc_cpu")
+            if not isinstance(pc, float):
+                return
+            wall, share = gap, pc
+        if not 0.0 <= share <= _PROC_CPU_MAX:
+            return
+        w = wall * min(1.0, (now - t_start) / gap)      # the part inside the run
+        acc = self._acc.setdefault(role, [0.0, 0.0])
+        acc[0] += share * w
+        acc[1] += w
+
+    def share(self, role: str) -> float | None:
+        acc = self._acc.get(role)
+        return acc[0] / acc[1] if acc and acc[1] > 0 else None
+
+    def __contains__(self, role: str) -> bool:
+        return role in self._acc
+
+
+# what paces a loop, as its health says (services/runtime/health.py PACES)
+_PACES = ("wall", "steps", "input")
+
+
+def _ms(x) -> str:
+    return f"{x * 1e3:.3f}" if isinstance(x, float) and math.isfinite(x) else "-"
+
+
+def timing_text(h: dict, clock: str, proc_cpu_run=None) -> str:
+    """A role's timing in the summary, each figure named for what it is: the TET of the
+    health's window (the last steps, not the run) beside the run's worst; Eq. (10) as what
+    it is for the loop's pace (wall: TET/T_TS of a wall-clock period, and overruns, missed
+    deadlines, with the wake-up lateness that makes most of them; steps, lockstep: TET/T_TS of
+    the simulated step, a share of the real-time budget, and the steps over it; input: the
+    loop's busy share of wall time); and the process's CPU over the run."""
+    period = h.get("period")
+    pace = h.get("pace")
+    if pace not in _PACES:      # a health from before pace: by its period and the run's clock
+        pace = "input" if not period else "steps" if clock == "lockstep" else "wall"
+    n = h.get("window_steps")
+    if not _count(n):
+        steps = h.get("steps")
+        n = min(steps, 1000) if _count(steps) else None
+    last = f"last {n} steps" if n is not None else "last steps"
+    over = h.get("overruns")
+    over = over if _count(over) else "-"
+    parts = [f"TET p99 {_ms(h.get('tet_p99'))} ms ({last}; run max {_ms(h.get('tet_max_run'))} ms)"]
+    if pace == "wall":
+        late = ""
+        if isinstance(h.get("late_p99"), float):
+            late = f" (wake-up late p99 {_ms(h['late_p99'])} ms, max {_ms(h.get('late_max'))} ms; {last})"
+        parts += [f"overruns {over}{late}", f"Eq. (10) TET/T_TS {_pct(h.get('cpu'))}"]
+    elif pace == "steps":
+        parts += [f"budget share {_pct(h.get('cpu'))} (Eq. (10) of the simulated step, not the machine's load)",
+                  f"steps over the budget {over}"]
+    else:
+        parts.append(f"busy {_pct(h.get('cpu'))} of wall time")
+        if period:
+            parts.append(f"steps over the period {over}")
+    parts.append(f"process CPU {_pct(proc_cpu_run)} over the run")
+    return ", ".join(parts)
+
+
+def low_latency_line(sim_cfg) -> str | None:
+    """What the simulator's low-latency mode got (its config's low_latency), when it was on."""
+    ll = (sim_cfg or {}).get("low_latency") if isinstance(sim_cfg, dict) else None
+    if not isinstance(ll, dict) or ll.get("low_latency") is not True:
+        return None
+    got = "; ".join(f"{k} {v}" for k, v in ll.items() if k != "low_latency" and isinstance(v, str))
+    return f"simulator low-latency mode: {got}" if got else None
+
+
 def _pct(x) -> str:
     """A share as a percentage, '-' for none (an optional health field absent, or NaN)."""
     return f"{100 * x:.1f} %" if isinstance(x, float) and math.isfinite(x) else "-"
@@ -474,7 +588,7 @@ class Supervisor:
         self._others: set[str] = set()                # role names it did not start whose health is kept
         self._ignored = 0                             # health samples of other names, not kept
         self._ignored_names: list[str] = []           # the first few of those names (cut short)
-        self._proc_run: dict[str, list] = {}          # [sum, count] of proc_cpu over the run's health samples
+        self._proc_run = RunCpu()                     # each role's process CPU over the run (its health)
         self._lock = threading.Lock()
         self.events: list[str] = []
         self.configs: dict[str, dict | None] = {}
@@ -592,14 +706,10 @@ class Supervisor:
                     return
                 self._others.add(role)
             self.health[role] = dict(item.sample)
-            pc = item.sample.get("proc_cpu")
-            if (self.t_end is None and role in self.procs_planned and isinstance(pc, float)
-                    and 0.0 <= pc <= _PROC_CPU_MAX):
-                # each sample's window, while the run goes (the last one covers the stop as well); a sum
-                # and a count, not a list: samples on a role's key can come at any rate
-                acc = self._proc_run.setdefault(role, [0.0, 0])
-                acc[0] += pc
-                acc[1] += 1
+            if role in self.procs_planned:
+                # each window of the run, by its length (not the start-up, the hold, nor the stop);
+                # two numbers a role, not a list: samples on a role's key can come at any rate
+                self._proc_run.add(role, item.sample, time.monotonic(), self.t_alive, self.t_end)
 
     def _say_where_to_look(self) -> None:
         """Tell the person where the run's logs are and how to reach the dashboard
@@ -921,8 +1031,8 @@ class Supervisor:
                 "samples_out": h.get("samples_out"),
                 "rate_in_run": per_s(h.get("samples_in")),     # samples/s from all alive to the end
                 "rate_out_run": per_s(h.get("samples_out")),
-                # the process's CPU over every thread, mean of its health windows during the run
-                "proc_cpu_run": (self._proc_run[r][0] / self._proc_run[r][1]) if r in self._proc_run else None,
+                # the process's CPU over every thread, from all alive to the run's end (RunCpu)
+                "proc_cpu_run": self._proc_run.share(r),
                 "health": h,
                 "config": self.configs.get(r),
                 "log": str(p.log_path),
@@ -975,15 +1085,7 @@ class Supervisor:
         for r, e in rep["roles"].items():
             h = e["health"]
             if h:
-                # Eq. (10) (in lockstep: of the real-time budget, not the machine's load) and the
-                # process's own CPU, which counts its other threads too
-                eq10 = ("busy" if not h.get("period") else        # an event-driven loop: its busy share
-                        "budget" if rep["clock"] == "lockstep" else "CPU")
-                run_max = h.get("tet_max_run")
-                run_max = f"{run_max * 1e3:.2f}" if isinstance(run_max, float) and math.isfinite(run_max) else "-"
-                tet = (f"TET p99 {h['tet_p99'] * 1e3:.3f} ms (run max {run_max}), "
-                       f"overruns {h['overruns']}, {eq10} {100 * h['cpu']:.1f} %, "
-                       f"process {_pct(e.get('proc_cpu_run'))}")
+                tet = timing_text(h, rep["clock"], e.get("proc_cpu_run"))
             else:
                 tet = "no health"
             state = "alive" if e["alive"] else "DEAD" if e["died"] else "down"   # down: stopped before it was up
@@ -1022,6 +1124,9 @@ class Supervisor:
                                                             else "end") for e in eps[-5:])
                 print(f"  failsafe: engaged {n_fs} time{'s' if n_fs > 1 else ''} during the run ({spans}; "
                       "no actuator command for longer than the simulator's command timeout)", file=out)
+            line = low_latency_line(sim_cfg)
+            if line:
+                print(f"  {line}", file=out)
             behind = sim_cfg.get("behind_s")       # realtime: deadlines skipped after overruns
             if isinstance(behind, (int, float)) and behind > 0:
                 print(f"  simulator: {behind * 1e3:.0f} ms behind wall time by the end (overruns made it skip "

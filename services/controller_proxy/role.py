@@ -132,6 +132,9 @@ def main(argv: list[str] | None = None) -> int:
         node.announce()      # alive once subscribed
         h = node.health
         h.period = dt_nom
+        # lockstep: one answer per simulation step (Eq. (10), a budget share); realtime: it answers
+        # the newest state and skips those it is behind on, so its cpu is its busy share of wall time
+        h.pace = "steps" if d.clock == "lockstep" else "input"
         sched = CommandSchedule()
         last_k = None
         last_t = None

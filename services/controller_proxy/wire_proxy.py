@@ -726,6 +726,13 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
     node.announce()          # alive once subscribed
     h = node.health
     h.period = 1.0 / d.rate
+    # what paces the loop (its health's pace, and so what its cpu is): in lockstep one tick per
+    # simulation step ("steps": Eq. (10), a real-time budget share); in realtime it ticks the
+    # newest clock and skips the steps it is behind on ("input": not once per period, so its cpu
+    # is its busy share of wall time, sum of TET / wall; Eq. (10) counted each tick against one
+    # period and read past 100 % at 2 kHz).  The clock samples say the mode; until one has come,
+    # the deploy's clock.
+    h.pace = "steps" if d.clock == "lockstep" else "input"
     ledger = OperatorLedger()              # operator commands taken / refused, in the config for the base
     def dropped_senders() -> str:
         n = proxy.counters.get("sender", 0)
@@ -758,6 +765,7 @@ def _loop(node, proxy: WireProxy, d, stopper, base_cfg, answer_wait, child, log_
         proxy.last_wait = 0.0
         tick = clocks[-1].sample if clocks else None
         if clocks:
+            h.pace = "steps" if tick.get("mode") == "lockstep" else "input"
             proxy.new_run_at(float(clocks[0].sample["t"]))   # before this run's samples are routed
             # fallen behind (only the newest step is ticked) or a clock sample lost: the ones between go unasked
             skipped = clocks_skipped([c.sample["k"] for c in clocks] if len(clocks) > 1 else (), proxy.k,

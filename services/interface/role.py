@@ -349,6 +349,7 @@ def main(argv: list[str] | None = None) -> int:
         node.announce()      # alive once subscribed
         presence = PresenceLog(node, lg, watch=topics.ROLES)
         node.health.period = period
+        node.health.pace = "wall"   # a wall-clock tick in either clock mode: Eq. (10) is real load
         if sinks:           # (none: open_sinks said that nothing will be shown)
             lg.info(drawing_line(d.vehicle, st, pose_every, plot_every, save=args.save,
                                  live=any(not isinstance(k, rr.FileSink) for k in sinks)))

@@ -314,6 +314,8 @@ def run(args, d, zopts, log) -> int:
         p50, p99 = (float(v) for v in np.percentile(tt, [50, 99]))
         try:
             hpub.put({"period": args.drain_interval if poll else health_iv,
+                      # poll: a drain every drain interval of wall time; callback: as samples come
+                      "pace": "wall" if poll else "input",
                       "tet_p50": p50, "tet_p99": p99, "tet_max": float(tt.max()),
                       "cpu": cpu, "cpu_max": cpu, "proc_cpu": cpu, "tet_max_run": tet_max_run[0],
                       "overruns": 0, "steps": snap["chunks"],  # cpu: process CPU / wall

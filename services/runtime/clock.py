@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import struct
+import threading
 import time
 from typing import Callable, Iterator
 
@@ -20,12 +21,27 @@ import numpy as np
 # -- low-latency mode ------------------------------------------------------
 
 
+def _thread_only() -> str:
+    """What SCHED_FIFO and the pinning applied to (the report says it with each "ok"): the
+    calling thread, the main one in every role."""
+    t = threading.current_thread()
+    who = "main thread" if t is threading.main_thread() else f"thread {t.name!r}"
+    return f"{who} only (not the other threads, Zenoh included)"
+
+
 def low_latency(priority: int = 50, cpu: int | None = None) -> tuple[dict, Callable[[], None]]:
     """Try SCHED_FIFO, CPU pinning and /dev/cpu_dma_latency = 0.
 
     Each may be refused by the machine; returns (report, release) where the
     report says what was obtained ("ok ..." or "refused: why") and release()
     undoes what can be undone.
+
+    SCHED_FIFO and the pinning are the calling thread's only (Linux applies both per
+    thread): the threads already running, Zenoh's among them (its session is open
+    before a role's clock starts), keep their policy and CPUs, and so do the ones they
+    start later; the report says "main thread" (the caller's, as in every role).  That is
+    what is meant: Zenoh's threads at SCHED_FIFO could starve the loop they serve.
+    /dev/cpu_dma_latency holds the whole machine's C-states.
     """
     report: dict = {}
     undo: list[Callable[[], None]] = []
@@ -36,7 +52,7 @@ def low_latency(priority: int = 50, cpu: int | None = None) -> tuple[dict, Calla
         prio = max(os.sched_get_priority_min(os.SCHED_FIFO),
                    min(int(priority), os.sched_get_priority_max(os.SCHED_FIFO)))
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-        report["sched_fifo"] = f"ok priority {prio}"
+        report["sched_fifo"] = f"ok priority {prio}, {_thread_only()}"
 
         def _undo_sched():
             try:
@@ -51,7 +67,7 @@ def low_latency(priority: int = 50, cpu: int | None = None) -> tuple[dict, Calla
         old_aff = os.sched_getaffinity(0)
         target = cpu if cpu is not None else max(old_aff)
         os.sched_setaffinity(0, {target})
-        report["affinity"] = f"ok cpu {target}"
+        report["affinity"] = f"ok cpu {target}, {_thread_only()}"
         undo.append(lambda: _quiet(os.sched_setaffinity, 0, old_aff))
     except (OSError, AttributeError, ValueError) as e:
         report["affinity"] = f"refused: {e}"
@@ -63,7 +79,7 @@ def low_latency(priority: int = 50, cpu: int | None = None) -> tuple[dict, Calla
         except OSError:
             os.close(fd)
             raise
-        report["cpu_dma_latency"] = "ok held at 0"
+        report["cpu_dma_latency"] = "ok held at 0 (the whole machine)"
         undo.append(lambda: _quiet(os.close, fd))
     except OSError as e:
         report["cpu_dma_latency"] = f"refused: {e}"
@@ -102,6 +118,7 @@ class RealtimeClock:
         self.health = health
         if health is not None:
             health.period = self.period
+            health.pace = "wall"        # once per period of wall time: Eq. (10), deadlines
         self.overruns = 0
         self.steps_done = 0
         self.tet_last = 0.0
@@ -141,7 +158,8 @@ class RealtimeClock:
                 self.k += max(missed, 1)
             self.steps_done += 1
             if self.health is not None:
-                self.health.record(tet, overrun=overrun)
+                # (late_last: how late this step's wake-up was, measured when it began)
+                self.health.record(tet, overrun=overrun, late=self.late_last)
         k = self.k + 1
         target = self.deadline(k)
         # coarse sleep, then spin to the deadline
@@ -176,7 +194,7 @@ class RealtimeClock:
             self.overruns += int(over)
             self.steps_done += 1
             if self.health is not None:
-                self.health.record(tet, overrun=over)
+                self.health.record(tet, overrun=over, late=self.late_last)
             self._t_step = None
 
     def close(self) -> None:

@@ -10,6 +10,16 @@ besides (Zenoh's threads, the clock's sleep-and-spin, logging) is not in it:
 ``proc_cpu`` (process CPU time / wall time, every thread) gives that figure
 beside it.  In lockstep T_TS is the simulated step: ``cpu`` is then the share
 of a real-time budget the step would use, not the machine's load.
+
+What paces the loop (``pace``) decides what ``cpu`` is: "wall" (once per period
+of wall time: the realtime clock, the interface's tick) and "steps" (once per
+simulation step, lockstep) take Eq. (10); "input" (as its input comes: an
+event-driven loop, or a follower that takes the newest step and skips the
+ones it is behind on, so that it does not run once per period) takes the
+loop's busy share of wall time, sum of TET / wall over the health interval,
+which no loop can take past 100 %: Eq. (10) of a loop that skips steps counts
+each step it did against one period and overstates it (a proxy that ticks
+every other step at 2 kHz read 129 % while its process used 27 %).
 """
 from __future__ import annotations
 
@@ -29,6 +39,7 @@ def cpu_use(tet: float, period: float) -> float:
     return 1.0 - (period - tet) / period
 
 
+PACES = ("wall", "steps", "input")   # what paces a loop (HealthMeter.pace; the health's pace)
 DROPPED_NAMED = 4     # subscriptions named in the health's dropped_on (the most samples dropped first)
 ACTIVE_SLACK = 0.05   # s: an event-driven loop whose last active step is this recent is running
 #                       (a loop with a period: 3 periods)
@@ -40,6 +51,15 @@ class HealthMeter:
     def __init__(self, period: float = 0.0, window: int = 1000, node=None):
         self.period = float(period)
         self._tets: deque[float] = deque(maxlen=int(window))
+        # how late each step's wake-up was after its deadline (s; a realtime clock's loop
+        # passes it with the step's TET: record(..., late=)), over the same window
+        self._lates: deque[float] = deque(maxlen=int(window))
+        #: what paces the loop (PACES): None, a loop with a period that did not say (its
+        #: cpu Eq. (10), no pace in the sample); a period of 0 is "input"
+        self.pace: str | None = None
+        #: the role's run ended and it waits to be stopped (the simulator holding its final
+        #: state): its samples say so (``holding``), and a run's figures leave them out
+        self.holding = False
         self._lock = threading.Lock()
         self._t_begin: float | None = None
         self.steps = 0
@@ -70,6 +90,8 @@ class HealthMeter:
         self._t_active: float | None = None      # time.perf_counter() of the last active step
         self._step_ivl: float | None = None      # an event-driven loop's typical step interval (s)
         self._run_rates: tuple[float, float, float, float] | None = None
+        # (wall, process CPU time) at the last rates update: the sample's wall_s / proc_cpu_s
+        self._totals_at: tuple[float, float] | None = None
 
     # -- per iteration -----------------------------------------------------
     def begin(self) -> None:
@@ -87,10 +109,12 @@ class HealthMeter:
         self.record(tet, active=active, now=now)
         return tet
 
-    def record(self, tet: float, overrun: bool = False, active: bool = True, now: float | None = None) -> None:
+    def record(self, tet: float, overrun: bool = False, active: bool = True, now: float | None = None,
+               late: float | None = None) -> None:
         """One iteration of TET `tet`; an overrun if flagged or TET > period.  An
         ``active`` one (the default) moves the end of the closing sample's rate
-        window (:meth:`publish_final`) to now."""
+        window (:meth:`publish_final`) to now.  ``late``: how late the iteration's
+        wake-up was after its deadline (s; the realtime clock passes it)."""
         if active:
             now = time.perf_counter() if now is None else now
             last = self._t_active
@@ -100,6 +124,8 @@ class HealthMeter:
             self._t_active = now
         with self._lock:
             self._tets.append(float(tet))
+            if late is not None:
+                self._lates.append(late)
             self._busy += tet
             if tet > self.tet_max_run:
                 self.tet_max_run = float(tet)
@@ -152,29 +178,40 @@ class HealthMeter:
         """The HEALTH topic fields except t and seq."""
         with self._lock:
             tets = np.fromiter(self._tets, float) if self._tets else None
+            lates = np.fromiter(self._lates, float) if self._lates else None
             steps, overruns = self.steps, self.overruns
         period = self.period
+        pace = "input" if period <= 0 else self.pace
         if tets is None:
             p50 = p99 = tmax = cpu = cpu_max = 0.0
         else:
             p50, p99 = (float(v) for v in np.percentile(tets, [50, 99]))
             tmax = float(tets.max())
-            if period > 0:
+            if pace != "input":
                 cpu = cpu_use(float(tets.mean()), period)
                 cpu_max = cpu_use(tmax, period)
-            else:           # an event-driven loop (no period): its busy share of wall time
-                cpu = cpu_max = self._busy_frac
+            else:           # not once per period: its busy share of wall time (at most all of it)
+                cpu = cpu_max = min(self._busy_frac, 1.0)
         # counters of 64 bits at most (the topic's int): a count past it must not stop the health
         s_in, s_out, gaps, rej = (min(c, INT_MAX) for c in self._counts())
         dropped, dropped_on = self._dropped()
-        return {
+        snap = {
             "period": period, "tet_p50": p50, "tet_p99": p99, "tet_max": tmax,
             "cpu": cpu, "cpu_max": cpu_max, "proc_cpu": self._proc_cpu, "tet_max_run": self.tet_max_run,
             "overruns": overruns, "steps": steps,
             "rate_in": self._rate_in, "rate_out": self._rate_out,
             "samples_in": s_in, "samples_out": s_out, "gaps": gaps, "rejected": rej,
             "dropped": min(dropped, INT_MAX), "dropped_on": dropped_on,
+            "window_steps": 0 if tets is None else int(tets.size), "holding": bool(self.holding),
         }
+        if pace is not None:
+            snap["pace"] = pace
+        if lates is not None:
+            snap["late_p99"] = float(np.percentile(lates, 99))
+            snap["late_max"] = float(lates.max())
+        if self._totals_at is not None:
+            snap["wall_s"], snap["proc_cpu_s"] = self._totals_at
+        return snap
 
     def _update_rates(self, now: float) -> None:
         """Rates over the last full window ending `now` (never reset by a publish):
@@ -208,6 +245,7 @@ class HealthMeter:
                 if t_act is None or (t_act > t0 and now - t_act <= slack):
                     self._run_rates = (self._rate_in, self._rate_out, self._proc_cpu, self._busy_frac)
         hist.append((now, *totals))
+        self._totals_at = (now, totals[2])
 
     def publish_if_due(self, t: float, interval: float = 1.0) -> bool:
         """Publish the HEALTH topic if `interval` wall seconds passed since the last one."""
@@ -233,11 +271,12 @@ class HealthMeter:
         ``rate_out``, ``proc_cpu``; ``cpu`` of a loop with no period) are those of
         the last health window in which the loop was active, not of the hold: a
         role that held after its run (waiting to be stopped) closes with the
-        rates of its run."""
+        rates of its run, and the sample is not ``holding`` (it was stopped)."""
         if self._node is None or self._pub is None:
             return False
         self._update_rates(time.perf_counter())
         if self._run_rates is not None:
             self._rate_in, self._rate_out, self._proc_cpu, self._busy_frac = self._run_rates
+        self.holding = False
         self._pub.put(self.snapshot(), self._last_t)
         return True

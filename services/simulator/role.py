@@ -646,6 +646,7 @@ def main(argv: list[str] | None = None) -> int:
         steps = run_info.get("steps", 0)
         t_reached = steps * dt                 # (not the planned end: a run can be cut short)
         health.publish_if_due(t_reached, 0.0)  # the end-of-run health at once
+        health.holding = True                  # from here on its samples are the hold's, not the run's
         waitf = f", {100 * run_info['wait'] / wall:.0f}% of it waiting for the controller" if "wait" in run_info else ""
         log.info(f"{'stopped by a signal' if stopper.stop else 'end of run'}: {steps} steps, {steps * dt:.2f} s "
                  f"simulated in {wall:.3f} s wall ({steps * dt / wall if wall > 0 else 0:.1f}x real time{waitf})"
@@ -671,6 +672,7 @@ def _run_lockstep(node, sim, publish, cmd_sub, k_end, d, stopper, presence, log,
     from services.runtime.clock import LockstepClock, LockstepTimeout
 
     health = node.health
+    health.pace = "steps"          # once per simulation step: Eq. (10) of the simulated step, a budget share
     retry = 0.25                                   # republish step k if unanswered this long
     ls = LockstepClock(timeout=retry)
     k = 0

@@ -40,10 +40,11 @@ def test_the_recording_holds_every_roles_first_and_last_samples(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     rep = json.loads((tmp_path / "r.json").read_text())
     # the summary's timing line: Eq. (10) as a budget in lockstep (busy share for an event-driven
-    # loop) and, beside it, the process's CPU over the run (the mean of its health windows)
+    # loop) and, beside it, the process's CPU over the run (its health windows, by length)
     line = next(ln for ln in r.stderr.splitlines() if ln.strip().startswith("simulator ") and "TET p99" in ln)
-    assert re.search(r"TET p99 [0-9.]+ ms \(run max [0-9.]+\), overruns \d+, budget [0-9.]+ %, process [0-9.]+ %",
-                     line), line
+    assert re.search(r"TET p99 [0-9.]+ ms \(last \d+ steps; run max [0-9.]+ ms\), budget share [0-9.]+ % "
+                     r"\(Eq\. \(10\) of the simulated step, not the machine's load\), steps over the budget \d+, "
+                     r"process CPU [0-9.]+ % over the run", line), line
     assert " busy " in next(ln for ln in r.stderr.splitlines() if ln.strip().startswith("base ") and "TET" in ln)
     assert 0.0 < rep["roles"]["simulator"]["proc_cpu_run"] < 2.0, rep["roles"]["simulator"]
     (f,) = (tmp_path / "rec").glob("*.mcap")

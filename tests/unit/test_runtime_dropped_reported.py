@@ -111,7 +111,8 @@ def test_a_raw_subscribers_queue_drops_reach_the_health(pair):
 def test_a_health_sample_without_the_new_fields_stays_readable():
     """Older recordings and the recorder's own health have no dropped / dropped_on."""
     tp = topics.HEALTH["platform"]
-    new = {f.name: (0.0 if f.kind == "float" else 0 if f.kind == "int" else "") for f in tp.fields}
+    new = {f.name: (0.0 if f.kind == "float" else 0 if f.kind == "int" else False if f.kind == "bool" else "")
+           for f in tp.fields}
     new.update(t=1.0, seq=3, dropped=5, dropped_on="simulator/state 5")
     old = {k: v for k, v in new.items() if k not in ("dropped", "dropped_on")}
     for s in (new, old):

@@ -61,9 +61,11 @@ def test_the_report_and_summary_count_what_was_ignored(tmp_path, capsys):
 
 
 def test_the_process_cpu_of_a_flood_on_one_name_keeps_no_list(tmp_path):
-    """proc_cpu is averaged over the run for the roles it started (a sum and a count): samples
+    """proc_cpu is taken over the run for the roles it started (two sums a role): samples
     at any rate on a started role's key, or on a kept other name, do not grow the supervisor."""
+    import time
     sup = _sup(tmp_path)
+    sup.t_alive = time.monotonic()            # the run goes
     tracemalloc.start()
     before = tracemalloc.get_traced_memory()[0]
     for i in range(200_000):
@@ -72,6 +74,5 @@ def test_the_process_cpu_of_a_flood_on_one_name_keeps_no_list(tmp_path):
     grown = tracemalloc.get_traced_memory()[0] - before
     tracemalloc.stop()
     assert grown < 100_000, grown                           # (a list per sample: ~13 MB)
-    total, n = sup._proc_run["simulator"]
-    assert n == 200_000 and abs(total / n - 0.2) < 1e-9
+    assert 0.1 <= sup._proc_run.share("simulator") <= 0.3     # (each window weighted by its length)
     assert "a_tool" not in sup._proc_run
