@@ -232,20 +232,35 @@ class PresenceLog:
     """Presence changes from Zenoh's thread to a queue; the role's loop logs
     them (``presence: ROLE lost (noticed at 22:41:13.224Z, 12.3 s after start,
     simulation t = 10.02 s)`` / ``presence: ROLE up (...)``, see presence_note).
-    ``lost`` and ``outages`` keep the wall times (time.time()) for reports."""
+    ``lost`` and ``outages`` keep the wall times (time.time()) for reports.
+
+    It follows the simulator's health: once that says ``holding`` (the run is over, the
+    simulator waits to be stopped), a role that goes (the base at the end of its scenario,
+    the others as the run is stopped) is logged as gone, not lost (``run_over``)."""
 
     def __init__(self, node, log: logging.Logger, watch=HIL_ROLES):
+        from protocols.topics import health_topic
+
         self.q: queue.SimpleQueue = queue.SimpleQueue()
         self.log = log
         self.t0 = time.time()     # this role's start, near enough: "s after start" in the log
         self.watch = set(watch) - {node.role}     # (its own token is no news)
         self.lost: dict[str, float] = {}
         self.outages: list[dict] = []    # every loss of a watched role: {role, lost, back (None: not back)}
+        self.run_over = False            # the simulator's latest health says it holds after its run
         node.on_presence(lambda role, alive: self.q.put((role, alive, time.time())))
+        node.subscribe(health_topic("simulator"), maxlen=4, callback=self._on_sim_health)
 
-    def poll(self, t_sim: float | None = None) -> list[tuple[str, bool, float]]:
+    def _on_sim_health(self, sample: dict) -> None:     # (Zenoh's thread: one assignment)
+        self.run_over = sample.get("holding") is True
+
+    def poll(self, t_sim: float | None = None, run_over: bool | None = None) -> list[tuple[str, bool, float]]:
         """The changes since the last poll (role, alive, wall time noticed), each logged;
-        ``t_sim``: the simulation time the role last saw, if it follows one (None: unknown)."""
+        ``t_sim``: the simulation time the role last saw, if it follows one (None: unknown);
+        ``run_over``: the simulator's run has ended (None: as its health says, ``self.run_over``),
+        so that a role going is news, not a warning."""
+        if run_over is None:
+            run_over = self.run_over
         out = []
         while True:
             try:
@@ -264,5 +279,9 @@ class PresenceLog:
             else:
                 self.lost[role] = ts
                 self.outages.append({"role": role, "lost": ts, "back": None})
-                self.log.warning(f"presence: {role} lost (noticed at {presence_note(ts, self.t0, t_sim)})")
+                if run_over:
+                    self.log.info(f"presence: {role} gone after the run's end (noticed at "
+                                  f"{presence_note(ts, self.t0, t_sim)})")
+                else:
+                    self.log.warning(f"presence: {role} lost (noticed at {presence_note(ts, self.t0, t_sim)})")
             out.append((role, alive, ts))

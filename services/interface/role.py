@@ -271,6 +271,17 @@ def drawing_line(vehicle: str, st: dict, pose_every: int, plot_every: int, save:
             f"of wall time, {keep}" + (f"; saving the same to {save}" if save else ""))
 
 
+def presence_event(role: str, alive: bool, run_over: bool) -> tuple[str, str]:
+    """(text, level) of the dashboard's event for a role that came up or went: a role gone
+    after the simulator's run ended (the base, at the end of its scenario, then every
+    role as the run is stopped) is the run's end, not a loss."""
+    if alive:
+        return f"{role} up", "INFO"
+    if run_over:
+        return f"{role} gone (after the run's end)", "INFO"
+    return f"{role} lost", "WARN"
+
+
 def closing_lines(stats, subs) -> list[str]:
     """The role's closing summary: samples drawn and rejected, counting both the
     samples its bus subscriptions rejected (not their declaration, not msgpack:
@@ -363,7 +374,7 @@ def main(argv: list[str] | None = None) -> int:
             inputs.drain(dash)
             t_sim = inputs.t_sim
             for role, alive, _ in presence.poll():
-                dash.event(t_sim, f"{role} {'up' if alive else 'lost'}", "INFO" if alive else "WARN")
+                dash.event(t_sim, *presence_event(role, alive, presence.run_over))
             if tick % pose_every == 0:
                 dash.flush(plots=(tick % plot_every == 0))
             if dash.stats.rejected > rejected_seen:

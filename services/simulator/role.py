@@ -647,6 +647,7 @@ def main(argv: list[str] | None = None) -> int:
         t_reached = steps * dt                 # (not the planned end: a run can be cut short)
         health.publish_if_due(t_reached, 0.0)  # the end-of-run health at once
         health.holding = True                  # from here on its samples are the hold's, not the run's
+        health.publish_if_due(t_reached, 0.0)  # and one at once: the run's end, for the roles that follow it
         waitf = f", {100 * run_info['wait'] / wall:.0f}% of it waiting for the controller" if "wait" in run_info else ""
         log.info(f"{'stopped by a signal' if stopper.stop else 'end of run'}: {steps} steps, {steps * dt:.2f} s "
                  f"simulated in {wall:.3f} s wall ({steps * dt / wall if wall > 0 else 0:.1f}x real time{waitf})"
@@ -660,7 +661,7 @@ def main(argv: list[str] | None = None) -> int:
         if stopper.stop:
             hold_closing_config(node, stopper)
         while not stopper.stop:
-            presence.poll()
+            presence.poll(run_over=True)
             faults_from_bus(t_reached)
             health.publish_if_due(t_reached, d.health_interval)
             stopper.wait(0.05)
