@@ -471,8 +471,10 @@ def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
     lines: queue.SimpleQueue = queue.SimpleQueue()
 
     def reader():
-        for line in sys.stdin:
-            lines.put(line)
+        # bytes, decoded here: a byte that is not UTF-8 stays in the line (an escape the
+        # parser refuses, naming it), where a strict text stdin would raise and end the input
+        for raw in getattr(sys.stdin, "buffer", sys.stdin):
+            lines.put(raw.decode(errors="surrogateescape") if isinstance(raw, bytes) else raw)
         lines.put(None)
 
     threading.Thread(target=reader, daemon=True).start()

@@ -165,12 +165,17 @@ class Proc:
 
 
 def _pump_lines(src, dst, close: bool) -> threading.Thread:
-    """Copy text lines from `src` (our stdin) to the binary pipe `dst` in a daemon thread;
-    close `dst` at the end of `src` (the operator's Ctrl-D: the base quits)."""
+    """Copy lines from `src` (our stdin) to the binary pipe `dst` in a daemon thread, as
+    bytes: a byte that is not UTF-8 goes to the base as typed, whose parser refuses the
+    line naming it (decoded here, it would raise, and end the operator's input as if
+    Ctrl-D was typed); close `dst` at the end of `src` (the operator's Ctrl-D: the base
+    quits)."""
+    src = getattr(src, "buffer", src)      # (a text stream's bytes underneath it)
+
     def run():
         try:
             for line in src:
-                dst.write(line.encode())
+                dst.write(line if isinstance(line, bytes) else line.encode(errors="surrogateescape"))
                 dst.flush()
         except (OSError, ValueError):
             pass

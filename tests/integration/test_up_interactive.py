@@ -32,6 +32,8 @@ def test_typed_commands_and_faults_reach_the_roles_and_quit_ends_the_run(tmp_pat
             p.stdin.flush()
         say("auto depth=3 heading=45 speed=1")         # typed before the roles are up: it waits for them
         say("manual rudder=900")                       # refused whole, nothing sent
+        p.stdin.buffer.write(b"auto depth=5\xff heading=0 speed=1\n")   # a byte that is not UTF-8:
+        p.stdin.buffer.flush()                          # refused, named, and the input goes on
         # the roles' process groups while they run (each role leads its own)
         assert wait_until(lambda: any("wire_controller" in e[5] for e in descendants(p.pid)), 60)
         tree = descendants(p.pid)
@@ -47,6 +49,7 @@ def test_typed_commands_and_faults_reach_the_roles_and_quit_ends_the_run(tmp_pat
     assert "operator: type e.g." in out                 # the base's prompt, on the operator's terminal
     assert "base info: command sent: auto depth=3 heading=45 speed=1" in err, err[-3000:]
     assert "command refused: rudder = 900: must be within [-30, 30] deg" in err
+    assert "depth='5\\udcff'" in err, err[-3000:]
     assert "the simulator applied 'fault gps dropout duration=5': dropout on gps from t=" in err
     log = (tmp_path / "rd" / "base.log").read_text()      # ... and in the run's log too
     assert "command sent: auto depth=3" in log and "the simulator applied" in log
