@@ -15,20 +15,33 @@ proxy refuses never starts one (it is refused whole, changing nothing).
 """
 from __future__ import annotations
 
+import hashlib
 from typing import Mapping
 
 KEEP = 10            # refusals listed in the config (the newest)
 MAX_IDENTS = 10000   # a flood of distinct commands cannot grow the sets without bound
+MAX_TEXT = 64        # characters of a command's string kept as it is (a mode is a word)
+MAX_WHY = 500        # characters of a refusal's reason kept
+
+
+def _kept(v):
+    """A value as the ledger keeps it: a string longer than MAX_TEXT (anybody can put one on
+    the bus; no base sends one) as its start, its length and a digest of it, so that the
+    ledger, and the proxy's config that lists it, stay small and two such strings stay apart."""
+    if isinstance(v, str) and len(v) > MAX_TEXT:
+        digest = hashlib.blake2b(v.encode(errors="surrogateescape"), digest_size=8).hexdigest()
+        return f"{v[:20]}...({len(v)} characters, blake2b {digest})"
+    return v
 
 
 def ident(c: Mapping) -> tuple:
     """A command's identity: every field but its sequence number (the base re-sends)."""
-    return tuple(sorted((k, v) for k, v in c.items() if k != "seq"))
+    return tuple(sorted((k, _kept(v)) for k, v in c.items() if k != "seq"))
 
 
 def command_fields(c: Mapping) -> dict:
     """The fields of a command as the ledger lists it (no header)."""
-    return {k: v for k, v in c.items() if k not in ("seq", "t")}
+    return {k: _kept(v) for k, v in c.items() if k not in ("seq", "t")}
 
 
 class OperatorLedger:
@@ -82,6 +95,8 @@ class OperatorLedger:
             self._refused.clear()
         self._refused.add(ident(c))
         self.refused += 1
+        if len(why) > MAX_WHY:            # (a reason that quotes a forged value at length)
+            why = f"{why[:MAX_WHY]}... ({len(why)} characters)"
         self.refusals.append({"t": c.get("t"), "command": command_fields(c), "why": why})
         del self.refusals[:-KEEP]
 

@@ -28,6 +28,8 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Callable, Mapping
 
+from protocols.schema import short_repr
+
 MODES = ("idle", "auto", "manual")
 
 
@@ -100,7 +102,7 @@ class Setpoints:
         (the whole command is refused, never half-applied)."""
         mode = c.get("mode")
         if mode not in MODES:
-            raise ValueError(f"command: mode {mode!r} is not one of {MODES}")
+            raise ValueError(f"command: mode {short_repr(mode)} is not one of {MODES}")
         kw = {"mode": mode}
         for name in ("heading", "depth", "speed", "delta_r", "delta_e", "prop_rps"):
             v = float(c.get(name, 0.0))
