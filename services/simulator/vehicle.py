@@ -131,6 +131,9 @@ class Vehicle:
     raw: dict = field(repr=False, default_factory=dict)
 
 
+MAX_LENGTH = 1000.0   # m: no length of an AUV's geometry is longer
+
+
 # ---------------------------------------------------------------------------
 class _Table:
     """Reads one TOML table, tracking which keys were used, naming errors."""
@@ -159,6 +162,8 @@ class _Table:
         return self.data[key]
 
     def num(self, key, default=..., lo=None, hi=None, lo_open=False, unit=""):
+        if unit == "m" and hi is None:
+            hi = MAX_LENGTH      # a length of a vehicle: past it, a typo (and 1e160 m overflowed the geometry)
         v = self.get(key, default)
         if v is None:
             return None

@@ -41,6 +41,13 @@ def test_a_misspelt_field_is_named_with_the_one_it_should_be():
     assert "missing field 'Iyy'" in msg and "typo" not in msg
 
 
+def test_a_length_past_any_vehicles_is_named_not_an_overflow():
+    # 1e160 m overflowed the hull's geometry (a traceback); every length has a bound
+    for table, key in (("hull", "diameter"), ("hull", "tail_length"), ("fins", "span"), ("propeller", "diameter")):
+        msg = bad(lambda d: d[table].__setitem__(key, 1e160))
+        assert f"[{table}.{key}] = 1e+160" in msg and "<= 1000.0 m" in msg, msg
+
+
 def test_wrong_type_named_with_value():
     msg = bad(lambda d: d["fins"].__setitem__("span", "wide"))
     assert "fins.span" in msg and "'wide'" in msg and "number" in msg
