@@ -130,6 +130,8 @@ def parse_deploy(data: dict, source: str = "<config>") -> Deploy:
         p = Path(vf)
         if not p.is_absolute():
             p = (Path(source).parent / p) if Path(source).exists() else p
+        if not p.is_file():
+            raise ConfigError(f"{w}vehicle_file = {vf!r}: {'is a folder' if p.is_dir() else 'no such file'} ({p})")
         d.vehicle_file = str(p)
     if "seed" in data:
         s = data["seed"]

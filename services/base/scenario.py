@@ -419,7 +419,10 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>",
     try:
         envelope = Envelope.of(vehicle or vehicle_file)
     except ScenarioError as e:
-        raise ScenarioError(f"{w}vehicle: {e}") from None
+        if vehicle:
+            raise ScenarioError(f"{w}vehicle: {e}") from None
+        # (the deploy file's vehicle, not the scenario's: it names none)
+        raise ScenarioError(f"the deploy file's vehicle_file: {e}") from None
     initial_bounds, setpoint_bounds = envelope.initial, envelope.setpoints
 
     env = _table(data, "environment", w)

@@ -6,10 +6,12 @@ import math
 import time
 import re
 import tomllib
+from pathlib import Path
 
 import pytest
 
 from services.base.deploy import ConfigError, load_deploy, parse_deploy
+from services.simulator.vehicle import DEFAULT_VEHICLE
 from services.base.scenario import (DEFAULT_SCENARIO, CriteriaEvaluator, ScenarioError, load_scenario,
                                     parse_scenario)
 
@@ -173,6 +175,20 @@ def test_shipped_deploy_configs_load():
 def test_bad_deploy_configs_name_the_key(text, match):
     with pytest.raises(ConfigError, match=match):
         parse_deploy(doc(text), "cfg.toml")
+
+
+def test_a_deploy_files_vehicle_file_is_named_as_the_deploy_files(tmp_path):
+    f = tmp_path / "d.toml"
+    f.write_text('vehicle_file = "nope.toml"\n')
+    with pytest.raises(ConfigError, match=r"d\.toml: vehicle_file = 'nope.toml': no such file"):
+        load_deploy(f)
+    # a vehicle file that is there but wrong: blamed on the deploy file's key, not on a scenario
+    bad = tmp_path / "v.toml"
+    bad.write_text(Path(DEFAULT_VEHICLE).read_text().replace("\nmass = ", "\nmass = -3 #", 1))
+    f.write_text(f'vehicle_file = "{bad}"\n')
+    d = load_deploy(f)
+    with pytest.raises(ScenarioError, match=r"^the deploy file's vehicle_file: .*v\.toml: \[mass\.mass\] = -3"):
+        load_scenario(DEFAULT_SCENARIO, vehicle_file=d.vehicle_file)
 
 
 def test_a_deploy_file_not_in_utf8_is_named(tmp_path):
