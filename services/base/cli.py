@@ -8,10 +8,9 @@ import os
 import sys
 
 from services.base.common import OPERATOR_EXAMPLES
-from services.base.deploy import HIL_ROLES
+from services.base.deploy import HIL_ROLES, rate_error
 
 
-MAX_RATE = 10000.0  # Hz, as deploy files allow
 
 
 def check_run_inputs(d, sc, where: str) -> str | None:
@@ -228,8 +227,8 @@ def cmd_up(args) -> int:
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         print(f"hil up: --duration {args.duration!r}: expected a positive number of seconds", file=sys.stderr)
         return EXIT_CONFIG
-    if args.rate is not None and not (0 < args.rate <= MAX_RATE):
-        print(f"hil up: --rate {args.rate!r}: expected a number of Hz in (0, {MAX_RATE:g}]", file=sys.stderr)
+    if args.rate is not None and rate_error(args.rate):
+        print(f"hil up: {rate_error(args.rate)}", file=sys.stderr)
         return EXIT_CONFIG
     if args.interactive and (args.scenario or args.duration is not None):
         print(f"hil up: --interactive runs until you type quit, without a scenario: drop "

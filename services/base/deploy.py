@@ -26,6 +26,16 @@ class ConfigError(ValueError):
     """A deployment config is wrong; the message names file, key and value."""
 
 
+MAX_RATE = 10000.0   # Hz: the highest step rate a run takes (deploy file, hil up, hil run)
+
+
+def rate_error(rate, what: str = "--rate") -> str | None:
+    """What is wrong with a step rate given on a command line, or None."""
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 < rate <= MAX_RATE:
+        return f"{what} {rate!r}: expected a number of Hz in (0, {MAX_RATE:g}]"
+    return None
+
+
 @dataclass
 class Deploy:
     path: str
@@ -147,8 +157,8 @@ def parse_deploy(data: dict, source: str = "<config>") -> Deploy:
         d.clock = _choice(c["mode"], f"{w}clock.mode", CLOCKS)
     if "rate" in c:
         d.rate = _num(c["rate"], f"{w}clock.rate", positive=True)
-        if d.rate > 10000:
-            raise ConfigError(f"{w}clock.rate = {d.rate:g}: expected at most 10000 Hz")
+        if d.rate > MAX_RATE:
+            raise ConfigError(f"{w}clock.rate = {d.rate:g}: expected at most {MAX_RATE:g} Hz")
     if "low_latency" in c:
         if not isinstance(c["low_latency"], bool):
             raise ConfigError(f"{w}clock.low_latency = {c['low_latency']!r}: expected true or false")

@@ -27,6 +27,7 @@ import sys
 from protocols import topics
 from services.base.common import (PresenceLog, Stopper, add_common_args, load_config,
                                   setup_logging, zenoh_options)
+from services.base.deploy import rate_error
 from services.base.scenario import Envelope, ScenarioError
 from services.controller_proxy.operator import OperatorLedger
 from services.controller_proxy.reference import Gains, ReferenceController, Setpoints
@@ -76,9 +77,9 @@ def main(argv: list[str] | None = None) -> int:
     if d is None:
         return 2
     rc_cfg = d.role(ROLE)
-    if args.rate:
-        if not (args.rate > 0 and math.isfinite(args.rate)):
-            log.error(f"--rate {args.rate!r}: expected a positive number of Hz")
+    if args.rate is not None:
+        if rate_error(args.rate):
+            log.error(rate_error(args.rate))
             return 2
         d.rate = args.rate
     if args.clock:
@@ -113,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as e:
         log.error(str(e))
         return 2
-    dt_nom = 1.0 / (args.rate or d.rate)
+    dt_nom = 1.0 / d.rate
 
     from services.runtime.node import Node
     stopper = Stopper()

@@ -64,6 +64,7 @@ import numpy as np
 from protocols import topics
 from services.base.common import (PresenceLog, Stopper, Throttled, add_common_args, load_config,
                                   setup_logging, zenoh_options)
+from services.base.deploy import rate_error
 from services.base.faultcmd import past_end, run_end
 from services.base.scenario import scenario_digest
 
@@ -452,9 +453,9 @@ def main(argv: list[str] | None = None) -> int:
             log.error(str(e))
             return 2
     mode = args.clock or d.clock
-    rate = args.rate or d.rate
-    if not (rate > 0 and math.isfinite(rate)):
-        log.error(f"--rate {rate!r}: expected a positive number of Hz")
+    rate = args.rate if args.rate is not None else d.rate   # (--rate 0 is refused, not the config's)
+    if rate_error(rate):
+        log.error(rate_error(rate))
         return 2
     # the fixed-step RK4 must resolve the vehicle's fastest damped mode (step_rate.py);
     # the vehicle is the one Simulation builds: the scenario's own, else the deploy file's
