@@ -248,10 +248,12 @@ class PresenceLog:
         self.lost: dict[str, float] = {}
         self.outages: list[dict] = []    # every loss of a watched role: {role, lost, back (None: not back)}
         self.run_over = False            # the simulator's latest health says it holds after its run
+        self.sim_health: dict | None = None   # the simulator's latest health sample
         node.on_presence(lambda role, alive: self.q.put((role, alive, time.time())))
         node.subscribe(health_topic("simulator"), maxlen=4, callback=self._on_sim_health)
 
-    def _on_sim_health(self, sample: dict) -> None:     # (Zenoh's thread: one assignment)
+    def _on_sim_health(self, sample: dict) -> None:     # (Zenoh's thread: assignments only)
+        self.sim_health = sample
         self.run_over = sample.get("holding") is True
 
     def poll(self, t_sim: float | None = None, run_over: bool | None = None) -> list[tuple[str, bool, float]]:

@@ -156,13 +156,18 @@ def operator_keys(line: str) -> set[str]:
     return {_KEYS[k] for k, _, _ in (w.partition("=") for w in line.split() if "=" in w) if k in _KEYS}
 
 
-def status_line(s: dict | None, alive: set[str]) -> str:
+def status_line(s: dict | None, alive: set[str], sim_health: dict | None = None) -> str:
+    """The live status line: the state, who is up, the failsafe; and, in a realtime run, the
+    simulator's missed deadlines so far (its health, every second)."""
     roles = " ".join(SHORT[r] if r in alive else "-" * len(SHORT[r]) for r in HIL_ROLES)
     if s is None:
         return f"waiting for the simulator ... roles: {roles}"
     fs = " FAILSAFE" if s.get("failsafe") else ""
+    over = ""
+    if sim_health is not None and sim_health.get("pace") == "wall" and isinstance(sim_health.get("overruns"), int):
+        over = f"  overruns {sim_health['overruns']}"
     return (f"t {s['t']:7.1f} s  depth {s['z']:6.2f} m  heading {round(math.degrees(s['psi']), 1) % 360:6.1f} deg  "
-            f"speed {s['speed']:5.2f} m/s  roles: {roles}{fs}")
+            f"speed {s['speed']:5.2f} m/s  roles: {roles}{fs}{over}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -401,7 +406,7 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
         h.publish_if_due(last["t"] if last else 0.0, d.health_interval)
         if show and now - last_show > 0.2:
             last_show = now
-            sys.stdout.write("\r" + status_line(last, node.alive()) + "\x1b[K")
+            sys.stdout.write("\r" + status_line(last, node.alive(), presence.sim_health) + "\x1b[K")
             sys.stdout.flush()
         if last is not None and (last["t"] >= t_end or (k_end is not None and last["k"] >= k_end)):
             break
@@ -501,7 +506,7 @@ def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
         if line is None or line.strip() in ("quit", "exit"):
             break
         if line.strip() == "status":
-            print(status_line(last, node.alive()), flush=True)
+            print(status_line(last, node.alive(), presence.sim_health), flush=True)
             continue
         if line.split()[:1] in (["fault"], ["clear"]):
             try:
@@ -565,7 +570,7 @@ def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
                     log.warning(f"the simulator did not report handling {f[3]!r} within {FAULT_WAIT:g} s")
         if show and now - last_show > 0.2:
             last_show = now
-            sys.stdout.write("\r" + status_line(last, node.alive()) + "\x1b[K")
+            sys.stdout.write("\r" + status_line(last, node.alive(), presence.sim_health) + "\x1b[K")
             sys.stdout.flush()
     return 0
 

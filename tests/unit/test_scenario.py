@@ -282,6 +282,10 @@ def test_status_line_shows_depth_heading_speed_and_roles():
     assert "sim" in line and "ctl" not in line and "---" in line
     assert "FAILSAFE" in status_line(dict(s, failsafe=True), set())
     assert "heading    0.0 deg" in status_line(dict(s, psi=-1e-9), set())     # not 360.0
+    # a realtime simulator's missed deadlines so far, from its health; none said in lockstep
+    assert status_line(s, set(), {"pace": "wall", "overruns": 3}).endswith("overruns 3")
+    assert "overruns" not in status_line(s, set(), {"pace": "steps", "overruns": 3})
+    assert "overruns" not in line
 
 
 def test_a_roles_presence_log_is_silent_about_its_own_token(mesh, caplog):
