@@ -30,8 +30,9 @@ class SampleError(ValueError):
     """A sample does not match its topic's declaration."""
 
 
-# An int field holds a signed 64-bit integer (``seq``: from 0): a larger one (msgpack
-# carries up to 2**64 - 1) would overflow a counter built on it.  A float field holds a
+# An int field holds a signed 64-bit integer (``seq``, a step index ``k``: from 0, declared
+# with ``ge``): a larger one (msgpack carries up to 2**64 - 1) would overflow a counter
+# built on it.  A float field holds a
 # finite double; NaN only where the field is optional ("no value").
 INT_MIN, INT_MAX = -2**63, 2**63 - 1
 # ``t``, simulation time, s: within T_MAX of 0 (three centuries; also an epoch time in s)
@@ -50,6 +51,20 @@ def short_repr(v) -> str:
     return f"{r[:20]}...({len(r)} {what})"
 
 
+# what an exception that says nothing (msgpack's StackError) was about
+_SILENT = {"StackError": "nested too deeply"}
+
+
+def error_text(e: BaseException) -> str:
+    """An exception's text, or its type name (and what it means) when it has none:
+    msgpack's StackError, raised for a payload nested too deeply, says nothing."""
+    text = str(e)
+    if text:
+        return text
+    name = type(e).__name__
+    return f"{name}: {_SILENT[name]}" if name in _SILENT else name
+
+
 @dataclass(frozen=True)
 class Field:
     name: str
@@ -57,18 +72,31 @@ class Field:
     unit: str = ""
     doc: str = ""
     optional: bool = False
+    # an int field's least value (None: INT_MIN); what it counts, said in a refusal below it
+    ge: int | None = None
+    counts: str = ""
 
     def __post_init__(self):
         if self.kind not in _KINDS:
             raise ValueError(f"field {self.name!r}: unknown kind {self.kind!r}")
+        if self.ge is not None and (self.kind != "int" or not INT_MIN <= self.ge <= INT_MAX):
+            raise ValueError(f"field {self.name!r}: a least value (ge) is for an int field, within 64 bits")
+
+    @property
+    def lo(self) -> int:
+        """The least value of an int field."""
+        return INT_MIN if self.ge is None else self.ge
 
 
 def F(name: str, unit: str = "", doc: str = "", optional: bool = False) -> Field:
     return Field(name, "float", unit, doc, optional)
 
 
-def I(name: str, unit: str = "", doc: str = "", optional: bool = False) -> Field:
-    return Field(name, "int", unit, doc, optional)
+def I(name: str, unit: str = "", doc: str = "", optional: bool = False,
+      ge: int | None = None, counts: str = "") -> Field:
+    """An int field; ``ge``: its least value (a count or an index from 0: ge=0), ``counts``:
+    what it counts, for the refusal of a value below it ("a sequence number")."""
+    return Field(name, "int", unit, doc, optional, ge, counts)
 
 
 def B(name: str, doc: str = "", optional: bool = False) -> Field:
@@ -79,7 +107,8 @@ def S(name: str, doc: str = "", optional: bool = False) -> Field:
     return Field(name, "str", "", doc, optional)
 
 
-HEADER = (F("t", "s", "simulation time"), I("seq", "", "per-publisher counter"))
+HEADER = (F("t", "s", "simulation time"),
+          I("seq", "", "per-publisher counter", ge=0, counts="a sequence number"))
 
 
 @dataclass(frozen=True)
@@ -113,6 +142,8 @@ class Topic:
         props = {}
         for f in self.fields:
             p = {"type": jt[f.kind]}
+            if f.ge is not None:
+                p["minimum"] = f.ge
             desc = " ".join(x for x in (f.doc, f"[{f.unit}]" if f.unit else "") if x)
             if desc:
                 p["description"] = desc
@@ -178,11 +209,11 @@ class Topic:
                     raise SampleError(f"{self.suffix}: field 't' = {v!r} is beyond any run's time "
                                       f"(|t| <= {T_MAX:g} s)")
             elif f.kind == "int":
-                lo = 0 if f.name == "seq" else INT_MIN
+                lo = f.lo
                 if not lo <= v <= INT_MAX:
                     raise SampleError(f"{self.suffix}: field {f.name!r} = {short_repr(v)} is out of range "
-                                      f"[{lo}, {INT_MAX}]" + (" (a sequence number counts from 0)"
-                                                               if f.name == "seq" and v < 0 else ""))
+                                      f"[{lo}, {INT_MAX}]" + (f" ({f.counts} counts from {lo})"
+                                                               if f.counts and v < lo else ""))
             out[f.name] = v
         return out
 
@@ -221,5 +252,5 @@ def decode(topic: Topic, payload: bytes | bytearray | memoryview) -> dict:
     try:
         obj = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
     except Exception as e:  # msgpack raises several types
-        raise SampleError(f"{topic.suffix}: payload is not valid msgpack ({e})") from None
+        raise SampleError(f"{topic.suffix}: payload is not valid msgpack ({error_text(e)})") from None
     return topic.validate(obj)

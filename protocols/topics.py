@@ -27,7 +27,7 @@ def config_key(vehicle: str, role: str) -> str:
 _FINS = tuple(F(f"delta_{i}", "rad", f"fin {i} deflection (achieved)") for i in range(1, 5))
 
 STATE = Topic("simulator", "state", (
-    I("k", "", "simulator step index"),
+    I("k", "", "simulator step index", ge=0, counts="a step index"),
     F("x", "m", "north"), F("y", "m", "east"), F("z", "m", "down (depth of the origin)"),
     F("phi", "rad", "roll"), F("theta", "rad", "pitch"), F("psi", "rad", "yaw / heading"),
     F("qw", "", "attitude quaternion"), F("qx"), F("qy"), F("qz"),
@@ -46,13 +46,13 @@ STATE = Topic("simulator", "state", (
 ), "truth state of the simulated vehicle")
 
 CLOCK = Topic("simulator", "clock", (
-    I("k", "", "step index"),
+    I("k", "", "step index", ge=0, counts="a step index"),
     F("dt", "s", "step period"),
     S("mode", "realtime | lockstep"),
 ), "simulation clock")
 
 ACTUATOR_STATE = Topic("simulator", "actuators", (
-    I("k"),
+    I("k", "", "the simulator step of these states", ge=0, counts="a step index"),
     *_FINS,
     F("delta_r", "rad"), F("delta_e", "rad"), F("delta_a", "rad"),
     F("prop_rps", "1/s"),
@@ -100,7 +100,7 @@ ANALOG = Topic("simulator", "sensors/analog", (
 
 # --- controller ------------------------------------------------------------
 ACTUATOR_CMD = Topic("controller_proxy", "actuators", (
-    I("k", "", "the simulator step this command answers"),
+    I("k", "", "the simulator step this command answers", ge=0, counts="a step index"),
     F("delta_r", "rad", "rudder command"),
     F("delta_e", "rad", "elevator command"),
     F("delta_a", "rad", "roll (differential) command"),

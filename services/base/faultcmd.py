@@ -194,10 +194,18 @@ def cmd_fault(args) -> int:
     except FaultError as e:
         print(f"hil fault: {e}", file=sys.stderr)
         return 2
+    from services.runtime.cli import vehicle_error
+    if args.vehicle is not None and (bad := vehicle_error(args.vehicle, args.vehicle)):   # before any session
+        print(f"hil fault: {bad}: nothing sent", file=sys.stderr)
+        return 2
     role = f"fault-{os.getpid()}"
     try:
         opts = options_from_args(args, role, attach=True)     # beside a hil up run: join it (and its vehicle)
-        node = Node(role, vehicle=tool_vehicle(args.vehicle), zenoh=opts, announce=False)
+        vehicle = tool_vehicle(args.vehicle)
+        if bad := vehicle_error(args.vehicle, vehicle):     # (a run's vehicle)
+            print(f"hil fault: {bad}: nothing sent", file=sys.stderr)
+            return 2
+        node = Node(role, vehicle=vehicle, zenoh=opts, announce=False)
     except (ZenohConfigError, ValueError) as e:
         print(f"hil fault: {e}", file=sys.stderr)
         return 2

@@ -105,18 +105,80 @@ def full_key(key: str, vehicle: str) -> str:
     return key if key.startswith("hil/") else f"hil/{vehicle}/{key.lstrip('/')}"
 
 
-def _tool_node(args, name: str):
+def vehicle_problem(vehicle: str) -> str | None:
+    """Why ``vehicle`` cannot be the VEHICLE of keys hil/VEHICLE/..., or None: it is one
+    chunk of a key expression, naming one vehicle (no '/', no wildcard)."""
+    from .node import key_expr_problem
+
+    if not vehicle:
+        return "it is empty"
+    if "/" in vehicle:
+        return "one key chunk, without '/'"
+    if "*" in vehicle:
+        return "one vehicle, without a wildcard: a full key hil/*/... reaches every one"
+    return key_expr_problem(vehicle)
+
+
+def vehicle_error(given: str | None, vehicle: str) -> str | None:
+    """The one-line refusal of the vehicle a tool is to use (``given``: its --vehicle, else
+    the one of the hil up run it joined), or None when it is fine."""
+    why = vehicle_problem(vehicle)
+    if why is None:
+        return None
+    where = "--vehicle" if given is not None else "the vehicle of the hil up run joined,"
+    return f"{where} {vehicle!r} is not a vehicle name ({why})"
+
+
+def key_error(what: str, given: str, key: str) -> str | None:
+    """The one-line refusal of a key expression made from the user's ``given`` (the
+    option or argument ``what``), or None when Zenoh takes it."""
+    from .node import key_expr_problem
+
+    why = key_expr_problem(key)
+    if why is None:
+        return None
+    full = f" ({key})" if key != given else ""
+    return f"{what} {given!r}{full} is not a valid key expression: {why}"
+
+
+def _tool_node(args, name: str, check=None):
+    """The tool's Node (not announced), or None after a one-line message on stderr.
+    ``check(args)``: a message refusing the arguments once the vehicle is known (nothing
+    opened then), or None."""
     from .node import Node
     from .runs import tool_vehicle
     from .session import ZenohConfigError, options_from_args
 
     role = f"{name}-{os.getpid()}"
+    given = args.vehicle
+    if given is not None and (why := vehicle_error(given, given)):     # before any session
+        print(f"hil topic {name}: {why}", file=sys.stderr)
+        return None
     try:
         opts = options_from_args(args, role, attach=True, tool=f"topic {name}")   # beside a hil up run: join it
         args.vehicle = tool_vehicle(args.vehicle)                                 # (and its vehicle)
+        why = vehicle_error(given, args.vehicle) or (check(args) if check is not None else None)
+        if why:
+            print(f"hil topic {name}: {why}", file=sys.stderr)
+            return None
         return Node(role, vehicle=args.vehicle, zenoh=opts, announce=False)
     except (ZenohConfigError, ValueError) as e:
         print(f"hil topic: {e}", file=sys.stderr)
+        return None
+
+
+def _key_check(args):
+    return key_error("KEY", args.key, full_key(args.key, args.vehicle))
+
+
+def _subscribe_raw(node, name: str, key: str, **kw):
+    """node.subscribe_raw(key), or None after a one-line message (a key Zenoh refuses)."""
+    import zenoh
+
+    try:
+        return node.subscribe_raw(key, **kw)
+    except (ValueError, zenoh.ZError) as e:
+        print(f"hil topic {name}: {' '.join(str(e).split())}", file=sys.stderr)
         return None
 
 
@@ -144,14 +206,18 @@ def cmd_echo(args) -> int:
 
     from . import codec
 
-    node = _tool_node(args, "echo")
+    node = _tool_node(args, "echo", check=_key_check)
     if node is None:
         return 2
     key = full_key(args.key, args.vehicle)
-    raw = node.subscribe_raw(key)
+    raw = _subscribe_raw(node, "echo", key)
     # until the first sample of `key`: the keys that do go by, for the "nothing arrived" note
     seen: set[str] = set()
-    wide = node.subscribe_raw(f"hil/{args.vehicle}/**", callback=lambda it: seen.add(it.key), maxlen=1)
+    wide = None if raw is None else _subscribe_raw(node, "echo", f"hil/{args.vehicle}/**",
+                                                   callback=lambda it: seen.add(it.key), maxlen=1)
+    if raw is None or wide is None:
+        node.close()
+        return 2
     n = 0
     timed_out = False
     t_end = time.monotonic() + args.timeout if args.timeout > 0 else None
@@ -261,7 +327,7 @@ class RateMeter:
 def cmd_hz(args) -> int:
     import msgpack
 
-    node = _tool_node(args, "hz")
+    node = _tool_node(args, "hz", check=_key_check)
     if node is None:
         return 2
     key = full_key(args.key, args.vehicle)
@@ -277,7 +343,9 @@ def cmd_hz(args) -> int:
         s = obj.get("seq") if isinstance(obj, dict) else None
         meter.add(item.key, t, s if isinstance(s, int) and not isinstance(s, bool) else None)
 
-    node.subscribe_raw(key, callback=on_raw)
+    if _subscribe_raw(node, "hz", key, callback=on_raw) is None:
+        node.close()
+        return 2
     reports = 0
     seen = False
     try:
@@ -315,7 +383,9 @@ def cmd_list(args) -> int:
     def on_raw(item):
         counts[item.key] = counts.get(item.key, 0) + 1
 
-    node.subscribe_raw(f"hil/{args.vehicle}/**", callback=on_raw)
+    if _subscribe_raw(node, "list", f"hil/{args.vehicle}/**", callback=on_raw) is None:
+        node.close()
+        return 2
     try:
         time.sleep(args.seconds)
     except KeyboardInterrupt:
@@ -341,8 +411,15 @@ def cmd_list(args) -> int:
 
 
 def cmd_config(args) -> int:
-    from protocols.topics import ROLES
-    node = _tool_node(args, "config")
+    from protocols.topics import ROLES, config_key
+
+    def role_check(a):
+        if not a.role or "/" in a.role or "*" in a.role:
+            return (f"ROLE {a.role!r} is not a role name: one key chunk, without '/' or a wildcard "
+                    f"(the roles: {', '.join(ROLES)})")
+        return key_error("ROLE", a.role, config_key(a.vehicle, a.role))
+
+    node = _tool_node(args, "config", check=role_check)
     if node is None:
         return 2
     try:

@@ -21,13 +21,13 @@ import msgpack
 import msgspec
 
 from protocols import schema
-from protocols.schema import INT_MAX, INT_MIN, T_MAX, SampleError, Topic
+from protocols.schema import INT_MAX, INT_MIN, T_MAX, SampleError, Topic, error_text
 
 _TYPE = {"float": float, "int": int, "bool": bool, "str": str}
 
 
 class _Plan:
-    __slots__ = ("n", "get", "types", "fmask", "imask")
+    __slots__ = ("n", "get", "types", "fmask", "imask", "ilo")
 
     def __init__(self, topic: Topic):
         req = [f for f in topic.fields if not f.optional]
@@ -37,6 +37,8 @@ class _Plan:
         fmask = tuple(f.kind == "float" for f in req)
         self.fmask = fmask if any(fmask) else None
         self.imask = tuple(f.kind == "int" for f in req)   # seq is one: never None
+        # an int below this goes to the declared path (below 0, or below a declared least value)
+        self.ilo = max([0] + [f.lo for f in req if f.kind == "int"])
 
 
 _PLANS: dict[int, tuple[Topic, _Plan | None]] = {}
@@ -69,7 +71,7 @@ def _fast_ok(p: _Plan, sample: Mapping[str, Any]) -> bool:
     if not -T_MAX <= vals[0] <= T_MAX:          # t (the header's first field)
         return False
     ints = tuple(compress(vals, p.imask))
-    if min(ints) < 0 or max(ints) > INT_MAX:   # (a negative int field, or seq: the declared path decides)
+    if min(ints) < p.ilo or max(ints) > INT_MAX:   # (a negative int field, or seq, k: the declared path decides)
         return False
     return True
 
@@ -92,11 +94,25 @@ _KIND_TYPES = {"float": float, "int": int, "bool": bool, "str": str}
 # declared path, which accepts NaN in an optional field and rejects it elsewhere, and
 # rejects the infinities.
 _FINITE = Annotated[float, msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info.max)]
-# An int of 64 bits, a seq from 0 (schema.INT_MIN/INT_MAX): outside, the declared path decides
+# An int of 64 bits (schema.INT_MIN/INT_MAX), from its declared least value (Field.ge: seq,
+# a step index k, from 0): outside, the declared path decides
 _INT = Annotated[int, msgspec.Meta(ge=INT_MIN, le=INT_MAX)]
 _SEQ = Annotated[int, msgspec.Meta(ge=0, le=INT_MAX)]
+_INTS: dict[int, Any] = {INT_MIN: _INT, 0: _SEQ}
 _TIME = Annotated[float, msgspec.Meta(ge=-T_MAX, le=T_MAX)]
-_MS_ERRORS = MS_ERRORS = (msgspec.ValidationError, msgspec.DecodeError)
+
+
+def _int_from(lo: int):
+    """An int of 64 bits from lo (a field's declared least value), checked in C."""
+    t = _INTS.get(lo)
+    if t is None:
+        t = _INTS[lo] = Annotated[int, msgspec.Meta(ge=lo, le=INT_MAX)]
+    return t
+
+
+# (RecursionError: msgspec's, for a payload nested too deeply, which it may walk before
+# it refuses it; msgpack, on the path behind, names it)
+_MS_ERRORS = MS_ERRORS = (msgspec.ValidationError, msgspec.DecodeError, RecursionError)
 
 
 _STRUCTS: dict[tuple[int, bool], tuple[Topic, Any]] = {}
@@ -114,10 +130,10 @@ def _struct_type(topic: Topic, header_defaults: bool = False):
         return hit[1]
     st = None
     if not any(f.optional for f in topic.fields):
-        kinds = dict(_KIND_TYPES, float=_FINITE, int=_INT)
+        kinds = dict(_KIND_TYPES, float=_FINITE)
 
         def kind(f):
-            return _SEQ if f.name == "seq" else _TIME if f.name == "t" else kinds[f.kind]
+            return (_TIME if f.name == "t" else _int_from(f.lo) if f.kind == "int" else kinds[f.kind])
         defaults = _HEADER_DEFAULTS if header_defaults else {}
         st = msgspec.defstruct(f"{'Body' if header_defaults else 'Sample'}_{topic.role}_{topic.name}".replace("/", "_"),
                                [(f.name, kind(f), defaults[f.name]) if f.name in defaults
@@ -235,7 +251,7 @@ class Decoder:
         try:
             obj = _unpackb(payload, **_UNPACK_KW)
         except Exception as e:
-            raise SampleError(f"{self.topic.suffix}: payload is not valid msgpack ({e})") from None
+            raise SampleError(f"{self.topic.suffix}: payload is not valid msgpack ({error_text(e)})") from None
         p = self._plan
         if p is not None and type(obj) is dict and _fast_ok(p, obj):
             return obj
@@ -253,7 +269,7 @@ def decode(topic: Topic, payload) -> dict:
     try:
         obj = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except Exception as e:
-        raise SampleError(f"{topic.suffix}: payload is not valid msgpack ({e})") from None
+        raise SampleError(f"{topic.suffix}: payload is not valid msgpack ({error_text(e)})") from None
     p = _plan(topic)
     if p is not None and type(obj) is dict and _fast_ok(p, obj):
         return obj

@@ -50,6 +50,41 @@ def _topic_for_key(key: str) -> Topic | None:
     return t
 
 
+class KeyExprError(ValueError):
+    """A key expression Zenoh refuses (given to subscribe, subscribe_raw or publisher)."""
+
+
+def key_expr_problem(expr: str) -> str | None:
+    """Why Zenoh refuses ``expr`` as a key expression (its reason, one line, without the
+    Rust source location), or None for a valid one."""
+    try:
+        zenoh.KeyExpr(expr)
+    except zenoh.ZError as e:
+        return _zerror_reason(e, expr)
+    except TypeError:
+        return f"a key expression is a str, not a {type(expr).__name__}"
+    return None
+
+
+def _zerror_reason(e: Exception, expr: str) -> str:
+    msg = " ".join(str(e).split())
+    head = f"Invalid Key Expr `{expr}`: "
+    if msg.startswith(head):
+        msg = msg[len(head):]
+    cut = msg.rfind(" at /")                  # "... at /root/.cargo/.../borrowed.rs:777."
+    if cut > 0 and ".rs:" in msg[cut:]:
+        msg = msg[:cut]
+    return msg.rstrip(".") or type(e).__name__
+
+
+def check_key_expr(expr: str) -> str:
+    """``expr``, or KeyExprError (a ValueError) naming it and why Zenoh refuses it."""
+    why = key_expr_problem(expr)
+    if why is not None:
+        raise KeyExprError(f"{expr!r} is not a valid key expression: {why}")
+    return expr
+
+
 class Received(NamedTuple):
     key: str
     sample: dict
@@ -883,16 +918,19 @@ class Node:
 
     # -- pub/sub -----------------------------------------------------------
     def publisher(self, topic: Topic, block: bool = False, express: bool = True) -> Publisher:
+        check_key_expr(topic.key(self.vehicle))      # KeyExprError (a ValueError), not Zenoh's ZError
         p = Publisher(self, topic, block=block, express=express)
         self._pubs.append(p)
         return p
 
     def subscribe(self, what: Topic | str, maxlen: int = 1024, callback=None) -> Subscriber:
+        check_key_expr(what.key(self.vehicle) if isinstance(what, Topic) else str(what))
         s = Subscriber(self, what, maxlen=maxlen, callback=callback)
         self._subs.append(s)
         return s
 
     def subscribe_raw(self, key_expr: str, callback=None, maxlen: int = 100000) -> RawSubscriber:
+        check_key_expr(key_expr)
         s = RawSubscriber(self, key_expr, callback=callback, maxlen=maxlen)
         self._subs.append(s)
         return s

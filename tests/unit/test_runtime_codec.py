@@ -64,7 +64,9 @@ def test_infinity_huge_ints_and_a_negative_seq_are_refused_naming_the_field():
     for bad, msg in ((dict(delta_r=math.inf), "field 'delta_r' = inf is not finite"),
                      (dict(delta_e=-math.inf), "field 'delta_e' = -inf is not finite"),
                      (dict(delta_r=10**400), "field 'delta_r' = 10000000000000000000...(401 digits) is out of a double's range"),
-                     (dict(k=2**63), "field 'k' = 9223372036854775808 is out of range [-9223372036854775808, "),
+                     (dict(k=2**63), "field 'k' = 9223372036854775808 is out of range [0, "),
+                     (dict(k=-2**63), "field 'k' = -9223372036854775808 is out of range [0, 9223372036854775807] "
+                                      "(a step index counts from 0)"),
                      (dict(seq=2**64 - 1), "field 'seq' = 18446744073709551615 is out of range [0, "),
                      (dict(seq=-1), "(a sequence number counts from 0)"),
                      (dict(t=1e300), "field 't' = 1e+300 is beyond any run's time (|t| <= 1e+10 s)")):
@@ -80,24 +82,92 @@ def test_infinity_huge_ints_and_a_negative_seq_are_refused_naming_the_field():
                 with pytest.raises(SampleError) as e:
                     dec(topics.ACTUATOR_CMD, payload)
                 assert msg in str(e.value)
-    ok = {**cmd(), "k": -5, "seq": 2**63 - 1}               # the bounds themselves are fine
+    ok = {**cmd(), "k": 0, "seq": 2**63 - 1}                # the bounds themselves are fine
     assert codec.decode(topics.ACTUATOR_CMD, codec.encode(topics.ACTUATOR_CMD, ok)) == ok
 
 
 values = st.one_of(st.floats(allow_nan=True), st.integers(-2**40, 2**40), st.booleans(),
                    st.text(max_size=5), st.none())
+# a step index k of any 64 bits, negative half the time (from 0 is declared: k = -2**63 once
+# went through and the report counted 9223372036854784922 clock steps never ticked)
+step_index = st.one_of(st.integers(-2**63, -1), st.integers(0, 2**63 - 1), st.sampled_from([-1, 0, -2**63]))
+STEP_TOPICS = [t for t in topics.REGISTRY if "k" in t.by_name]
+
+
+def test_every_step_index_is_declared_from_0():
+    assert {t.suffix for t in STEP_TOPICS} >= {"simulator/clock", "simulator/state", "simulator/actuators",
+                                                 "controller_proxy/actuators"}
+    for t in STEP_TOPICS:
+        assert t.by_name["k"].ge == 0 and t.by_name["k"].kind == "int", t.suffix
+        assert t.json_schema()["properties"]["k"]["minimum"] == 0
+
+
+@pytest.mark.parametrize("topic", STEP_TOPICS, ids=lambda t: t.suffix)
+@pytest.mark.parametrize("k", [-1, -2**63])
+def test_a_negative_step_index_is_refused_by_every_path_alike(topic, k):
+    """The declared path and the C paths (Struct, TypedDict, the encoder's body Struct)
+    refuse a negative k with one SampleError naming topic and field; 0 is fine."""
+    good = {"t": 1.0, "seq": 1, **blank(topic)}
+    bad = {**good, "k": k}
+    want = (f"{topic.suffix}: field 'k' = {k} is out of range [0, 9223372036854775807] "
+            f"(a step index counts from 0)")
+    payload = msgpack.packb(bad)
+    dec = codec.Decoder(topic)
+    enc = codec.Encoder(topic)
+    for fn in (lambda: topic.validate(bad), lambda: schema.encode(topic, bad), lambda: schema.decode(topic, payload),
+               lambda: codec.validate(topic, dict(bad)), lambda: codec.encode(topic, bad),
+               lambda: codec.decode(topic, payload), lambda: dec(payload), lambda: enc(dict(bad))):
+        with pytest.raises(SampleError) as e:
+            fn()
+        assert str(e.value) == want
+    # the C paths themselves refuse it (they used to take any int64 and hand it on)
+    import msgspec
+    with pytest.raises(msgspec.ValidationError, match=r"k"):
+        dec.fast_dict[1](payload)
+    with pytest.raises(msgspec.ValidationError, match=r"k"):
+        dec.fast(payload)
+    body_type, _ = enc.fast
+    with pytest.raises(msgspec.ValidationError, match=r"k"):
+        msgspec.convert({kk: v for kk, v in bad.items() if kk not in ("t", "seq")}, body_type)
+    ok = {**good, "k": 0}
+    assert dec(enc(ok)) == ok == schema.decode(topic, schema.encode(topic, ok))
+
+
+def _deep(n=100_000):
+    return b"\x91" * n + b"\x01"        # [[[...[1]...]]]: beyond msgpack's (and msgspec's) nesting limit
+
+
+def test_a_payload_nested_too_deeply_is_named_not_an_empty_message():
+    """msgpack's StackError has no text: the refusal says what it is, on every path."""
+    topic = topics.ACTUATOR_CMD
+    good = list(cmd().items())
+    # the declared size, a deep value under an unknown key: the C dict path walks into it
+    # (msgspec's RecursionError, once out of Decoder.__call__ and the subscriber's hot path)
+    same_size = (bytes([0x80 | len(good)]) + b"".join(msgpack.packb(k) + msgpack.packb(v) for k, v in good[:-1])
+                 + msgpack.packb("bogus") + _deep())
+    want = "controller_proxy/actuators: payload is not valid msgpack (StackError: nested too deeply)"
+    for payload in (_deep(), b"\x81\xa1k" + _deep(), same_size):
+        for fn in (lambda p: schema.decode(topic, p), lambda p: codec.decode(topic, p),
+                   lambda p: codec.Decoder(topic)(p)):
+            with pytest.raises(SampleError) as e:
+                fn(payload)
+            assert str(e.value) == want
+    assert schema.error_text(ValueError("")) == "ValueError" and schema.error_text(ValueError("x")) == "x"
 
 
 @settings(max_examples=300, deadline=None)
 @given(data=st.data())
 def test_fast_path_agrees_with_the_declaration(data):
     """For any sample (field removed, added, retyped): codec and schema agree on accept/reject and result."""
-    topic = data.draw(st.sampled_from([topics.ACTUATOR_CMD, topics.STATE, topics.GPS, topics.HEALTH["simulator"]]))
+    topic = data.draw(st.sampled_from([topics.ACTUATOR_CMD, topics.STATE, topics.GPS, topics.HEALTH["simulator"],
+                                       topics.CLOCK, topics.ACTUATOR_STATE]))
     s = {"t": 1.0, "seq": 1, **blank(topic)}
     names = list(s)
     for _ in range(data.draw(st.integers(0, 3))):
-        op = data.draw(st.sampled_from(["retype", "drop", "add"]))
-        if op == "retype":
+        op = data.draw(st.sampled_from(["retype", "drop", "add", "step"]))
+        if op == "step" and "k" in s:
+            s["k"] = data.draw(step_index)
+        elif op == "retype":
             s[data.draw(st.sampled_from(names))] = data.draw(values)
         elif op == "drop" and s:
             s.pop(data.draw(st.sampled_from(sorted(s))), None)

@@ -8,11 +8,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocols import schema
-from protocols.topics import ACTUATOR_CMD, STATE
+from protocols.topics import ACTUATOR_CMD, ACTUATOR_STATE, CLOCK, STATE
 from services.runtime.codec import Decoder
 
 VALUE = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-2**63, 2**63 - 1),
                   st.booleans(), st.text(max_size=4), st.none())
+# the step index k is declared from 0: a negative one (drawn often) is refused by every path alike
+STEP = st.one_of(st.integers(-2**63, -1), st.integers(0, 2**63 - 1), st.sampled_from([-2**63, -1, 0]))
+TOPICS = [STATE, ACTUATOR_CMD, CLOCK, ACTUATOR_STATE]
 
 
 def _good(topic):
@@ -25,6 +28,8 @@ def _good(topic):
 @st.composite
 def near_samples(draw, topic):
     s = _good(topic)
+    if draw(st.integers(0, 2)) == 0:
+        s["k"] = draw(STEP)
     for name in draw(st.lists(st.sampled_from([f.name for f in topic.fields]), max_size=3, unique=True)):
         s[name] = draw(VALUE)
     if draw(st.booleans()):
@@ -54,7 +59,7 @@ def _same(a, b):
 @settings(max_examples=400, deadline=None)
 @given(st.data())
 def test_decoder_agrees_with_the_declaration(data):
-    topic = data.draw(st.sampled_from([STATE, ACTUATOR_CMD]))
+    topic = data.draw(st.sampled_from(TOPICS))
     payload = msgpack.packb(data.draw(near_samples(topic)))
     got = _outcome(Decoder(topic), payload)
     want = _outcome(lambda p: schema.decode(topic, p), payload)
@@ -95,7 +100,7 @@ def test_encoder_agrees_with_the_declaration(data):
     and otherwise packs the very bytes of schema.encode."""
     from services.runtime.codec import Encoder
 
-    topic = data.draw(st.sampled_from([STATE, ACTUATOR_CMD]))
+    topic = data.draw(st.sampled_from(TOPICS))
     sample = data.draw(near_samples(topic))
     got = _enc_outcome(Encoder(topic), dict(sample))
     want = _enc_outcome(lambda s: schema.encode(topic, s), dict(sample))
@@ -140,7 +145,7 @@ def test_a_publisher_packs_what_the_declaration_packs(data):
     Struct) sends the bytes of schema.encode, or refuses with its message."""
     from services.runtime.node import Publisher
 
-    topic = data.draw(st.sampled_from([STATE, ACTUATOR_CMD]))
+    topic = data.draw(st.sampled_from(TOPICS))
     fields = data.draw(near_samples(topic))
     t = data.draw(st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-5, 5)))
     sent = []
