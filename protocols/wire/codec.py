@@ -17,6 +17,8 @@ import struct
 from dataclasses import dataclass
 from functools import cached_property
 
+from protocols.schema import short_repr
+
 from . import checksums, textfmt
 from .errors import ProfileError, WireError
 
@@ -42,9 +44,29 @@ _INT_LIMITS = {t: (0, 2 ** (8 * struct.calcsize(c)) - 1) if t[0] == "u"
                for t, c in _BIN_TYPES.items() if t[0] in "ui"}
 
 
-def _num(v, what):
+def _num(v, what, open_side: str = ""):
+    """A number a profile gives: an int or a float, and finite - but for an open limit
+    (``open_side`` "min": -inf, "max": inf, which stand for no limit)."""
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ProfileError(f"{what} = {v!r} is not a number")
+        raise ProfileError(f"{what} = {short_repr(v)} is not a number")
+    try:
+        x = float(v)
+    except OverflowError:
+        x = math.inf if v > 0 else -math.inf
+    if math.isfinite(x):
+        return v
+    if open_side == "min" and x == -math.inf or open_side == "max" and x == math.inf:
+        return x
+    if open_side:
+        none = "-inf" if open_side == "min" else "inf"
+        raise ProfileError(f"{what} = {short_repr(v)} is not a finite number (or {none}: no limit)")
+    raise ProfileError(f"{what} = {short_repr(v)} is not a finite number")
+
+
+def _size(v, what, expected: str, lo: int = 1):
+    """A size or a count a profile gives: an integer >= lo."""
+    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+        raise ProfileError(f"{what} = {short_repr(v)}: expected {expected}")
     return v
 
 
@@ -103,6 +125,8 @@ def _field_from_table(t: dict, where: str, binary: bool) -> WireField:
     extra = set(t) - known
     if extra:
         raise ProfileError(f"{where}, field {t['name']!r}: unknown keys {sorted(extra)}")
+    if not isinstance(t["name"], str) or not t["name"]:
+        raise ProfileError(f"{where}: field name = {short_repr(t['name'])}: expected a non-empty string")
     w = f"{where}, field {t['name']!r}"
     scale = t.get("scale", 1.0)
     if isinstance(scale, str):
@@ -110,16 +134,34 @@ def _field_from_table(t: dict, where: str, binary: bool) -> WireField:
             raise ProfileError(f"{w}: scale {scale!r} is none of {sorted(SCALES)}")
         scale = SCALES[scale]
     _num(scale, f"{w}: scale")
-    if scale == 0:
-        raise ProfileError(f"{w}: scale is zero")
+    if scale == 0 or not math.isfinite(1.0 / float(scale)):
+        # to_sample divides by it: sample = (wire - offset) / scale
+        raise ProfileError(f"{w}: scale = {scale!r}: expected a non-zero finite number (a sample is "
+                           "(wire - offset) / scale)")
+    wrap = t.get("wrap")
+    if wrap is not None:
+        _num(wrap, f"{w}: wrap")
+        if wrap <= 0:
+            raise ProfileError(f"{w}: wrap = {wrap!r}: expected a positive number (the period, e.g. 360 for a heading)")
+    const = t.get("const")
+    if const is not None and not isinstance(const, (str, bool)):
+        _num(const, f"{w}: const")
+    for k in ("sample", "unit", "doc", "prefix"):
+        if k in t and not isinstance(t[k], str):
+            raise ProfileError(f"{w}: {k} = {short_repr(t[k])}: expected a string")
+    if not str(t.get("prefix", "")).isascii():
+        raise ProfileError(f"{w}: prefix = {t['prefix']!r}: expected ASCII text")
+    seq = t.get("sequence", False)
+    if not isinstance(seq, bool):
+        raise ProfileError(f"{w}: sequence = {short_repr(seq)}: expected true or false")
     f = WireField(
         name=str(t["name"]), sample=t.get("sample"), scale=float(scale),
         offset=float(_num(t.get("offset", 0.0), f"{w}: offset")),
-        wrap=None if t.get("wrap") is None else float(_num(t["wrap"], f"{w}: wrap")),
-        min=None if t.get("min") is None else _num(t["min"], f"{w}: min"),
-        max=None if t.get("max") is None else _num(t["max"], f"{w}: max"),
-        const=t.get("const"), unit=str(t.get("unit", "")), doc=str(t.get("doc", "")),
-        sequence=bool(t.get("sequence", False)), prefix=str(t.get("prefix", "")),
+        wrap=None if wrap is None else float(wrap),
+        min=None if t.get("min") is None else _num(t["min"], f"{w}: min", "min"),
+        max=None if t.get("max") is None else _num(t["max"], f"{w}: max", "max"),
+        const=const, unit=str(t.get("unit", "")), doc=str(t.get("doc", "")),
+        sequence=seq, prefix=str(t.get("prefix", "")),
     )
     if binary:
         bt = t.get("type", "f64")
@@ -130,6 +172,21 @@ def _field_from_table(t: dict, where: str, binary: bool) -> WireField:
             lo, hi = _INT_LIMITS[bt]
             f.min = lo if f.min is None else max(f.min, lo)
             f.max = hi if f.max is None else min(f.max, hi)
+        if f.const is not None:
+            c = f.const
+            ok = not isinstance(c, (str, bool))
+            if ok and bt in _INT_LIMITS:
+                # (a fraction, 1.5 of a u8, is refused by encode, naming the field)
+                ok = _INT_LIMITS[bt][0] <= c <= _INT_LIMITS[bt][1]
+            elif ok:
+                try:
+                    struct.pack("<" + _BIN_TYPES[bt], c)
+                except (struct.error, OverflowError):
+                    ok = False
+            if not ok:
+                lim = _INT_LIMITS.get(bt)
+                rng = f"an integer {lim[0]}..{lim[1]}" if lim else f"a number a {bt} holds"
+                raise ProfileError(f"{w}: const = {short_repr(c)}: expected {rng} ({bt})")
     else:
         if f.const is None or "format" in t:
             try:
@@ -138,6 +195,15 @@ def _field_from_table(t: dict, where: str, binary: bool) -> WireField:
                 raise ProfileError(f"{w}: {e}") from None
         if f.fmt is not None and isinstance(f.fmt, textfmt.Printf) and f.fmt.conv == "s" and f.const is None:
             raise ProfileError(f"{w}: free text fields ('%s') are only allowed as constants")
+        if f.const is not None:
+            # a constant is written on every message: it must be text its format writes
+            try:
+                toks = f.fmt.encode(f.const) if f.fmt is not None else [str(f.const)]
+                if not all(x.isascii() for x in toks):
+                    raise ValueError("not ASCII")
+            except (WireError, TypeError, ValueError, OverflowError) as e:
+                raise ProfileError(f"{w}: const = {short_repr(f.const)} is not a value format "
+                                   f"{getattr(f.fmt, 'spec', '%s')!r} writes as ASCII text ({e})") from None
     if f.min is not None and f.max is not None and f.min > f.max:
         raise ProfileError(f"{w}: min {f.min} > max {f.max}")
     if isinstance(f.fmt, textfmt.Printf) and f.fmt.conv in "fF":
@@ -146,7 +212,11 @@ def _field_from_table(t: dict, where: str, binary: bool) -> WireField:
         for side, lim, inside in (("min", f.min, math.ceil), ("max", f.max, math.floor)):
             if lim is None or not math.isfinite(lim):
                 continue
+            if f.fmt.prec > 300:
+                continue         # (its width is judged against the message's max_length)
             q = 10.0 ** f.fmt.prec
+            if abs(lim) * q >= 2.0 ** 53:
+                continue         # a double that large is a whole number of the grid's steps
             on = round(lim * q) / q
             if abs(on - lim) > 1e-9 * max(1.0, abs(lim)):
                 raise ProfileError(f"{w}: {side} = {lim:g} is not a value format {f.fmt.spec!r} writes; "
@@ -169,11 +239,22 @@ class Message:
         self.where = where
         self.doc = str(t.get("doc", ""))
         topic = t.get("topic", [])
+        if not isinstance(topic, (str, list)) or isinstance(topic, list) and not all(isinstance(x, str) for x in topic):
+            raise ProfileError(f"{where}: topic = {short_repr(topic)}: expected a topic name or a list of them")
         self.topics = [topic] if isinstance(topic, str) else list(topic)
         raw_fields = t.get("fields")
         if not isinstance(raw_fields, list) or not raw_fields:
             raise ProfileError(f"{where}: 'fields' must be a non-empty array of tables")
         self.fields = [_field_from_table(ft, where, self.kind != "ascii") for ft in raw_fields]
+        for f in self.fields:
+            if f.sequence:
+                # the sequence number wraps at max + 1 (SeqTracker's modulus)
+                if not f.integer:
+                    raise ProfileError(f"{where}, field {f.name!r}: sequence = true on a field that is not an "
+                                       "integer: expected an integer format (%u, %d) or type (u16...)")
+                if f.max is not None and (not math.isfinite(f.max) or f.max < 1 or not float(f.max).is_integer()):
+                    raise ProfileError(f"{where}, field {f.name!r}: max = {short_repr(f.max)} of a sequence field: "
+                                       "expected a whole number >= 1 (the sequence wraps at max + 1)")
         names = [f.name for f in self.fields]
         if len(set(names)) != len(names):
             raise ProfileError(f"{where}: duplicate field names")
@@ -209,7 +290,12 @@ class Message:
 
         if not isinstance(mix, dict) or "inputs" not in mix or "outputs" not in mix:
             raise ProfileError(f"{where}: mix needs 'inputs' (sample fields) and 'outputs' (a table of rows)")
-        self.mix_in = [str(x) for x in mix["inputs"]]
+        if set(mix) - {"inputs", "outputs"}:
+            raise ProfileError(f"{where}: mix: unknown keys {sorted(set(mix) - {'inputs', 'outputs'})}")
+        ins = mix["inputs"]
+        if not isinstance(ins, list) or not ins or not all(isinstance(x, str) for x in ins):
+            raise ProfileError(f"{where}: mix.inputs = {short_repr(ins)}: expected a non-empty list of sample fields")
+        self.mix_in = list(ins)
         outs = mix["outputs"]
         if not isinstance(outs, dict) or not outs:
             raise ProfileError(f"{where}: mix.outputs must be a table name = [coefficients]")
@@ -373,10 +459,16 @@ class AsciiMessage(Message):
         self.end = str(t.get("end", "\r\n"))
         self.checksum = str(t.get("checksum", "none"))
         self.cs_prefix = str(t.get("checksum_prefix", "*"))
-        self.max_length = int(t.get("max_length", 256))
+        for k in ("start", "tag", "separator", "end", "checksum", "checksum_prefix"):
+            if k in t and not (isinstance(t[k], str) and t[k].isascii()):
+                raise ProfileError(f"{where}: {k} = {short_repr(t[k])}: expected ASCII text")
+        self.max_length = _size(t.get("max_length", 256), f"{where}: max_length",
+                                "a positive integer (the longest message accepted, in bytes)")
         if self.checksum != "none" and (self.checksum not in checksums.ALGORITHMS
                                         or checksums.ALGORITHMS[self.checksum][1] != 1):
             raise ProfileError(f"{where}: ASCII checksum {self.checksum!r} is none of none, xor8, nmea, sum8")
+        if self.checksum != "none" and not self.cs_prefix:
+            raise ProfileError(f"{where}: checksum_prefix = '': expected the marker before the checksum, e.g. '*'")
         if not self.start and not self.tag:
             raise ProfileError(f"{where}: an ASCII message needs a 'start' marker or a 'tag'")
         if not self.sep:
@@ -392,7 +484,28 @@ class AsciiMessage(Message):
         if not self.sep:
             head += self.fields[0].prefix
         self.ident = head.encode("ascii")
+        self.min_size = self._shortest()
+        if self.max_length < self.min_size:
+            raise ProfileError(f"{where}: max_length = {self.max_length}: the shortest {name!r} its fields write is "
+                               f"{self.min_size} bytes; expected an integer >= {self.min_size}")
         self._fast = _AsciiFast.build(self)
+
+    def _shortest(self) -> int:
+        """The fewest bytes a message of this kind is written with (as encode writes it)."""
+        toks = []
+        for f in self.fields:
+            if f.const is not None:
+                tk = f.fmt.encode(f.const) if f.fmt is not None else [str(f.const)]
+                widths = [len(x) for x in tk]
+            else:
+                widths = f.fmt.min_widths()
+            widths[0] += len(f.prefix)
+            toks += widths
+        n = len(self.start) + len(self.tag) + (len(self.sep) if self.tag and self.sep else 0)
+        n += sum(toks) + len(self.sep) * (len(toks) - 1)
+        if self.checksum != "none":
+            n += len(self.cs_prefix) + 2
+        return n + len(self.end)
 
     def _cs(self, body: bytes) -> str:
         fn, _ = checksums.ALGORITHMS[self.checksum]
@@ -435,6 +548,8 @@ class AsciiMessage(Message):
             if out is not None:
                 return out
         n = self.name
+        if not data:
+            raise WireError("empty", "a datagram of 0 bytes", n)
         if len(data) > self.max_length:
             raise WireError("oversized", f"{len(data)} bytes, at most {self.max_length}", n)
         try:
@@ -470,22 +585,28 @@ class AsciiMessage(Message):
         body = text[len(head):]
         if self.sep:
             toks = body.split(self.sep) if body or self.ntokens else []
-            if len(toks) < self.ntokens:
-                raise WireError("truncated", f"{len(toks)} fields, expected {self.ntokens}", n)
-            if len(toks) > self.ntokens:
-                raise WireError("oversized", f"{len(toks)} fields, expected {self.ntokens}", n)
+            if len(toks) != self.ntokens:
+                # a whole message (end marker and checksum in place) with a field too few or too many
+                d = len(toks) - self.ntokens
+                more = f"{abs(d)} too {'many' if d > 0 else 'few'}"
+                raise WireError("field_count", f"{len(toks)} fields, expected {self.ntokens} ({more})", n)
         else:
             toks = []
             pos = 0
             for i, f in enumerate(self.fields):
                 if not body.startswith(f.prefix, pos):
-                    raise WireError("truncated" if pos >= len(body) else "malformed",
-                                    f"expected {f.prefix!r} at character {pos}", n, f.name)
+                    if pos >= len(body):
+                        raise WireError("field_count", f"the message ends before field {f.name!r} "
+                                        f"(prefix {f.prefix!r})", n, f.name)
+                    raise WireError("malformed", f"expected {f.prefix!r} at character {pos}", n, f.name)
                 pos += len(f.prefix)
                 if i + 1 < len(self.fields):
-                    nxt = body.find(self.fields[i + 1].prefix, pos)
+                    g = self.fields[i + 1]
+                    nxt = body.find(g.prefix, pos)
                     if nxt < 0:
-                        raise WireError("truncated", f"no {self.fields[i + 1].prefix!r} after it", n, f.name)
+                        # a whole message (end marker and checksum in place) without that field
+                        raise WireError("field_count", f"no field {g.name!r} (prefix {g.prefix!r}) after "
+                                        f"field {f.name!r}", n, g.name)
                 else:
                     nxt = len(body)
                 toks.append(body[pos:nxt])
@@ -692,12 +813,20 @@ class BinaryMessage(Message):
         self.checksum = str(t.get("checksum", "none"))
         if self.checksum != "none" and self.checksum not in checksums.ALGORITHMS:
             raise ProfileError(f"{where}: checksum {self.checksum!r} is none of {sorted(checksums.ALGORITHMS)}")
-        self.cs_covers_sync = str(t.get("checksum_covers", "after_sync")) == "all"
+        covers = t.get("checksum_covers", "after_sync")
+        if covers not in ("after_sync", "all"):
+            raise ProfileError(f"{where}: checksum_covers = {short_repr(covers)}: expected 'after_sync' or 'all'")
+        self.cs_covers_sync = covers == "all"
         for f in self.fields:
             if f.btype == "f32":
                 # a limit is checked on the decoded single: widen it by its own f32 rounding,
-                # so that a value sent at the limit is not refused once rounded
-                r32 = lambda x: struct.unpack("<f", struct.pack("<f", x))[0]
+                # so that a value sent at the limit is not refused once rounded (a limit beyond
+                # the largest single is kept: no single lies beyond it)
+                def r32(x):
+                    try:
+                        return struct.unpack("<f", struct.pack("<f", x))[0]
+                    except OverflowError:
+                        return x
                 if f.min is not None:
                     f.min = min(f.min, r32(f.min))
                 if f.max is not None:
@@ -706,6 +835,11 @@ class BinaryMessage(Message):
         self.cs_width = checksums.ALGORITHMS[self.checksum][1] if self.checksum != "none" else 0
         self.cs_struct = struct.Struct(self.endian + {1: "B", 2: "H"}.get(self.cs_width, "B"))
         self.size = len(self.sync) + self.body.size + self.cs_width
+        self.min_size = self.size
+        if "max_length" in t and t["max_length"] != self.size:
+            raise ProfileError(f"{where}: max_length = {short_repr(t['max_length'])}: a {self.kind} message is as "
+                               f"long as its fields make it, {self.size} bytes; expected max_length = {self.size} "
+                               "or none")
         # identification: sync plus the leading constant fields
         ident = bytearray(self.sync)
         off = 0
@@ -781,6 +915,8 @@ class BinaryMessage(Message):
     def decode(self, data: bytes) -> dict:
         n = self.name
         data = bytes(data)
+        if not data:
+            raise WireError("empty", "a datagram of 0 bytes", n)
         if len(data) < self.size:
             raise WireError("truncated", f"{len(data)} bytes, expected {self.size}", n)
         if len(data) > self.size:
@@ -821,7 +957,11 @@ class DoublesMessage(BinaryMessage):
     def __init__(self, name, t, where, topics_registry=None):
         t = dict(t)
         fl = []
-        for ft in t.get("fields", []):
+        if not isinstance(t.get("fields"), list):
+            raise ProfileError(f"{where}: 'fields' must be a non-empty array of field names or tables")
+        for ft in t["fields"]:
+            if not isinstance(ft, (str, dict)):
+                raise ProfileError(f"{where}: field {short_repr(ft)}: expected a name or a table")
             ft = {"name": ft} if isinstance(ft, str) else dict(ft)
             if ft.get("type", "f64") != "f64":
                 raise ProfileError(f"{where}: a doubles message holds only f64 fields")
@@ -840,7 +980,7 @@ def build_message(name: str, t: dict, where: str, topics_registry=None) -> Messa
     if not isinstance(t, dict):
         raise ProfileError(f"{where}: a message is a table")
     kind = t.get("kind")
-    if kind not in FAMILIES:
+    if not isinstance(kind, str) or kind not in FAMILIES:
         raise ProfileError(f"{where}: kind {kind!r} is none of {sorted(FAMILIES)}")
     known = {"kind", "doc", "topic", "fields", "mix", "start", "tag", "separator", "end", "checksum",
              "checksum_prefix", "max_length", "endian", "sync", "checksum_covers"}
@@ -853,6 +993,8 @@ def build_message(name: str, t: dict, where: str, topics_registry=None) -> Messa
 def identify(messages: list[Message], data: bytes) -> Message:
     """The message of ``messages`` that ``data`` is, by its identifying head
     (ASCII start+tag, binary sync+id) or, for doubles, its length."""
+    if not data:
+        raise WireError("empty", "a datagram of 0 bytes")
     best = None
     short = None
     for m in messages:

@@ -4,12 +4,15 @@ from __future__ import annotations
 # Every way a datagram or a frame can be rejected.  The robustness counters of
 # the receiving endpoint are keyed by these names.
 KINDS = (
-    "truncated",        # shorter than the message needs
-    "oversized",        # longer than the message (or the endpoint) allows
+    "empty",            # a datagram of 0 bytes
+    "truncated",        # cut short: shorter than the message needs, or no end marker
+    "oversized",        # more bytes than the message (max_length, a binary frame's size) or the
+                        # endpoint (max_size) allows, or bytes after the end marker
+    "field_count",      # a whole ASCII message with a field too many or too few
     "checksum",         # checksum / CRC mismatch, or the checksum is missing
     "unknown_message",  # start marker, tag or sync bytes of no message this endpoint takes
-    "malformed",        # wrong number of fields, missing end marker, bad constant, a value
-                        # not written as its field's format writes it (padding, leading zeros, sign)
+    "malformed",        # a bad constant or prefix, a value not written as its field's
+                        # format writes it (padding, leading zeros, sign)
     "non_numeric",      # a numeric field that does not parse, NaN or infinity
     "out_of_range",     # a value outside the field's limits
     "sender",           # a datagram from an address not on the allow-list

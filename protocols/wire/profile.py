@@ -15,25 +15,28 @@ from __future__ import annotations
 
 import datetime as _dt
 import ipaddress
+import math
 import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from protocols.schema import short_repr
+
 from .codec import Message, build_message, identify
 from .errors import ProfileError, WireError
 
 PROFILES_DIR = Path(__file__).resolve().parent.parent / "profiles"
+MAX_DATAGRAM = 65535       # the largest max_size: no UDP datagram is longer
 
 
 def parse_addr(s: str, where: str) -> tuple[str, int]:
     if not isinstance(s, str) or ":" not in s:
         raise ProfileError(f"{where}: address {s!r} is not 'host:port'")
     host, _, port = s.rpartition(":")
-    try:
-        p = int(port)
-    except ValueError:
-        raise ProfileError(f"{where}: port {port!r} is not a number") from None
+    if not (port.isascii() and port.isdigit()):
+        raise ProfileError(f"{where}: port {port!r} is not a number")
+    p = int(port)
     if not 0 <= p <= 65535:
         raise ProfileError(f"{where}: port {p} outside 0..65535")
     return host.strip("[]"), p
@@ -87,23 +90,37 @@ class Endpoint:
                     raise ProfileError(f"{w}: allow entry {a!r} is not an IP address, a network "
                                        "(192.168.0.0/24), a host name or '*'") from None
         e.allow = list(allow)
+        for k in ("send", "receive"):
+            if k in t and (not isinstance(t[k], list) or not all(isinstance(x, str) for x in t[k])):
+                raise ProfileError(f"{w}: {k} = {short_repr(t[k])}: expected a list of message names")
         e.send = [str(a) for a in t.get("send", [])]
         e.receive = [str(a) for a in t.get("receive", [])]
         for k in ("baud", "max_size"):
             if k in t:
                 v = t[k]
-                lo = 1 if k == "max_size" else 0        # (baud 0: not a serial endpoint)
-                if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-                    raise ProfileError(f"{w}: {k} = {v!r} is not {'a positive' if lo else 'a non-negative'} integer")
+                if k == "max_size":     # a UDP datagram holds at most 65535 bytes
+                    if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= MAX_DATAGRAM:
+                        raise ProfileError(f"{w}: max_size = {short_repr(v)} is not a positive integer up to "
+                                           f"{MAX_DATAGRAM} (bytes: the largest UDP datagram)")
+                elif isinstance(v, bool) or not isinstance(v, int) or v < 0:    # (baud 0: not a serial endpoint)
+                    raise ProfileError(f"{w}: {k} = {short_repr(v)} is not a non-negative integer")
                 setattr(e, k, v)
         for k in ("rate_hz", "max_rate"):
             if k in t:
                 v = t[k]
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
-                    raise ProfileError(f"{w}: {k} = {v!r} is not a non-negative number")
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
+                    raise ProfileError(f"{w}: {k} = {short_repr(v)} is not a non-negative finite number "
+                                       f"({'0: every sample' if k == 'rate_hz' else '0: no flood limit'})")
                 setattr(e, k, float(v))
+        for k in ("transport", "doc"):
+            if k in t and not isinstance(t[k], str):
+                raise ProfileError(f"{w}: {k} = {short_repr(t[k])}: expected a string")
         e.doc = str(t.get("doc", ""))
         return e
+
+
+# context values the roles read as numbers
+NUMERIC_CONTEXT = {"temperature": "degC", "declination_deg": "degrees, east positive"}
 
 
 class Profile:
@@ -120,10 +137,27 @@ class Profile:
             raise ProfileError(f"{path}: context.utc_epoch {ep!r} is not an ISO date-time") from None
         if self.utc_epoch.tzinfo is None:
             self.utc_epoch = self.utc_epoch.replace(tzinfo=_dt.timezone.utc)
+        for k, v in context.items():
+            if k in NUMERIC_CONTEXT and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                raise ProfileError(f"{path}: context.{k} = {short_repr(v)}: expected a number ({NUMERIC_CONTEXT[k]})")
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ProfileError(f"{path}: context.{k} = {v!r}: expected a finite number")
         for e in endpoints.values():
             for m in e.send + e.receive:
                 if m not in messages:
                     raise ProfileError(f"{path}: endpoint {e.name!r} names message {m!r}, which no file defines")
+        self._check_sizes(f"{path}: endpoint")
+
+    def _check_sizes(self, where: str, names=None) -> None:
+        """Every message an endpoint carries fits in its max_size: else each one is refused."""
+        for e in self.endpoints.values():
+            if names is not None and e.name not in names:
+                continue
+            for m in e.send + e.receive:
+                need = self.messages[m].min_size
+                if e.max_size < need:
+                    raise ProfileError(f"{where} {e.name!r}: max_size = {e.max_size}: the shortest "
+                                       f"{m!r} is {need} bytes; expected an integer {need}..{MAX_DATAGRAM}")
 
     def time_context(self, t: float) -> dict:
         """NMEA time and date context values for simulation time t."""
@@ -172,6 +206,7 @@ class Profile:
                 if _is_address(host) and not _allowed(host, merged["allow"]):
                     merged["allow"] = list(merged["allow"]) + [host]
             self.endpoints[name] = Endpoint.from_table(name, merged, "override")
+        self._check_sizes("endpoint override", set(overrides or ()))
         self.__dict__.pop("_decode_msgs", None)     # endpoints changed: identify afresh
         return self
 
@@ -213,9 +248,17 @@ def _allowed(host: str, allow: list[str]) -> bool:
 def _read(path: Path) -> dict:
     try:
         with open(path, "rb") as f:
-            return tomllib.load(f)
+            raw = f.read()
     except FileNotFoundError:
         raise ProfileError(f"profile file {path} does not exist") from None
+    except OSError as e:
+        raise ProfileError(f"profile file {path} cannot be read ({e.strerror or e})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ProfileError(f"{path}: not a UTF-8 TOML text ({e.reason} at byte {e.start})") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ProfileError(f"{path}: not valid TOML ({e})") from None
 
@@ -236,7 +279,10 @@ def load_profile(profile: str | Path = "pirajuba", file: str = "profile.toml",
     top = _read(p)
     messages: dict[str, Message] = {}
     endpoints: dict[str, Endpoint] = {}
-    files = [(p, top)] + [(p.parent / inc, _read(p.parent / inc)) for inc in top.get("include", [])]
+    inc = top.get("include", [])
+    if not isinstance(inc, list) or not all(isinstance(x, str) and x for x in inc):
+        raise ProfileError(f"{p}: include = {short_repr(inc)}: expected a list of file names, e.g. [\"gps.toml\"]")
+    files = [(p, top)] + [(p.parent / i, _read(p.parent / i)) for i in inc]
     for path, doc in files:
         msgs = doc.get("messages", {})
         if not isinstance(msgs, dict):
@@ -244,10 +290,19 @@ def load_profile(profile: str | Path = "pirajuba", file: str = "profile.toml",
         for name, t in msgs.items():
             if name in messages:
                 raise ProfileError(f"{path}: message {name!r} defined twice")
-            messages[name] = build_message(name, t, f"{path.name}: message {name!r}", REGISTRY)
-        for name, t in doc.get("endpoints", {}).items():
+            messages[name] = build_message(name, t, f"{path}: message {name!r}", REGISTRY)
+        eps = doc.get("endpoints", {})
+        if not isinstance(eps, dict):
+            raise ProfileError(f"{path}: 'endpoints' must be a table of tables")
+        for name, t in eps.items():
             if name in endpoints:
                 raise ProfileError(f"{path}: endpoint {name!r} defined twice")
-            endpoints[name] = Endpoint.from_table(name, t, path.name)
-    prof = Profile(str(top.get("name", p.parent.name)), messages, endpoints, dict(top.get("context", {})), p)
+            endpoints[name] = Endpoint.from_table(name, t, str(path))
+    name = top.get("name", p.parent.name)
+    if not isinstance(name, str):
+        raise ProfileError(f"{p}: name = {short_repr(name)}: expected a string")
+    ctx = top.get("context", {})
+    if not isinstance(ctx, dict):
+        raise ProfileError(f"{p}: context = {short_repr(ctx)}: expected a table")
+    prof = Profile(name, messages, endpoints, dict(ctx), p)
     return prof.with_overrides(overrides)

@@ -48,6 +48,11 @@ class TextFormat:
     def decode(self, tokens: list[str], message: str, field: str):  # pragma: no cover
         raise NotImplementedError
 
+    def min_widths(self) -> list[int]:
+        """The fewest characters each of its tokens is written with (a message's
+        shortest length is checked against its ``max_length`` when it is loaded)."""
+        return [1] * self.ntokens
+
 
 def _nn(kind, text, message, field):
     return WireError(kind, text, message, field)
@@ -73,6 +78,19 @@ class Printf(TextFormat):
         self._ispec = f"%{flags}{body}{conv}"
         # C writes zero without the '#' prefix ("%#x" of 0 is "0"; Python's would be "0x0")
         self._zspec = f"%{flags.replace('#', '')}{body}{conv}" if "#" in flags else self._ispec
+        self._flags, self._width = flags, int(width) if width else 0
+
+    def min_widths(self) -> list[int]:
+        sign = 1 if self._flags and set(self._flags) & {"+", " "} and self.conv not in "uxXs" else 0
+        if self.conv in "fF":
+            n = 1 + (1 + self.prec if self.prec else 0)
+        elif self.conv in "eE":
+            n = 1 + (1 + self.prec if self.prec else 0) + 4          # d[.ddd]e+dd
+        elif self.conv == "s":
+            n = 0
+        else:
+            n = 1
+        return [max(self._width, n + sign)]
 
     def encode(self, value) -> list[str]:
         if self.integer:
@@ -134,6 +152,9 @@ class NmeaAngle(TextFormat):
         self.limit = 180.0 if self.lon else 90.0
         self.hemi = ("E", "W") if self.lon else ("N", "S")
 
+    def min_widths(self) -> list[int]:
+        return [self.ndeg + 2 + (1 + self.prec if self.prec else 0), 1]
+
     def encode(self, value):
         v = float(value)
         a = abs(v)
@@ -182,6 +203,9 @@ class NmeaTime(TextFormat):
         self.spec = spec
         self.prec = len(frac)
 
+    def min_widths(self) -> list[int]:
+        return [6 + (1 + self.prec if self.prec else 0)]
+
     def encode(self, value):
         v = round(float(value) % 86400.0, self.prec)
         if v >= 86400.0:
@@ -215,6 +239,9 @@ class NmeaDate(TextFormat):
     def __init__(self, spec: str):
         self.spec = spec
 
+    def min_widths(self) -> list[int]:
+        return [6]
+
     def encode(self, value):
         try:
             d = _EPOCH + _dt.timedelta(days=int(value))
@@ -242,10 +269,16 @@ class Enum(TextFormat):
     def __init__(self, values: dict):
         if not values:
             raise ProfileError("enum format needs a non-empty 'values' table")
+        if not isinstance(values, dict):
+            raise ProfileError(f"enum values = {short_repr(values)} is not a table of tokens, e.g. {{ A = 1, V = 0 }}")
         self.to_num = {}
         for k, v in values.items():
             if isinstance(v, bool) or not isinstance(v, (int, float, str)):
                 raise ProfileError(f"enum value {k!r} = {v!r} is not a number or a string")
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ProfileError(f"enum value {k!r} = {v!r} is not a finite number")
+            if not str(k).isascii():
+                raise ProfileError(f"enum token {str(k)!r} is not ASCII text")
             self.to_num[str(k)] = v
         if len({type(v) is str for v in self.to_num.values()}) > 1:
             raise ProfileError("enum values are all numbers or all strings")
@@ -255,6 +288,9 @@ class Enum(TextFormat):
             self.to_tok.setdefault(v, k)
         self.integer = all(isinstance(v, int) for v in self.to_num.values())
         self.spec = "enum"
+
+    def min_widths(self) -> list[int]:
+        return [min(len(t) for t in self.to_tok.values())]
 
     def encode(self, value):
         v = value

@@ -223,8 +223,8 @@ def _resum(body: bytes) -> bytes:
 
 @pytest.mark.parametrize("data,kind,field", [
     (b"#ACT,5,1557,1529,1557,1529", "truncated", None),                          # cut before the end
-    (_resum(b"ACT,5,1557,1529,1557"), "truncated", None),                       # a field missing
-    (_resum(b"ACT,5,1557,1529,1557,1529,+720,9"), "oversized", None),           # a field too many
+    (_resum(b"ACT,5,1557,1529,1557"), "field_count", None),                     # fields missing
+    (_resum(b"ACT,5,1557,1529,1557,1529,+720,9"), "field_count", None),         # a field too many
     (b"#ACT,5,1557,1529,1557,1529,+720*00\r\n", "checksum", None),
     (b"#ACT,5,1557,1529,1557,1529,+720\r\n", "checksum", None),                 # checksum missing
     (_resum(b"ACX,5,1557,1529,1557,1529,+720"), "unknown_message", None),
@@ -269,7 +269,7 @@ def test_tcm2_rejections():
     body = b"C100.0P1.0R2.0"
     with pytest.raises(WireError) as ei:
         m.decode(b"$" + body + b"*" + f"{xor8(body):02X}".encode() + b"\r\n")
-    assert ei.value.kind == "truncated"
+    assert ei.value.kind == "field_count" and ei.value.field == "temp", ei.value
 
 
 # -- fuzz: the decoders only ever raise WireError ---------------------------------
