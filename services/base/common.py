@@ -240,6 +240,7 @@ class PresenceLog:
 
     def __init__(self, node, log: logging.Logger, watch=HIL_ROLES):
         from protocols.topics import health_topic
+        from services.runtime.codec import Decoder
 
         self.q: queue.SimpleQueue = queue.SimpleQueue()
         self.log = log
@@ -250,9 +251,18 @@ class PresenceLog:
         self.run_over = False            # the simulator's latest health says it holds after its run
         self.sim_health: dict | None = None   # the simulator's latest health sample
         node.on_presence(lambda role, alive: self.q.put((role, alive, time.time())))
-        node.subscribe(health_topic("simulator"), maxlen=4, callback=self._on_sim_health)
+        # on the session itself, not a Node subscription: not the role's input, so not in its
+        # health's counts (a role that reads the simulator's health counts it, and its rejections,
+        # in its own subscription)
+        topic = health_topic("simulator")
+        self._sim_decode = Decoder(topic)
+        self._sim_sub = node.session.declare_subscriber(topic.key(node.vehicle), self._on_sim_health)
 
-    def _on_sim_health(self, sample: dict) -> None:     # (Zenoh's thread: assignments only)
+    def _on_sim_health(self, zs) -> None:     # (Zenoh's thread: a decode and assignments only)
+        try:
+            sample = self._sim_decode(zs.payload.to_bytes())
+        except Exception:                     # (a forged sample: not news of the run)
+            return
         self.sim_health = sample
         self.run_over = sample.get("holding") is True
 
