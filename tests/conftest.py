@@ -139,6 +139,23 @@ def mesh():
     return make
 
 
+@pytest.fixture
+def pair(mesh):
+    """Two roles' Nodes on loopback, each seeing the other: (simulator, controller_proxy),
+    with a config each for the config queryable (a test module may have a pair of its own)."""
+    from services.runtime.node import Node
+
+    m = mesh(["simulator", "controller_proxy"])
+    a = Node("simulator", zenoh=m.options("simulator"), config={"dt": 0.01, "vehicle_file": None})
+    b = Node("controller_proxy", zenoh=m.options("controller_proxy"), config={"gains": {"kp": 1.5}})
+    try:
+        assert a.wait_for(["controller_proxy"], 10) and b.wait_for(["simulator"], 10)
+        yield a, b
+    finally:
+        b.close()
+        a.close()
+
+
 def _stat(pid) -> list[str] | None:
     """/proc/PID/stat's fields after the command name (state first), or None once it is gone."""
     try:

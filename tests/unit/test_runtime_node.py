@@ -14,19 +14,6 @@ def cmd(k):
     return dict(k=k, delta_r=0.01 * k, delta_e=0.0, delta_a=0.0, prop_rps=10.0, source="reference")
 
 
-@pytest.fixture
-def pair(mesh):
-    m = mesh(["simulator", "controller_proxy"])
-    a = Node("simulator", zenoh=m.options("simulator"), config={"dt": 0.01, "vehicle_file": None})
-    b = Node("controller_proxy", zenoh=m.options("controller_proxy"), config={"gains": {"kp": 1.5}})
-    try:
-        assert a.wait_for(["controller_proxy"], 10) and b.wait_for(["simulator"], 10)
-        yield a, b
-    finally:
-        b.close()
-        a.close()
-
-
 def test_samples_arrive_validated_in_order(pair):
     a, b = pair
     sub = a.subscribe(topics.ACTUATOR_CMD)

@@ -18,19 +18,6 @@ def cmd(k):
     return dict(k=k, delta_r=0.01 * k, delta_e=0.0, delta_a=0.0, prop_rps=10.0, source="reference")
 
 
-@pytest.fixture
-def pair(mesh):
-    m = mesh(["simulator", "controller_proxy"])
-    a = Node("simulator", zenoh=m.options("simulator"))
-    b = Node("controller_proxy", zenoh=m.options("controller_proxy"))
-    try:
-        assert a.wait_for(["controller_proxy"], 10) and b.wait_for(["simulator"], 10)
-        yield a, b
-    finally:
-        b.close()
-        a.close()
-
-
 def test_get_times_out_and_wakeups_are_never_delivered(pair):
     a, b = pair
     sub = a.subscribe(topics.ACTUATOR_CMD)

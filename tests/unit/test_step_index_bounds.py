@@ -7,21 +7,7 @@ import pytest
 
 from protocols import topics
 from protocols.schema import SampleError
-from services.runtime.node import Node
 from tests.conftest import matched, wait_until
-
-
-@pytest.fixture
-def pair(mesh):
-    m = mesh(["simulator", "controller_proxy"])
-    a = Node("simulator", zenoh=m.options("simulator"))
-    b = Node("controller_proxy", zenoh=m.options("controller_proxy"))
-    try:
-        assert a.wait_for(["controller_proxy"], 10) and b.wait_for(["simulator"], 10)
-        yield a, b
-    finally:
-        b.close()
-        a.close()
 
 
 def _cmd(k):
