@@ -16,7 +16,7 @@ import signal
 import sys
 import time
 
-from services.base.deploy import ConfigError, Deploy, HIL_ROLES, host_of, load_deploy
+from services.base.deploy import ConfigError, Deploy, HIL_ROLES, host_of, load_deploy, vehicle_name_error
 
 
 EXIT_INTERNAL = 70     # EX_SOFTWARE: a role ended by an error of its own (a bug), never a verdict
@@ -118,8 +118,12 @@ def load_config(args, role: str, log: logging.Logger) -> Deploy | None:
     except ConfigError as e:
         log.error(str(e))
         return None
-    if getattr(args, "vehicle_name", None):
-        d.vehicle = args.vehicle_name
+    name = getattr(args, "vehicle_name", None)
+    if name is not None:
+        if vehicle_name_error(name):
+            log.error(f"--vehicle-name {name!r}: {vehicle_name_error(name)}")
+            return None
+        d.vehicle = name
     if getattr(args, "vehicle_file", None):
         d.vehicle_file = os.path.abspath(args.vehicle_file)
     return d

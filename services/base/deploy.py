@@ -29,6 +29,13 @@ class ConfigError(ValueError):
 MAX_RATE = 10000.0   # Hz: the highest step rate a run takes (deploy file, hil up, hil run)
 
 
+def vehicle_name_error(v) -> str | None:
+    """What is wrong with a vehicle name, the bus's key prefix hil/{vehicle}/..., or None."""
+    if not isinstance(v, str) or not v or "/" in v or "*" in v or "$" in v or v != v.strip():
+        return "expected a name without '/', '*', '$' or spaces at its ends (the key prefix hil/NAME/...)"
+    return None
+
+
 def rate_error(rate, what: str = "--rate") -> str | None:
     """What is wrong with a step rate given on a command line, or None."""
     if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 < rate <= MAX_RATE:
@@ -130,8 +137,8 @@ def parse_deploy(data: dict, source: str = "<config>") -> Deploy:
     d = Deploy(path=source, raw=dict(data))
     if "vehicle" in data:
         v = data["vehicle"]
-        if not isinstance(v, str) or not v or "/" in v or "*" in v:
-            raise ConfigError(f"{w}vehicle = {v!r}: expected a name without '/' or '*' (the key prefix)")
+        if vehicle_name_error(v):
+            raise ConfigError(f"{w}vehicle = {v!r}: {vehicle_name_error(v)}")
         d.vehicle = v
     if data.get("vehicle_file"):
         vf = data["vehicle_file"]
