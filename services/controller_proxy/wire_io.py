@@ -31,17 +31,22 @@ from protocols.wire.codec import AsciiMessage, Message
 log = logging.getLogger("hil.wire")
 
 
+# kinds that are events, not rejections of what came in: traffic, and what the proxy itself did
+# (a resync, a send that failed, a line-time queue that overflowed, simulator samples dropped
+# for want of a clock step: said on the wire line, each by name, not in ``rejected``)
+EVENTS = ("accepted", "sent", "resync", "send_error", "overflow", "send_only", "ticks", "ticks_unanswered",
+          "ticks_skipped", "dropped")
+
+
 class Counters(dict):
-    """Rejections (and a few events) by kind; a plain dict for the role's health."""
+    """Rejections (and a few events, EVENTS) by kind; a plain dict for the role's health."""
 
     def add(self, kind: str, n: int = 1) -> None:
         self[kind] = self.get(kind, 0) + n
 
     @property
     def rejected(self) -> int:
-        return sum(v for k, v in self.items()
-                   if k not in ("accepted", "sent", "resync", "send_error", "overflow", "send_only", "ticks",
-                                "ticks_unanswered", "ticks_skipped"))
+        return sum(v for k, v in self.items() if k not in EVENTS)
 
 
 class RateLimitedLog:

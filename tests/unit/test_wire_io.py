@@ -287,3 +287,14 @@ def test_fuzz_stream_framer_never_raises_and_frames_start_with_a_head(chunks):
         for frame in fr.feed(c):
             assert any(frame.startswith(h) for h in heads)
     assert len(fr.buf) <= fr.max_buffer
+
+
+def test_what_the_proxy_itself_dropped_is_not_a_rejection():
+    # simulator samples dropped for want of a clock step, a failed send, an overflowing line:
+    # events said on the wire line by name, not bad input counted in the health's rejected
+    c = Counters()
+    for kind in ("dropped", "send_error", "overflow", "ticks_skipped"):
+        c.add(kind, 5)
+    assert c.rejected == 0
+    c.add("checksum")
+    assert c.rejected == 1
