@@ -11,6 +11,26 @@ from .schema import B, F, I, S, Registry, Topic
 ROLES = ("simulator", "controller_proxy", "platform", "interface", "base", "recorder")
 
 
+def vehicle_name_problem(v) -> str | None:
+    """Why ``v`` cannot be the VEHICLE of the keys hil/VEHICLE/... (one key chunk that names
+    one vehicle), or None.  The one rule of a deploy file's ``vehicle``, --vehicle-name and the
+    tools' --vehicle."""
+    if not isinstance(v, str):
+        return f"a name is text, not a {type(v).__name__}"
+    if not v:
+        return "it is empty"
+    if "/" in v:
+        return "one key chunk, without '/'"
+    if "*" in v:
+        return "one vehicle, without a wildcard: a full key hil/*/... reaches every one"
+    bad = sorted(set(v) & set("$?#"))
+    if bad:
+        return f"without {', '.join(repr(c) for c in bad)}: forbidden characters in a key"
+    if v != v.strip():
+        return "without spaces at its ends"
+    return None
+
+
 def key(vehicle: str, role: str, name: str) -> str:
     return f"hil/{vehicle}/{role}/{name}"
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from protocols.topics import ROLES
+from protocols.topics import ROLES, vehicle_name_problem
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_CONFIG = REPO / "deploy" / "local.toml"
@@ -31,9 +31,8 @@ MAX_RATE = 10000.0   # Hz: the highest step rate a run takes (deploy file, hil u
 
 def vehicle_name_error(v) -> str | None:
     """What is wrong with a vehicle name, the bus's key prefix hil/{vehicle}/..., or None."""
-    if not isinstance(v, str) or not v or "/" in v or "*" in v or "$" in v or v != v.strip():
-        return "expected a name without '/', '*', '$' or spaces at its ends (the key prefix hil/NAME/...)"
-    return None
+    why = vehicle_name_problem(v)
+    return None if why is None else f"expected a vehicle name, the key prefix hil/NAME/... ({why})"
 
 
 def rate_error(rate, what: str = "--rate") -> str | None:

@@ -106,17 +106,13 @@ def full_key(key: str, vehicle: str) -> str:
 
 
 def vehicle_problem(vehicle: str) -> str | None:
-    """Why ``vehicle`` cannot be the VEHICLE of keys hil/VEHICLE/..., or None: it is one
-    chunk of a key expression, naming one vehicle (no '/', no wildcard)."""
+    """Why ``vehicle`` cannot be the VEHICLE of keys hil/VEHICLE/..., or None: the rule of
+    every vehicle name (protocols.topics.vehicle_name_problem), then Zenoh's own."""
+    from protocols.topics import vehicle_name_problem
+
     from .node import key_expr_problem
 
-    if not vehicle:
-        return "it is empty"
-    if "/" in vehicle:
-        return "one key chunk, without '/'"
-    if "*" in vehicle:
-        return "one vehicle, without a wildcard: a full key hil/*/... reaches every one"
-    return key_expr_problem(vehicle)
+    return vehicle_name_problem(vehicle) or key_expr_problem(vehicle)
 
 
 def vehicle_error(given: str | None, vehicle: str) -> str | None:
