@@ -35,6 +35,7 @@ from pathlib import Path
 from services.base.deploy import Deploy, HIL_ROLES
 from services.base.common import EXIT_INTERNAL
 from services.runtime import runs
+from services.runtime.health import PACES
 from services.runtime.node import WAIT_FOR_ENV
 
 REPO = Path(__file__).resolve().parents[2]
@@ -364,8 +365,6 @@ class RunCpu:
         return role in self._acc
 
 
-# what paces a loop, as its health says (services/runtime/health.py PACES)
-_PACES = ("wall", "steps", "input")
 
 
 def _ms(x) -> str:
@@ -381,7 +380,7 @@ def timing_text(h: dict, clock: str, proc_cpu_run=None) -> str:
     loop's busy share of wall time); and the process's CPU over the run."""
     period = h.get("period")
     pace = h.get("pace")
-    if pace not in _PACES:      # a health from before pace: by its period and the run's clock
+    if pace not in PACES:       # a health from before pace: by its period and the run's clock
         pace = "input" if not period else "steps" if clock == "lockstep" else "wall"
     n = h.get("window_steps")
     if not _count(n):

@@ -90,8 +90,6 @@ class HealthMeter:
         self._t_active: float | None = None      # time.perf_counter() of the last active step
         self._step_ivl: float | None = None      # an event-driven loop's typical step interval (s)
         self._run_rates: tuple[float, float, float, float] | None = None
-        # (wall, process CPU time) at the last rates update: the sample's wall_s / proc_cpu_s
-        self._totals_at: tuple[float, float] | None = None
 
     # -- per iteration -----------------------------------------------------
     def begin(self) -> None:
@@ -209,8 +207,9 @@ class HealthMeter:
         if lates is not None:
             snap["late_p99"] = float(np.percentile(lates, 99))
             snap["late_max"] = float(lates.max())
-        if self._totals_at is not None:
-            snap["wall_s"], snap["proc_cpu_s"] = self._totals_at
+        if self._rate_hist:          # the totals at the last rates update: (wall, in, out, process CPU, busy)
+            last = self._rate_hist[-1]
+            snap["wall_s"], snap["proc_cpu_s"] = last[0], last[3]
         return snap
 
     def _update_rates(self, now: float) -> None:
@@ -245,7 +244,6 @@ class HealthMeter:
                 if t_act is None or (t_act > t0 and now - t_act <= slack):
                     self._run_rates = (self._rate_in, self._rate_out, self._proc_cpu, self._busy_frac)
         hist.append((now, *totals))
-        self._totals_at = (now, totals[2])
 
     def publish_if_due(self, t: float, interval: float = 1.0) -> bool:
         """Publish the HEALTH topic if `interval` wall seconds passed since the last one."""
