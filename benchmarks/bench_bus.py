@@ -301,6 +301,8 @@ def run(n: int = 2000, rate: float = 500.0, block: int = 50, cpus: str = "any") 
         raise ValueError(err)
     tx_cpus, rx_cpus = cpu_plan(cpus)
     n = -(-n // block) * block   # whole blocks, so that every path gets n samples
+    from benchmarks import machine
+    host = machine.describe()    # (before the receiver starts: its wake-up figures are the machine's)
     mesh = Mesh.local(["bench_tx", "bench_rx"], ports=[free_port(), free_port()])
     t_start = time.perf_counter()
     cmd = [sys.executable, "-m", "benchmarks.bench_bus", "--child", mesh.options("bench_rx").to_json()]
@@ -380,7 +382,8 @@ def run(n: int = 2000, rate: float = 500.0, block: int = 50, cpus: str = "any") 
             child.kill()
             child.wait()
     res = json.loads(outb.decode().strip().splitlines()[-1])
-    out = {"rate_hz": rate, "block": block, "n": n, "cpus": cpus, "link_up_s": t_linked, "sent": sent,
+    out = {"machine": host, "rate_hz": rate, "block": block, "n": n, "cpus": cpus, "link_up_s": t_linked,
+           "sent": sent,
            "payload_bytes": sizes, "rejected": res["rejected"], "gaps": res["gaps"]}
     for name in PATHS:
         lat = {k: res["lat"][f"{k}_{name}"] for k in RESULTS}
@@ -440,6 +443,9 @@ def verdict(r: dict, name: str) -> str:
 def format_result(r: dict) -> str:
     lines = [f"bench bus: one-way latency to another process over TCP on 127.0.0.1, {r['rate_hz']:g} Hz, "
              f"CPUs: {r.get('cpus', 'any')} (link up in {r['link_up_s']:.2f} s)"]
+    if r.get("machine"):
+        from benchmarks import machine
+        lines.append(" " + machine.line(r["machine"]))
     titles = {"command": "controller_proxy/actuators", "state": "simulator/state"}
     for name in PATHS:
         rr = r[name]

@@ -1,6 +1,7 @@
 """``hil bench loop``: the closed loop over the role processes.
 
-* lockstep: the shipped default scenario (70 s of simulation at 100 Hz)
+* lockstep: the shipped default scenario (70 s of simulation at 100 Hz;
+  ``--quick``: 56 s, as short as its commands and criteria allow)
   through simulator, controller_proxy, platform, interface (headless) and
   base; the figure is simulated time / wall time of the stepping phase
   (goal: at least 20x real time).  Twice: with the reference controller on
@@ -12,7 +13,9 @@
   /dev/cpu_dma_latency: whatever the machine permits, reported).
 
 Each run is a real ``hil up`` (the supervisor in-process, the roles as
-processes).  ``--json`` prints the figures as one JSON object.
+processes).  ``--json`` prints the figures as one JSON object.  The machine's
+own process-to-process wake-up is measured first and printed beside them
+(benchmarks/machine.py): the lockstep figure rests on it.
 """
 from __future__ import annotations
 
@@ -89,22 +92,32 @@ def _run(clock: str, rate: float, duration: float | None, scenario: str | None, 
     return out
 
 
+def lockstep_duration(quick: bool) -> float | None:
+    """The lockstep runs' --duration: None (the default scenario's own, 70 s), or with
+    --quick the shortest run its commands and criteria allow (their latest time + 1 s)."""
+    if not quick:
+        return None
+    from services.base.scenario import load_scenario
+
+    return load_scenario().latest_time() + 1.0
+
+
 def main(args) -> int:
     quick = getattr(args, "quick", False)
     as_json = getattr(args, "json", False)
     rt_dur = 5.0 if quick else 10.0
-    results = {"machine": {}, "lockstep": None, "lockstep_wire": None, "realtime": []}
-    try:
-        import os
-        results["machine"] = {"cpus": os.cpu_count(), "python": sys.version.split()[0]}
-    except Exception:
-        pass
+    from benchmarks import machine
+
+    results = {"machine": machine.describe(), "lockstep": None, "lockstep_wire": None, "realtime": []}
+    if not as_json:
+        print(machine.line(results["machine"]))
+    ls_dur = lockstep_duration(quick)
     with tempfile.TemporaryDirectory(prefix="hil-bench-loop-") as tmp:
         w = Path(tmp)
         sc = w / "rt.toml"
         sc.write_text(RT_SCENARIO.format(duration=rt_dur))
-        results["lockstep"] = _run("lockstep", 100.0, 30.0 if quick else None, None, False, w, "lockstep")
-        results["lockstep_wire"] = _run("lockstep", 100.0, 30.0 if quick else None, None, False, w,
+        results["lockstep"] = _run("lockstep", 100.0, ls_dur, None, False, w, "lockstep")
+        results["lockstep_wire"] = _run("lockstep", 100.0, ls_dur, None, False, w,
                                         "lockstep-wire", transport="wire")
         if not as_json:
             _print_lockstep(results["lockstep"])

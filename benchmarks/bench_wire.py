@@ -232,7 +232,9 @@ def run_loop_rtt(n: int = 2000, rate: float = 100.0, timeout: float = 60.0, ever
 
 
 def run(n: int = 2000, rate: float = 100.0, loop: bool = True) -> dict:
-    out = {"codec": run_codec(), "wire_rtt": run_wire_rtt(n, rate)}
+    from benchmarks import machine
+
+    out = {"machine": machine.describe(), "codec": run_codec(), "wire_rtt": run_wire_rtt(n, rate)}
     if loop:
         try:
             out["loop_rtt"] = run_loop_rtt(n, rate)
@@ -249,6 +251,9 @@ def format_result(r: dict) -> str:
     lines = ["bench wire: codec throughput (messages/s; 'sample' = with the SI sample mapping)",
              f"  {'message':10s} {'kind':7s} {'bytes':>5s} {'encode':>10s} {'decode':>10s} "
              f"{'sample enc':>11s} {'sample dec':>11s}"]
+    if r.get("machine"):
+        from benchmarks import machine
+        lines.insert(0, machine.line(r["machine"]))
     for name, c in r["codec"].items():
         lines.append(f"  {name:10s} {c['kind']:7s} {c['bytes']:5d} {c['encode_per_s']:10.0f} {c['decode_per_s']:10.0f} "
                      f"{c['sample_encode_per_s']:11.0f} {c['sample_decode_per_s']:11.0f}")
