@@ -4,10 +4,11 @@
   ``--quick``: 56 s, as short as its commands and criteria allow)
   through simulator, controller_proxy, platform, interface (headless) and
   base; the figure is simulated time / wall time of the stepping phase
-  (goal: at least 20x real time).  Twice: with the reference controller on
-  the bus (the five processes), and through the vehicle's wire protocol (the
-  default of ``hil up``: a sixth process, the stand-in controller, behind
-  ASCII/binary UDP);
+  (goal: at least 20x real time).  Three times: with the reference controller
+  on the bus (the five processes), the same with the low-latency mode (in
+  lockstep: /dev/cpu_dma_latency held, so that an idle CPU wakes without an
+  interrupt), and through the vehicle's wire protocol (the default of ``hil
+  up``: a sixth process, the stand-in controller, behind ASCII/binary UDP);
 * realtime: the simulator's TET p50/p99/max and overruns at 100 Hz and
   1 kHz, with and without the low-latency mode (SCHED_FIFO, CPU pinning,
   /dev/cpu_dma_latency: whatever the machine permits, reported).
@@ -86,6 +87,9 @@ def _run(clock: str, rate: float, duration: float | None, scenario: str | None, 
                    overruns=h["overruns"], health_steps=h["steps"])
     if ll:
         out["low_latency_report"] = ll.group(1)
+        dma = re.search(r"'cpu_dma_latency': '([^']*)'", ll.group(1))
+        if dma:
+            out["cpu_dma_latency"] = dma.group(1)
     cp = rep["roles"].get("controller_proxy", {}).get("health") or {}
     if cp:
         out["controller_tet_p99_ms"] = round(cp["tet_p99"] * 1e3, 4)
@@ -108,7 +112,8 @@ def main(args) -> int:
     rt_dur = 5.0 if quick else 10.0
     from benchmarks import machine
 
-    results = {"machine": machine.describe(), "lockstep": None, "lockstep_wire": None, "realtime": []}
+    results = {"machine": machine.describe(), "lockstep": None, "lockstep_low_latency": None,
+               "lockstep_wire": None, "realtime": []}
     if not as_json:
         print(machine.line(results["machine"]))
     ls_dur = lockstep_duration(quick)
@@ -117,29 +122,34 @@ def main(args) -> int:
         sc = w / "rt.toml"
         sc.write_text(RT_SCENARIO.format(duration=rt_dur))
         results["lockstep"] = _run("lockstep", 100.0, ls_dur, None, False, w, "lockstep")
+        results["lockstep_low_latency"] = _run("lockstep", 100.0, ls_dur, None, True, w, "lockstep-ll")
         results["lockstep_wire"] = _run("lockstep", 100.0, ls_dur, None, False, w,
                                         "lockstep-wire", transport="wire")
         if not as_json:
-            _print_lockstep(results["lockstep"])
-            _print_lockstep(results["lockstep_wire"])
+            for key in ("lockstep", "lockstep_low_latency", "lockstep_wire"):
+                _print_lockstep(results[key])
         for rate in (100.0, 1000.0):
             for ll in (False, True):
                 r = _run("realtime", rate, None, str(sc), ll, w, f"rt{int(rate)}{'ll' if ll else ''}")
                 results["realtime"].append(r)
                 if not as_json:
                     _print_rt(r)
-    ls = results["lockstep"]
+    ls, ll = results["lockstep"], results["lockstep_low_latency"]
     results["goal_lockstep_20x"] = bool(ls.get("speedup") and ls["speedup"] >= 20.0)
     if as_json:
         print(json.dumps(results, indent=2))
     else:
-        print(f"goal >= 20x real time in lockstep: {'met' if results['goal_lockstep_20x'] else 'NOT met'}")
+        print(f"goal >= 20x real time in lockstep (five processes, the default mode): "
+              f"{'met' if results['goal_lockstep_20x'] else 'NOT met'} ({ls.get('speedup', '?')}x; "
+              f"{ll.get('speedup', '?')}x with the low-latency mode)")
     return 0
 
 
 def _print_lockstep(r: dict) -> None:
     how = ("five processes, controller on the bus" if r["transport"] == "bus"
            else "six processes, controller behind the wire protocol")
+    if r["low_latency"]:
+        how += ", low-latency mode: cpu_dma_latency " + (r.get("cpu_dma_latency") or "?")
     print(f"lockstep 100 Hz, {how}: {r.get('sim_s', '?')} s simulated in {r.get('wall_s', '?')} s wall "
           f"= {r.get('speedup', '?')}x real time (simulator step TET p50 {r.get('tet_p50_ms', '?')} ms, "
           f"p99 {r.get('tet_p99_ms', '?')} ms; exit {r['exit']}"

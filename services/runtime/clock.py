@@ -71,7 +71,19 @@ def low_latency(priority: int = 50, cpu: int | None = None) -> tuple[dict, Calla
         undo.append(lambda: _quiet(os.sched_setaffinity, 0, old_aff))
     except (OSError, AttributeError, ValueError) as e:
         report["affinity"] = f"refused: {e}"
-    # /dev/cpu_dma_latency: held at 0 us while the file stays open
+    report["cpu_dma_latency"], undo_dma = hold_cpu_dma_latency()
+    undo.append(undo_dma)
+
+    def release():
+        while undo:
+            undo.pop()()
+    return report, release
+
+
+def hold_cpu_dma_latency() -> tuple[str, Callable[[], None]]:
+    """Hold /dev/cpu_dma_latency at 0 us (the whole machine's C-states: an idle CPU
+    polls instead of halting, so waking it takes no interrupt) while the file stays
+    open: (what the machine said, "ok ..." or "refused: why"; release)."""
     try:
         fd = os.open("/dev/cpu_dma_latency", os.O_WRONLY)
         try:
@@ -79,15 +91,26 @@ def low_latency(priority: int = 50, cpu: int | None = None) -> tuple[dict, Calla
         except OSError:
             os.close(fd)
             raise
-        report["cpu_dma_latency"] = "ok held at 0 (the whole machine)"
-        undo.append(lambda: _quiet(os.close, fd))
     except OSError as e:
-        report["cpu_dma_latency"] = f"refused: {e}"
+        return f"refused: {e}", lambda: None
+    held = [fd]
 
-    def release():
-        while undo:
-            undo.pop()()
-    return report, release
+    def release():              # once: a second close could close another file given the same number
+        if held:
+            _quiet(os.close, held.pop())
+    return "ok held at 0 (the whole machine)", release
+
+
+def lockstep_low_latency() -> tuple[dict, Callable[[], None]]:
+    """The low-latency mode of a lockstep run: /dev/cpu_dma_latency only.  A lockstep
+    step waits on another process's answer, so what it costs is how fast an idle CPU
+    wakes (hold_cpu_dma_latency); SCHED_FIFO and the pinning are not taken: no deadline
+    to keep, and on a small machine a FIFO simulator would take the CPU its controller
+    needs to answer it.  (report, release) as low_latency gives them."""
+    dma, release = hold_cpu_dma_latency()
+    return {"low_latency": True, "cpu_dma_latency": dma,
+            "sched_fifo": "not taken in lockstep (no deadline; the other roles share the CPUs)",
+            "affinity": "not taken in lockstep"}, release
 
 
 _low_latency = low_latency

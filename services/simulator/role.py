@@ -632,8 +632,12 @@ def main(argv: list[str] | None = None) -> int:
         run_info: dict = {}
         try:
             if mode == "lockstep":
-                rc = _run_lockstep(node, sim, publish, cmd_sub, k_end, d, stopper, presence, log, run_info,
-                                   faults_from_bus, refused)
+                release = _lockstep_low_latency(node, log) if low_lat else (lambda: None)
+                try:
+                    rc = _run_lockstep(node, sim, publish, cmd_sub, k_end, d, stopper, presence, log, run_info,
+                                       faults_from_bus, refused)
+                finally:
+                    release()
             else:
                 rc = _run_realtime(node, sim, publish, cmd_sub, k_end, d, dt, cmd_timeout, low_lat,
                                    stopper, presence, log, run_info, faults_from_bus, refused)
@@ -667,6 +671,21 @@ def main(argv: list[str] | None = None) -> int:
             health.publish_if_due(t_reached, d.health_interval)
             stopper.wait(0.05)
     return 0
+
+
+def _lockstep_low_latency(node, log):
+    """The low-latency mode of a lockstep run (clock.lockstep_low_latency: the machine's
+    idle CPUs held awake for the run), said in the log and the config as the realtime
+    mode's is; the release."""
+    from services.runtime.clock import lockstep_low_latency
+
+    report, release = lockstep_low_latency()
+    log.info(f"low-latency mode: {report}")
+    try:
+        node.set_config({**node.config, "low_latency": report})
+    except (TypeError, ValueError):
+        pass
+    return release
 
 
 def _run_lockstep(node, sim, publish, cmd_sub, k_end, d, stopper, presence, log, info,

@@ -16,7 +16,8 @@ FIVE = ("simulator", "controller_proxy", "platform", "interface", "base")
 
 @pytest.fixture(scope="module")
 def two_runs(tmp_path_factory):
-    """Run the shipped default scenario twice in lockstep (module scope: ~2 x 8 s)."""
+    """Run the shipped default scenario twice in lockstep (module scope: ~2 x 8 s), the
+    second time with the low-latency mode on (it changes how fast the run goes, not what it computes)."""
     import json
     import subprocess
     import sys
@@ -27,12 +28,15 @@ def two_runs(tmp_path_factory):
     out = []
     base = tmp_path_factory.mktemp("lockstep")
     cfg = bus_config(base / "bus.toml")
+    fast = base / "bus-low-latency.toml"
+    assert "low_latency = false" in cfg.read_text()
+    fast.write_text(cfg.read_text().replace("low_latency = false", "low_latency = true"))
     for i in range(2):
         rep = base / f"report{i}.json"
         env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
         record = ["--record", str(base / "rec")] if i == 0 else []
         p = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--clock", "lockstep", "--headless",
-                              "--config", str(cfg), "--report", str(rep), "--run-dir", str(base / f"run{i}"), *record],
+                              "--config", str(fast if i else cfg), "--report", str(rep), "--run-dir", str(base / f"run{i}"), *record],
                              cwd=str(REPO), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                              start_new_session=True)
         try:
@@ -78,6 +82,21 @@ def test_lockstep_runs_repeat_bit_for_bit(two_runs):
     assert fa["k"] == fb["k"] > 0
     diff = {k: (fa[k], fb[k]) for k in fa if k != "seq" and fa[k] != fb[k]}
     assert not diff, diff
+
+
+def test_lockstep_low_latency_mode_holds_only_the_idle_states(two_runs):
+    """The second run asked for the low-latency mode: in lockstep the simulator takes
+    /dev/cpu_dma_latency only (granted or refused, said), not SCHED_FIFO or the pinning."""
+    import re
+
+    rc, rep, text = two_runs[1]
+    sim_log = (two_runs[2].parent / "run1" / "simulator.log").read_text()
+    m = re.search(r"low-latency mode: .*'cpu_dma_latency': '(ok|refused)", sim_log)
+    assert m, sim_log[-2000:]
+    assert "'sched_fifo': 'not taken in lockstep" in sim_log
+    assert "simulator low-latency mode: cpu_dma_latency" in text        # hil up's summary says it
+    first = (two_runs[2].parent / "run0" / "simulator.log").read_text()
+    assert "low-latency mode" not in first                             # (off in the first run)
 
 
 def test_lockstep_recording_shows_one_answer_per_step(two_runs):

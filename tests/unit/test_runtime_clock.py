@@ -134,3 +134,19 @@ def test_lockstep_timeout_names_the_silent_role():
     e = ei.value
     assert e.role == "controller_proxy" and e.k == 5
     assert "controller_proxy" in str(e) and "step 5" in str(e) and "actuators" in str(e)
+
+
+def test_lockstep_low_latency_takes_the_idle_states_only():
+    import os
+
+    from services.runtime.clock import lockstep_low_latency
+    before = os.sched_getaffinity(0)
+    rep, release = lockstep_low_latency()
+    try:
+        assert rep["low_latency"] is True
+        assert rep["cpu_dma_latency"].startswith(("ok held at 0", "refused"))
+        assert rep["sched_fifo"].startswith("not taken") and rep["affinity"].startswith("not taken")
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER and os.sched_getaffinity(0) == before
+    finally:
+        release()
+    release()                      # twice: nothing left to undo, no error
