@@ -176,8 +176,11 @@ def _field_from_table(t: dict, where: str, binary: bool) -> WireField:
             c = f.const
             ok = not isinstance(c, (str, bool))
             if ok and bt in _INT_LIMITS:
-                # (a fraction, 1.5 of a u8, is refused by encode, naming the field)
-                ok = _INT_LIMITS[bt][0] <= c <= _INT_LIMITS[bt][1]
+                # a whole number in the type's range, kept as an int (3.0 is 3); a fraction,
+                # 1.5 of a u8, is refused here, not at the first message that carries it
+                ok = float(c).is_integer() and _INT_LIMITS[bt][0] <= c <= _INT_LIMITS[bt][1]
+                if ok:
+                    f.const = int(c)
             elif ok:
                 try:
                     struct.pack("<" + _BIN_TYPES[bt], c)

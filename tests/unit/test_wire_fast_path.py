@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from protocols.wire import WireError, codec, load_profile
+from protocols.wire import ProfileError, WireError, codec, load_profile
 
 PROF = load_profile("pirajuba")
 FASTMSGS = sorted(n for n, m in PROF.messages.items() if getattr(m, "_fast", None) is not None)
@@ -192,11 +192,10 @@ def test_a_float_constant_of_an_integer_binary_field_is_packed_as_the_checks_pac
                                   "fields": [{"name": "v", "type": "i16"}, {"name": "tail", "type": "u8", "const": 3.0}]},
                             "test")
     assert b.encode({"v": 7}) == b"\xa5\x5a\x07\x00\x03"
-    b2 = codec.build_message("b", {"kind": "binary", "sync": "A5 5A",
-                                   "fields": [{"name": "v", "type": "i16"}, {"name": "tail", "type": "u8", "const": 1.5}]},
-                             "test")
-    with pytest.raises(WireError, match="field 'tail'"):
-        b2.encode({"v": 7})
+    with pytest.raises(ProfileError, match=r"field 'tail': const = 1\.5: expected an integer 0\.\.255 \(u8\)"):
+        codec.build_message("b", {"kind": "binary", "sync": "A5 5A",        # (refused when built, not when sent)
+                                  "fields": [{"name": "v", "type": "i16"}, {"name": "tail", "type": "u8", "const": 1.5}]},
+                            "test")
 
 
 def test_an_overflowing_mix_is_a_wire_error():

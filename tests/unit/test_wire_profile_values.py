@@ -99,6 +99,10 @@ BAD = {
     "const beyond its type": ("imu.toml", '{ name = "id",    type = "u8", const = 1 }',
                               '{ name = "id",    type = "u8", const = 300 }',
                               ["message 'imu', field 'id'", "const = 300", "expected an integer 0..255 (u8)"]),
+    "const a fraction of an integer type": ("imu.toml", '{ name = "id",    type = "u8", const = 1 }',
+                                            '{ name = "id",    type = "u8", const = 1.5 }',
+                                            ["message 'imu', field 'id'", "const = 1.5",
+                                             "expected an integer 0..255 (u8)"]),
     "enum value inf": ("gps.toml", "values = { A = 1, V = 0 }", "values = { A = inf, V = 0 }",
                        ["message 'gprmc', field 'status'", "enum value 'A' = inf", "not a finite number"]),
     "context nan": ("profile.toml", "temperature = 20.0", "temperature = nan",
@@ -247,3 +251,13 @@ def test_every_family_says_an_empty_datagram_is_empty():
         with pytest.raises(WireError) as ei:
             PROF.messages[name].decode(b"")
         assert ei.value.kind == "empty" and "0 bytes" in str(ei.value)
+
+
+
+def test_a_whole_number_const_written_as_a_float_loads_as_the_integer(tmp_path):
+    """const = 1.0 on a u8 (the leading constant that identifies the message) is the
+    integer 1: before, struct refused it at load in its own words."""
+    d = _copy(tmp_path)
+    _edit(d, "imu.toml", '{ name = "id",    type = "u8", const = 1 }', '{ name = "id",    type = "u8", const = 1.0 }')
+    f = load_profile(str(d)).messages["imu"].by_name["id"]
+    assert f.const == 1 and type(f.const) is int
