@@ -81,6 +81,11 @@ class FastWriter:
     def tell(self) -> int:
         return self._pos + len(self._buf)
 
+    @property
+    def written(self) -> int:
+        """Bytes handed to the stream so far (the chunk in progress not included)."""
+        return self._pos
+
     def _reset_chunk(self) -> None:
         self._buf = bytearray()
         self._idx: dict[int, array] = {}

@@ -7,6 +7,14 @@ every complete chunk and record - and the complete records at the start of a
 truncated last chunk - and writes them into a new, indexed MCAP file with the
 same schemas, channels, metadata and attachments.
 
+What the file holds: after a SIGKILL of the recorder, everything but the
+chunk in progress (at most ``--flush-interval`` of data, plus what Zenoh had
+in flight: closed chunks were handed to the OS).  After a power loss, at most
+``SYNC_INTERVAL_S`` (1 s) more is missing - the recorder fdatasyncs what it
+flushed that often - unless a sync failed (the recorder said so; its
+``--stats`` count ``sync_failures``); a file it had finished (rotation, stop)
+was synced whole before it was closed.
+
 Without ``--out`` the file is replaced in place (atomically) and the original
 is kept next to it as ``FILE.unfinished``.
 """

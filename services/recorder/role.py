@@ -18,7 +18,10 @@ time / wall time over the health window, Zenoh's threads included).
 
 SIGTERM / SIGINT finish the file (summary + footer).  A SIGKILLed recorder
 leaves an unfinished file that ``hil recording recover`` repairs; it loses
-at most the chunk in progress (``--flush-interval`` of data).
+at most the chunk in progress (``--flush-interval`` of data).  What was
+flushed is fdatasynced at most once a second and when a file is finished, so
+a power loss costs at most one second more (and no finished file); a sync
+that fails is said once and counted (``sync_failures`` in ``--stats``).
 
 ``--count-file FILE``: an 8-byte little-endian counter of the samples
 received, kept in a shared file-backed memory map and updated after every
@@ -144,6 +147,21 @@ def _write_json_atomic(path: str, obj: dict) -> None:
     with open(tmp, "w") as fh:
         json.dump(obj, fh)
     os.replace(tmp, path)
+
+
+def _sync_words(rec, closing: bool) -> str:
+    """What a failed fdatasync means (rec.sync_error: the first one)."""
+    from .writer import SYNC_INTERVAL_S
+
+    err = rec.sync_error
+    why = f"{err.filename}: {err.strerror or err}"
+    risk = ("what was written is in the file, but a power loss may cost more than "
+            f"--flush-interval + {SYNC_INTERVAL_S:g} s of it, finished files included")
+    if closing:
+        n = rec.stats.sync_failures
+        return f"fdatasync failed {n} time{'s' if n != 1 else ''} (first: {why}): {risk}"
+    return (f"fdatasync failed ({why}): cannot make the recording durable; recording goes on: {risk} "
+            "(failures counted in sync_failures)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -350,6 +368,14 @@ def run(args, d, zopts, log) -> int:
             elif err is None and rot_said[0] is not None:
                 rot_said[0] = None
                 log.info(f"rotation works again: recording into {rec.path}")
+        sync_said = [False]
+
+        def say_sync() -> None:
+            # an fdatasync failed (EIO, or a file system without it): said once, recording goes on
+            err = rec.sync_error
+            if err is not None and not sync_said[0]:
+                sync_said[0] = True
+                log.warning(_sync_words(rec, closing=False))
         last_house = 0.0
         t_start = time.monotonic()
         last_stats = last_health = 0.0
@@ -368,6 +394,7 @@ def run(args, d, zopts, log) -> int:
                 last_house = now
                 rec.tick()
                 say_rotation()
+                say_sync()
                 if args.stats and now - last_stats >= 0.2:
                     last_stats = now
                     snap = rec.snapshot()
@@ -395,6 +422,8 @@ def run(args, d, zopts, log) -> int:
             publish_health(time.monotonic())   # the final counters (a failure too), for the supervisor's report
         node.close()
     snap = rec.snapshot()
+    if rec.sync_error is not None:
+        log.warning(_sync_words(rec, closing=True))
     if failure is not None:
         where = getattr(failure, "filename", None) or rec.path
         why = getattr(failure, "strerror", None) or failure

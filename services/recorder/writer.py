@@ -20,8 +20,16 @@ Layout of a recording (one MCAP file, or a numbered series when rotating):
 Durability: chunks are closed (written and handed to the OS) whenever
 ``flush_interval`` seconds of receive time have passed since the last one, or
 when ``chunk_bytes`` are buffered; a SIGKILLed recorder loses only the chunk
-in progress (at most ``flush_interval`` of data).  ``hil recording recover``
-makes such a file valid again.
+in progress (at most ``flush_interval`` of data).  What was handed to the OS
+is made durable with ``os.fdatasync`` after a flush that wrote something, at
+most once every ``SYNC_INTERVAL_S`` (1 s) of receive time (``tick`` syncs what
+an idle recorder flushed last), and always when a file is finished (rotation,
+close) before it is closed; the folder is synced once per file (its entry).
+So a power loss costs at most ``flush_interval`` + ``SYNC_INTERVAL_S`` of data,
+and no finished file.  ``hil recording recover`` makes such a file valid
+again.  A sync that fails (EIO; EINVAL: a file system without it) stops
+nothing: it is counted in ``stats.sync_failures`` and the first one kept in
+:attr:`McapRecorder.sync_error` (``snapshot()["sync_error"]``).
 
 Validation: every sample of a declared topic is checked against its
 declaration (``services.runtime.codec.Decoder``: msgspec in C for a clean
@@ -104,6 +112,7 @@ BODY_FRAME = "base_link"       # body frame: x forward, y starboard, z down
 
 REJECTED_META = "rejected"      # channel metadata key of a channel of rejected samples ("true")
 ROTATE_RETRY_S = 5.0            # s between two attempts to open the next file of a rotation
+SYNC_INTERVAL_S = 1.0           # s (receive time) at least between two fdatasyncs while recording
 _U32 = 0xFFFFFFFF
 _U64 = (1 << 64) - 1
 _BE_D = struct.Struct(">d")
@@ -289,6 +298,19 @@ def default_vehicle_file() -> str | None:
 
 
 # -- the writer ----------------------------------------------------------------------
+def _fdatasync(fd: int) -> None:
+    (getattr(os, "fdatasync", None) or os.fsync)(fd)     # (macOS has no fdatasync)
+
+
+def _sync_dir(d: Path) -> None:
+    """Make a folder's entries durable (a new file's name is in its folder, not in the file)."""
+    fd = os.open(d, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def _discard(fh, p: Path) -> None:
     """Close and remove a file that was opened but never became part of the recording."""
     try:
@@ -320,11 +342,13 @@ class WriterStats:
     rejected: int = 0          # samples that do not validate against their topic's declaration (recorded anyway)
     invalid_rejected: int = 0  # of the invalid, those of a declared topic (in rejected too)
     lost: int = 0              # samples received but never handed to the writer (a write failed in their batch)
-    flushed: int = 0           # sample messages in closed chunks (on disk, survive a kill)
+    flushed: int = 0           # sample messages in closed chunks (handed to the OS: survive a kill; a power loss once synced)
     foxglove: int = 0          # derived Foxglove messages
     chunks: int = 0
     files: list = field(default_factory=list)
     bytes_closed: int = 0      # size of rotated-out files
+    syncs: int = 0             # fdatasyncs that succeeded (what was flushed is on disk, survives a power loss)
+    sync_failures: int = 0     # fdatasyncs that failed (EIO, EINVAL ...): recording went on
 
 
 _COMPRESSION = ("zstd", "lz4", "none")
@@ -377,6 +401,9 @@ class McapRecorder:
         self.dead: OSError | None = None           # the next file was created but could not be written
         self._unfinished: Path | None = None       # a file whose finishing failed (not valid: recover it)
         self.finished_files: list[str] = []        # files closed complete (summary + footer)
+        self.sync_ns = int(SYNC_INTERVAL_S * 1e9)
+        self._last_sync_ns = -(1 << 62)           # the first flush syncs at once
+        self.sync_error: OSError | None = None     # the first fdatasync that failed
         self._w = None
         self._open_file()
 
@@ -426,6 +453,8 @@ class McapRecorder:
         self._file_t0: int | None = None
         self._last_flush = -(1 << 62)   # the first sample closes a chunk at once (and starts the clock)
         self._pending = 0
+        self._synced = 0                # bytes of this file made durable by the last fdatasync
+        self._dir_synced = False        # its folder synced (the file's name is durable)
         self._last_fox = -(1 << 62)
 
     @staticmethod
@@ -480,6 +509,7 @@ class McapRecorder:
         self.stats.flushed += pending
         self.on_disk_t_ns = self.last_t_ns
         self.stats.bytes_closed += w.tell()
+        self._sync(self._fh, w.written)   # a finished file is on disk before it is closed (never raises)
         self._fh.close()
         self._unfinished = None
         self.finished_files.append(str(self.path))
@@ -660,10 +690,42 @@ class McapRecorder:
         self._last_flush = now_ns
         if self._rotate_due(now_ns):
             self._rotate(now_ns)
+        self._sync_if_due(now_ns)
+
+    # -- durability ---------------------------------------------------------------------
+    def _sync_if_due(self, now_ns: int) -> None:
+        """fdatasync what was flushed of the current file when it is not synced yet and
+        SYNC_INTERVAL_S has passed since the last sync (or the clock stepped back)."""
+        w = self._w
+        if w is None or w.written == self._synced:
+            return
+        d = now_ns - self._last_sync_ns
+        if d >= self.sync_ns or d < -self.sync_ns:
+            self._last_sync_ns = now_ns
+            self._sync(self._fh, w.written)
+
+    def _sync(self, fh, written: int) -> bool:
+        """fdatasync the file (and its folder, once): False, counted and kept, on an OSError."""
+        try:
+            _fdatasync(fh.fileno())
+            if not self._dir_synced:
+                _sync_dir(self.path.parent)
+                self._dir_synced = True
+        except OSError as e:
+            self.stats.sync_failures += 1
+            if self.sync_error is None:
+                if getattr(e, "filename", None) is None:
+                    e.filename = str(self.path)
+                self.sync_error = e
+            return False
+        self.stats.syncs += 1
+        self._synced = written
+        return True
 
     def tick(self, now_ns: int | None = None) -> None:
         """Call periodically (e.g. every 50 ms): closes the chunk when the
-        flush interval has passed with no new sample to trigger it."""
+        flush interval has passed with no new sample to trigger it, and syncs
+        what was flushed once SYNC_INTERVAL_S has passed since the last sync."""
         now_ns = time.time_ns() if now_ns is None else now_ns
         with self._lock:
             if self._closed:
@@ -674,6 +736,7 @@ class McapRecorder:
                 self._flush_locked(now_ns)
             elif self.rotate_ns and self._w is not None and self._rotate_due(now_ns):
                 self._rotate(now_ns)
+            self._sync_if_due(now_ns)       # (what an idle recorder flushed last)
 
     def flush(self) -> None:
         with self._lock:
@@ -717,6 +780,10 @@ class McapRecorder:
                     "rotate_error": (f"{self.rotate_error.filename}: {self.rotate_error.strerror or self.rotate_error}"
                                      if self.rotate_error is not None else None),
                     "flushed": st.flushed, "foxglove": st.foxglove, "chunks": st.chunks,
+                    # fdatasyncs: done, failed (recording went on), the first failure
+                    "syncs": st.syncs, "sync_failures": st.sync_failures,
+                    "sync_error": (f"{self.sync_error.filename}: {self.sync_error.strerror or self.sync_error}"
+                                   if self.sync_error is not None else None),
                     "files": list(st.files), "channels": len(self.channels),
                     "gaps": sum(c.gaps for c in self.channels.values()),
                     "counts": {k: c.count for k, c in self.channels.items()},   # samples written, per key

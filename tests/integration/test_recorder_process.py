@@ -342,6 +342,54 @@ def test_a_write_failure_names_the_file_and_how_to_recover_it(spawn, mesh, tmp_p
     assert float(m_on.group(2)) <= max(x.publish_time for x in got[T.STATE.key(V)]) / 1e9 + 1e-6, line
 
 
+def test_a_file_that_cannot_be_synced_is_said_once_and_recording_goes_on(spawn, mesh, tmp_path):
+    """--out a character device of the test's own (a /dev/null): its fdatasync fails with
+    EINVAL, as on a file system without it.  The recorder says so once while recording and
+    in its closing lines, counts it in --stats, records every sample and ends with exit 0."""
+    import os
+    import stat as st_
+
+    from protocols import topics as T
+    from services.runtime.node import Node
+
+    out = tmp_path / "null.mcap"
+    try:
+        os.mknod(out, 0o666 | st_.S_IFCHR, os.makedev(1, 3))
+    except PermissionError:
+        pytest.skip("mknod needs CAP_MKNOD")
+    m = mesh(["recorder", "test"])
+    stats = tmp_path / "stats.json"
+    rec = _recorder(spawn, m, out, "--overwrite", "--stats", str(stats))
+    node = Node("test", vehicle=V, zenoh=m.options("test"))
+    try:
+        assert node.wait_for(["recorder"], 30.0), rec.log()[-2000:]
+        pub = node.publisher(T.CLOCK, block=True)
+        for k in range(300):            # 1.5 s: a sync at the first flush, then once a second
+            pub.put({"k": k, "dt": 0.005, "mode": "realtime"}, t=k * 0.005)
+            time.sleep(0.005)
+
+        def counted():
+            try:
+                s = json.loads(stats.read_text())
+            except (OSError, ValueError):
+                return False
+            return s["counts"].get(T.CLOCK.key(V), 0) >= 300 and s["sync_failures"] >= 2
+        assert wait_until(counted, 20), (stats.read_text() if stats.exists() else "no stats")
+    finally:
+        node.close()
+    _stop(spawn, rec)
+    s = json.loads(stats.read_text())
+    assert s["closed"] and s["sync_error"] == f"{out}: Invalid argument" and s["syncs"] == 0, s
+    assert s["not_written"] == 0 and s["finished_files"] == [str(out)]
+    log = rec.log()
+    assert "Traceback" not in log, log[-3000:]
+    said = [ln for ln in log.splitlines() if "fdatasync failed" in ln]
+    assert len(said) == 2, said                  # once while recording, once closing
+    assert f"fdatasync failed ({out}: Invalid argument)" in said[0] and "recording goes on" in said[0]
+    assert re.search(r"fdatasync failed \d+ times \(first: " + re.escape(f"{out}: Invalid argument"), said[1])
+    assert st_.S_ISCHR(out.stat().st_mode)      # (the device stays as it was)
+
+
 def test_a_second_recorder_records_beside_the_first_without_a_health_of_its_own(spawn, mesh, tmp_path):
     """hil record beside hil up --record: both were role 'recorder' and published
     recorder/health with their own seq counters, which read as gaps in both files."""
