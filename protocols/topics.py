@@ -157,7 +157,14 @@ FAULT = Topic("base", "fault", (
     F("value", "", "bias or noise magnitude, SI", optional=True),
     F("duration_s", "s", "how long (absent: until cleared)", optional=True),
     F("t_s", "s", "simulation time to start (absent: now)", optional=True),
-), "fault injection command")
+), "fault injection command: the operator's, typed at the interactive base")
+
+# A key has one publisher at a time (its seq is followed per key, services/runtime/node.py):
+# ``hil fault`` puts on a key of its own, not on base/fault beside the base's count.  Each run of
+# it is a new process whose seq starts at 0 again: a subscriber counts that as a publisher's
+# restart (a reset), never as samples missing.  Handled by the simulator as base/fault is.
+TOOLS = "tools"       # the role chunk of the keys the command-line tools put on (not a role: no process)
+TOOL_FAULT = Topic(TOOLS, "fault", FAULT.fields[2:], "fault injection command from the hil fault tool")
 
 
 def health_topic(role: str) -> Topic:
@@ -217,6 +224,6 @@ PLATFORM_COMPASS = Topic("platform", "sensors/compass", COMPASS.fields[2:], "the
 
 REGISTRY = Registry([
     STATE, CLOCK, ACTUATOR_STATE, IMU, COMPASS, GPS, DVL, DEPTH, ANALOG,
-    ACTUATOR_CMD, COMMAND, PLATFORM_POSE, FAULT, *HEALTH.values(),
+    ACTUATOR_CMD, COMMAND, PLATFORM_POSE, FAULT, TOOL_FAULT, *HEALTH.values(),
     PLATFORM_IMU, PLATFORM_COMPASS,
 ])

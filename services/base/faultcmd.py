@@ -20,6 +20,13 @@ A command is checked whole, by the simulator's own parser, before anything goes 
 the bus; the simulator checks it again when it arrives and lists every fault command
 it handled, applied or refused with the reason, in its config (``fault_log``), which
 is how :func:`send_fault` learns the outcome.
+
+The interactive base puts its commands on ``base/fault`` (topics.FAULT), ``hil fault`` on a
+key of its own, ``tools/fault`` (topics.TOOL_FAULT, the same fields): a key's seq is followed
+as one publisher's, and the base's count and each ``hil fault`` run's (a new process, from
+seq 0: a reset to its subscribers, not a gap) interleaved on one key made phantom seq gaps
+(and could hide a real one).  The simulator takes both alike; its ``fault_log`` entry names
+the key a command came on (``topic``).
 """
 from __future__ import annotations
 
@@ -122,12 +129,15 @@ def handled(cfg: dict | None) -> int:
     return n if isinstance(n, int) else 0
 
 
-def outcome(cfg: dict | None, after: int, seq: int, fields: dict) -> dict | None:
+def outcome(cfg: dict | None, after: int, seq: int, fields: dict, topic: str | None = None) -> dict | None:
     """The simulator's word on the command with this seq and these fields, handled after
-    its count was `after` (None: not yet)."""
+    its count was `after` (None: not yet); `topic`: the key's suffix it was put on
+    ("base/fault", "tools/fault"), when given an entry of the other key is not it (an entry
+    naming no key, a simulator's from before keys were named, matches any)."""
     for e in (cfg or {}).get("fault_log", []):
         if (isinstance(e, dict) and isinstance(e.get("n"), int) and e["n"] > after
-                and e.get("seq") == seq and e.get("command") == fields):
+                and e.get("seq") == seq and e.get("command") == fields
+                and (topic is None or e.get("topic", topic) == topic)):
             return e
     return None
 
@@ -150,7 +160,7 @@ def send_fault(node, pub, fields: dict, t: float = 0.0, timeout: float = 3.0) ->
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         cfg = node.query_config("simulator", timeout=0.5)
-        e = outcome(cfg, before, seq, fields)
+        e = outcome(cfg, before, seq, fields, pub.topic.suffix)
         if e is not None:
             if e.get("result") == "applied":
                 return True, str(e.get("fault", "applied"))
@@ -220,7 +230,7 @@ def cmd_fault(args) -> int:
             print(f"hil fault: {why}: nothing sent", file=sys.stderr)
             return 2
         node.settle_links()      # linked to the tools beside the run (a hil record) before the one put
-        pub = node.publisher(topics.FAULT, block=True)
+        pub = node.publisher(topics.TOOL_FAULT, block=True)    # a key of its own: one publisher a key
         end = time.monotonic() + args.timeout
         while not pub.matching and time.monotonic() < end:
             time.sleep(0.01)

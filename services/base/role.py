@@ -17,7 +17,7 @@ config says ``plan = "delivered"``, an empty plan, which starts a simulator held
 ``auto depth=5 heading=90 speed=1``, ``manual rudder=5 elevator=-2 rps=12``,
 ``idle``, ``quit`` (degrees where a person types them), and faults on demand:
 ``fault gps dropout duration=10``, ``fault imu bias field=gz value=0.01``,
-``fault rudder jam angle=5``, ``clear all`` (services/base/faultcmd.py; the
+``fault rudder jam angle=5``, ``clear all`` (on ``base/fault``; services/base/faultcmd.py; the
 simulator's word on each, applied or refused with the reason, is printed).  Each value is checked
 with the rules and bounds of a scenario's timed commands (scenario.Envelope of
 the config's vehicle: for Pirajuba rudder within +-30 deg, depth 0..99 m); a command with a bad value is
@@ -558,7 +558,7 @@ def _interactive(node, d, states, pub, show, stopper, presence, log) -> int:
             last_fault_ask = now
             cfg = node.query_config("simulator", timeout=0.3)
             for f in list(faults_sent):
-                e = faultcmd.outcome(cfg, f[0], f[1], f[2])
+                e = faultcmd.outcome(cfg, f[0], f[1], f[2], fault_pub.topic.suffix)
                 if e is not None:
                     faults_sent.remove(f)
                     if e.get("result") == "applied":

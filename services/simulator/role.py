@@ -36,7 +36,8 @@ queryable reports ``plan = "delivered"``; an interactive base says so once
 every role it waits for is up); ``hil up`` uses it, so scenario time equals
 simulation time, lockstep runs repeat bit for bit, and no run (interactive
 ones too) starts with the simulator stepping before the controller answers.
-A fault command (``base/fault``) starting at or past the run's end
+A fault command (``base/fault``, the operator's, or ``tools/fault``, ``hil fault``'s: a key
+each, so that each key's seq is one publisher's) starting at or past the run's end
 (``--duration`` or the scenario's) is refused with the reason, as is every
 fault command once the run has ended; one applied is said as it truly acts: from the
 time it was applied when its start ``at=T`` had passed, and cut short when it would end
@@ -221,7 +222,7 @@ class Simulation:
                                                       if not math.isnan(a)})
 
     def apply_fault(self, f: dict, t: float):
-        """A fault command from the bus (topics.FAULT): the Fault it started (None for a
+        """A fault command from the bus (topics.FAULT, topics.TOOL_FAULT): the Fault it started (None for a
         clear); FaultError if bad, nothing applied."""
         return self.suite.apply_fault(f, t)
 
@@ -248,8 +249,9 @@ class Simulation:
 
 class FaultLog:
     """The fault commands from the bus this simulator handled (its config's ``fault_commands``,
-    a count, and ``fault_log``, the last ones: n, seq, t, command, result, fault or why,
-    ``source`` "bus"), how ``hil fault`` and the operator learn what became of theirs; and,
+    a count, and ``fault_log``, the last ones: n, seq, ``topic`` (the key it came on: "base/fault"
+    or "tools/fault"), t, command, result, fault or why, ``source`` "bus"), how ``hil fault`` and
+    the operator learn what became of theirs; and,
     in the same ``fault_log`` in the order they came, each scenario fault's begin and end
     (``source`` "scenario", index, event "began" / "ended", t, fault: Fault.describe), every
     one of them kept (a scenario has so many), so that the report shows what the run went
@@ -527,7 +529,8 @@ def main(argv: list[str] | None = None) -> int:
                 # not be dropped under load either (runs repeat bit for bit)
                 pubs[t.suffix] = node.publisher(t, block=crit)
         cmd_sub = node.subscribe(topics.ACTUATOR_CMD, maxlen=256)
-        fault_sub = node.subscribe(topics.FAULT, maxlen=64)
+        # the operator's (base/fault) and hil fault's (tools/fault): one publisher per key, each seq its own
+        fault_subs = [node.subscribe(tp, maxlen=64) for tp in (topics.FAULT, topics.TOOL_FAULT)]
         node.announce()      # alive once subscribed
         refused = Throttled(log)
         fault_log = FaultLog()
@@ -548,13 +551,15 @@ def main(argv: list[str] | None = None) -> int:
             node.set_config({**node.config, "fault_log": fault_log.entries(), "faults_acted": injector.acted()})
 
         def faults_from_bus(t: float) -> None:
-            """Fault commands from the bus take effect at the next step, whole or not at all."""
+            """Fault commands from the bus take effect at the next step, whole or not at all (those
+            of one step: the operator's first, then hil fault's)."""
             faults_seen()         # (those that began or ended in the steps before)
-            if not fault_sub.pending():
+            if not any(sub.pending() for sub in fault_subs):
                 return
             from services.simulator.faults import FaultError
-            for f in fault_sub.drain():
-                entry = {"n": fault_log.handled + 1, "seq": f.get("seq"), "t": round(t, 9),   # (long strings cut short)
+            for f, on in [(f, sub.topic.suffix) for sub in fault_subs for f in sub.drain()]:
+                entry = {"n": fault_log.handled + 1, "seq": f.get("seq"), "topic": on, "t": round(t, 9),
+                         # (long strings cut short)
                          "command": {k: v[:200] if isinstance(v, str) else v for k, v in f.items()
                                      if k not in ("t", "seq")}}
                 try:

@@ -66,6 +66,8 @@ def test_a_fault_typed_with_hil_fault_acts_on_the_bus_and_clears(stepping):
     assert cfg["fault_commands"] == 2
     assert [e["result"] for e in cfg["fault_log"]] == ["applied", "applied"]
     assert cfg["fault_log"][0]["command"] == {"target": "imu", "kind": "dropout"}
+    # on hil fault's own key, each run a new publisher from seq 0 (the base's key is base/fault)
+    assert [(e["topic"], e["seq"]) for e in cfg["fault_log"]] == [("tools/fault", 0), ("tools/fault", 0)]
 
 
 def test_bad_fault_commands_are_refused_whole_and_the_simulator_steps_on(stepping):
@@ -87,6 +89,7 @@ def test_bad_fault_commands_are_refused_whole_and_the_simulator_steps_on(steppin
     cfg = node.query_config("simulator")
     e = cfg["fault_log"][0]
     assert e["result"] == "refused" and "target = 'sonar'" in e["why"], e
+    assert e["topic"] == "base/fault"
     assert "fault" not in e
     # the simulator steps on and still takes a good one
     r = _hil_fault(m, "rudder", "jam", "angle=5", "duration=2")
@@ -115,6 +118,7 @@ def test_the_operator_types_a_fault_and_reads_the_simulators_word(spawn, mesh):
     node = Node("test", zenoh=m.options("test"), announce=False)
     try:
         faults = node.subscribe(topics.FAULT, maxlen=100)
+        tool_faults = node.subscribe(topics.TOOL_FAULT, maxlen=100)
         assert node.wait_for(["simulator"], 60), sim.log()[-2000:]
         base = spawn(role_argv("base", "--no-status"), env=m.env("base"), stdin=subprocess.PIPE)
         assert node.wait_for(["base"], 60), base.log()[-3000:]
@@ -133,6 +137,7 @@ def test_the_operator_types_a_fault_and_reads_the_simulators_word(spawn, mesh):
         sent = faults.drain()
         assert [(f["target"], f["kind"]) for f in sent] == [("compass", "stick"), ("all", "clear")], sent
         assert sent[0]["duration_s"] == 3.0
+        assert tool_faults.drain() == []          # the operator's key is base/fault, not hil fault's
     finally:
         node.close()
         spawn.kill(sim)

@@ -19,7 +19,7 @@ from tests.conftest import wait_until
 from tests.integration.conftest import ROOT, simulator_beside
 
 pytestmark = pytest.mark.integration
-FAULT_KEY = "hil/pirajuba/base/fault"
+FAULT_KEY = "hil/pirajuba/tools/fault"     # hil fault's own key (the base's: base/fault)
 
 
 def test_a_fault_sent_beside_a_run_is_recorded_and_echoed_by_the_tools_beside_it(spawn, mesh, tmp_path, monkeypatch):

@@ -26,7 +26,7 @@ def test_a_fault_starting_past_the_runs_end_is_refused_and_nothing_sent(spawn, m
     from protocols import topics
 
     with simulator_beside(spawn, mesh, "--duration", "30") as (m, sim, node):
-        faults = node.subscribe(topics.FAULT, maxlen=100)
+        faults = node.subscribe(topics.TOOL_FAULT, maxlen=100)     # hil fault's key
         r = _hil_fault(m, "gps", "dropout", "at=40")
         assert r.returncode == 2, r.stdout + r.stderr
         assert "hil fault: at=40: the run ends at t = 30 s" in r.stderr, r.stderr

@@ -57,6 +57,32 @@ def test_the_outcome_is_the_simulators_entry_for_that_command_after_the_count():
     assert outcome(None, 0, 0, cmd) is None
 
 
+def test_the_outcome_is_of_the_key_the_command_was_put_on():
+    """The base (base/fault) and hil fault (tools/fault) count seq each on its own key: the same
+    command with the same seq on the other key is not this one's word."""
+    cmd = {"target": "gps", "kind": "dropout"}
+    cfg = {"fault_commands": 2, "fault_log": [
+        {"n": 1, "seq": 0, "topic": "base/fault", "command": cmd, "result": "refused", "why": "the base's"},
+        {"n": 2, "seq": 0, "topic": "tools/fault", "command": cmd, "result": "applied", "fault": "hil fault's"}]}
+    assert outcome(cfg, 0, 0, cmd, "tools/fault")["fault"] == "hil fault's"
+    assert outcome(cfg, 0, 0, cmd, "base/fault")["why"] == "the base's"
+    assert outcome(cfg, 1, 0, cmd, "base/fault") is None
+    assert outcome(cfg, 0, 0, cmd)["why"] == "the base's"          # no key given: the first after the count
+    old = {"fault_log": [{"n": 1, "seq": 0, "command": cmd, "result": "applied", "fault": "f"}]}
+    assert outcome(old, 0, 0, cmd, "tools/fault")["fault"] == "f"  # an entry naming no key (an older simulator)
+
+
+def test_hil_faults_key_is_its_own_with_the_operators_fields():
+    from protocols.schema import encode
+
+    assert topics.TOOL_FAULT.key("pirajuba") == "hil/pirajuba/tools/fault" != topics.FAULT.key("pirajuba")
+    assert topics.TOOL_FAULT.fields == topics.FAULT.fields
+    assert topics.REGISTRY.for_key("hil/pirajuba/tools/fault") is topics.TOOL_FAULT
+    fields = parse_fault_words("fault rudder jam angle=5".split())
+    assert encode(topics.TOOL_FAULT, {**fields, "t": 0.0, "seq": 0}) == encode(topics.FAULT, {**fields, "t": 0.0,
+                                                                                             "seq": 0})
+
+
 def test_a_key_typed_twice_is_refused():
     with pytest.raises(FaultError, match=r"'duration' given 2 times"):
         parse_fault_words("fault gps dropout duration=1 duration=2".split())
