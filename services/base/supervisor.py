@@ -891,9 +891,16 @@ class Supervisor:
             if rc != 0 or self.signal is not None:
                 # the run is failing or interrupted already: a role stopped in the middle of its
                 # start (by our SIGTERM before its handler, or with its stand-in) is that, not news;
-                # anything else is still said, so that an unfinished file is not a surprise
-                if p.exit_code > 0:
+                # anything else is still said, so that an unfinished file is not a surprise: a role
+                # that had to be killed (it did not stop within stop_grace) and a recorder that did
+                # not end cleanly, whose file may lack its last seconds and its footer, are not
+                # "alive" in the report
+                killed = p.exit_code == -signal.SIGKILL
+                if p.exit_code > 0 or killed or p.role == "recorder":
                     log.warning(f"role {p.role} {how} as the run was stopped:\n" + self.log_tail(p.role, 5))
+                    if killed or p.role == "recorder":
+                        p.died = True
+                        self._recording_hint(p.role)
                 continue
             p.died = True
             log.error(f"role {p.role} failed as it stopped: it {how}:\n" + self.log_tail(p.role))

@@ -21,7 +21,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-from .reading import Recording, recording_files
+from .reading import Recording, missing_parts, recording_files
 from .scan import NotMcap
 
 
@@ -53,8 +53,12 @@ def export_rrd(path: str | Path, out: str | Path, *, all_fields: bool = False, f
     dash.send_blueprint(None)
     n = bad = 0
     fields: dict[str, tuple[list, list]] = {}
+    unfinished = []
     for f in files:
-        for m in Recording(f).messages():
+        part = Recording(f)
+        if not part.complete:
+            unfinished.append(str(f))
+        for m in part.messages():
             if m.encoding != "msgpack":
                 continue
             if m.rejected:                  # the recorder found it does not validate: counted, not drawn
@@ -97,7 +101,8 @@ def export_rrd(path: str | Path, out: str | Path, *, all_fields: bool = False, f
         pass
     st = dash.stats
     return {"drawn": st.samples, "rejected": st.rejected + bad, "ignored": st.ignored,
-            "rows": st.rows, "fields": len(fields), "out": str(out)}
+            "rows": st.rows, "fields": len(fields), "out": str(out),
+            "unfinished": unfinished, "missing_parts": [str(x) for x in missing_parts(files)]}
 
 
 def cmd_export(args) -> int:
@@ -124,5 +129,10 @@ def cmd_export(args) -> int:
     except (OSError, RuntimeError) as e:       # (rerun's file sink raises RuntimeError)
         print(f"hil export: cannot write {args.rrd or 'the .rrd'}: {e}", file=sys.stderr)
         return 1
+    for f in r["unfinished"]:
+        print(f"hil export: {f} is unfinished (no footer: its recorder was killed or its disk filled): exported "
+              "the samples of its complete chunks; `hil recording recover` makes it a valid file", file=sys.stderr)
+    for f in r["missing_parts"]:
+        print(f"hil export: {f} is missing from the rotated series: its samples are not exported", file=sys.stderr)
     print(f"exported {r['drawn']} samples ({r['rejected']} rejected, {r['ignored']} not drawn) -> {r['out']}")
     return 0

@@ -6,7 +6,7 @@ import sys
 import time
 from pathlib import Path
 
-from .reading import Recording, recording_files
+from .reading import Recording, missing_parts, recording_files
 from .scan import NotMcap
 from .writer import is_clock_key, sample_header
 
@@ -87,6 +87,7 @@ def info(path: str | Path) -> dict:
     sim_time = [min(c["t_range"][0] for c in base), max(c["t_range"][1] for c in base)] if base else None
     ahead = ([(c["topic"], c["t_range"][1]) for c in timed if c["t_range"][1] > sim_time[1] + 1e-9]
              if clock else [])
+    series = [str(x) for x in recording_files(path)] if Path(path).is_file() else [str(path)]
     return {
         "file": str(rec.path),
         "complete": rec.complete,
@@ -109,7 +110,9 @@ def info(path: str | Path) -> dict:
         "metadata": rec.metadata(),
         "attachments": [(name, mt, len(data)) for name, mt, data in rec.attachments()],
         # the rotated series this file begins (hil report and export read all of it; this is one part)
-        "series": [str(x) for x in recording_files(path)] if Path(path).is_file() else [str(path)],
+        "series": series,
+        # parts of that series that are not there (their samples are in no figure of it)
+        "missing_parts": [str(x) for x in missing_parts([Path(x) for x in series])],
     }
 
 
@@ -128,6 +131,10 @@ def format_info(d: dict) -> str:
              *([f"series:    part 1 of {len(d['series'])} files ({', '.join(Path(x).name for x in d['series'][1:4])}"
                  f"{' ...' if len(d['series']) > 4 else ''} follow): the figures below are this file's; "
                  "hil report and export read the series"] if len(d.get("series", [])) > 1 else []),
+             *([f"missing:   {len(d['missing_parts'])} part(s) of the series are not there "
+                f"({', '.join(Path(x).name for x in d['missing_parts'][:4])}"
+                f"{' ...' if len(d['missing_parts']) > 4 else ''}): their samples are in no figure"]
+               if d.get("missing_parts") else []),
              f"start:     {start}",
              f"duration:  {d['duration_s']:.3f} s (receive time)"]
     if d["sim_time_s"]:

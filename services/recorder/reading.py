@@ -2,6 +2,8 @@
 streaming), unfinished ones through the tolerant scan (in memory)."""
 from __future__ import annotations
 
+import glob
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator
@@ -111,12 +113,42 @@ class Recording:
                           m.log_time, m.publish_time, m.sequence, m.data, ch.id in rej)
 
 
+_PART = re.compile(r"^(.*)\.(\d{3,})\.mcap$")     # STEM.001.mcap ... STEM.999.mcap, STEM.1000.mcap ...
+
+
+def _part(p: Path) -> tuple[str, int]:
+    """(stem, index) of a file of a rotated series: run.mcap is ("run", 0), run.012.mcap ("run", 12)."""
+    m = _PART.match(p.name)
+    if m:
+        return m.group(1), int(m.group(2))
+    return (p.name[:-5] if p.name.endswith(".mcap") else p.name), 0
+
+
 def recording_files(path: str | Path) -> list[Path]:
-    """A file, or the rotated series ``STEM.mcap, STEM.001.mcap, ...`` of it, or
-    every ``*.mcap`` of a directory."""
+    """A file, or the rotated series ``STEM.mcap, STEM.001.mcap, ..., STEM.1000.mcap, ...``
+    of it in the order written (by number: 1000 after 999), or every ``*.mcap`` of a
+    directory (each series in its order)."""
     p = Path(path)
     if p.is_dir():
-        return sorted(p.glob("*.mcap"))
+        return sorted(p.glob("*.mcap"), key=lambda f: (*_part(f), f.name))
     stem = p.name[:-5] if p.name.endswith(".mcap") else p.name
-    more = sorted(p.parent.glob(f"{stem}.[0-9][0-9][0-9].mcap"))
-    return [p, *more]
+    more = [f for f in p.parent.glob(f"{glob.escape(stem)}.*.mcap") if _PART.match(f.name)
+            and _part(f)[0] == stem]
+    return [p, *sorted(more, key=lambda f: _part(f)[1])]
+
+
+def missing_parts(files: list[Path]) -> list[Path]:
+    """The files of a rotated series that are not there (run.004.mcap between run.003
+    and run.005): their samples are not in what is read.  ``files`` as recording_files
+    gives them for one file; a part missing after the last one cannot be known."""
+    out: list[Path] = []
+    if not files:
+        return out
+    stem, _ = _part(files[0])
+    have = sorted({_part(f)[1] for f in files if _part(f)[0] == stem})
+    if not have:
+        return out
+    for i in range(1, have[-1]):
+        if i not in have:
+            out.append(files[0].with_name(f"{stem}.{i:03d}.mcap"))
+    return out

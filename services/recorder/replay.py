@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
 
-from .reading import Msg, Recording, recording_files
+from .reading import Msg, Recording, missing_parts, recording_files
 from .scan import NotMcap
 
 
@@ -201,6 +201,9 @@ def cmd_replay(args) -> int:
         print(f"hil replay: {e}", file=sys.stderr)
         return 2
     vehicle = args.vehicle_name or rec0.metadata().get("hil", {}).get("vehicle") or "pirajuba"
+    for gone in missing_parts(files):
+        print(f"hil replay: {gone} is missing from the rotated series of {files[0]}: its samples are not "
+              "replayed (the rest are)", file=sys.stderr)
     for f in files:
         if not Recording(f).complete:
             print(f"hil replay: {f} is unfinished (no footer: its recorder was killed or its disk filled): "

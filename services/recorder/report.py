@@ -19,7 +19,7 @@ import numpy as np
 from protocols.schema import SampleError
 from services.runtime.codec import validate
 
-from .reading import Recording, recording_files
+from .reading import Recording, missing_parts, recording_files
 from .scan import NotMcap
 
 
@@ -31,8 +31,9 @@ def load_series(path: str | Path, notes: dict | None = None) -> tuple[dict, dict
     ``notes`` (a dict), when given, gets what the figures cannot show: ``gaps``
     (suffix -> samples missing by seq and the spans of sim time they leave empty),
     ``other_format`` (suffix -> the declared fields its samples lack: a recording
-    of an older format, left out of the figures) and ``complete`` (False for an
-    unfinished file, as a killed recorder leaves it)."""
+    of an older format, left out of the figures; ``other_format_samples``: how
+    many), ``complete`` (False for an unfinished file, as a killed recorder leaves
+    it) and ``missing_files`` (parts of a rotated series that are not there)."""
     from protocols import topics
 
     cols: dict[str, dict[str, list]] = {}
@@ -40,6 +41,7 @@ def load_series(path: str | Path, notes: dict | None = None) -> tuple[dict, dict
     files = recording_files(path)
     md = Recording(files[0]).metadata().get("hil", {})
     other: dict[str, list[str]] = {}
+    other_n: dict[str, int] = {}       # how many samples of each such topic were not drawn
     refused: dict[str, int] = {}       # samples the declaration refuses (forged, broken), by topic
     undecodable: dict[str, int] = {}   # samples that are not a msgpack map with a t, by topic
     rejected: dict[str, int] = {}      # samples the recorder marked rejected (of those above), by topic
@@ -66,17 +68,17 @@ def load_series(path: str | Path, notes: dict | None = None) -> tuple[dict, dict
             if t0 is None:
                 t0 = m.log_time
             suffix = m.topic.split("/", 2)[2]
-            if suffix in other:
-                continue
             tp = types.get(suffix)
             if tp is None:
                 tp = types[suffix] = topics.REGISTRY.for_key(m.topic) or False
             c = cols.get(suffix)
-            if c is None:
-                lacks = [fd.name for fd in tp.fields if not fd.optional and fd.name not in s] if tp else []
-                if lacks:
-                    other[suffix] = lacks
-                    continue
+            lacks = [fd.name for fd in tp.fields if not fd.optional and fd.name not in s] if tp else []
+            if lacks:
+                # judged sample by sample: one stray sample does not hide the topic's valid ones,
+                # and what is not drawn is counted
+                other.setdefault(suffix, lacks)
+                other_n[suffix] = other_n.get(suffix, 0) + 1
+                continue
             if tp:
                 try:
                     s = validate(tp, s)         # the declaration's kinds: a forged sample is not drawn
@@ -116,8 +118,9 @@ def load_series(path: str | Path, notes: dict | None = None) -> tuple[dict, dict
         d["_gaps"] = after
         out[suffix] = d
     if notes is not None:
-        notes.update(gaps=gaps, other_format=other, complete=complete, refused=refused,
-                     undecodable=undecodable, rejected=rejected)
+        notes.update(gaps=gaps, other_format=other, other_format_samples=other_n, complete=complete,
+                     refused=refused, undecodable=undecodable, rejected=rejected,
+                     missing_files=[str(f) for f in missing_parts(files)])
     return out, md
 
 
@@ -151,7 +154,8 @@ def make_report(path: str | Path, out: str | Path, dpi: int = 120) -> dict:
     st = series.get("simulator/state", {})
     summary = {"file": str(path), "figures": files, "metadata": {k: v for k, v in md.items() if k != "config"},
                "topics": {k: int(len(v["_rx"])) for k, v in series.items()},
-               "complete": notes["complete"], "gaps": notes["gaps"], "other_format": notes["other_format"],
+               "complete": notes["complete"], "missing_files": notes["missing_files"], "gaps": notes["gaps"],
+               "other_format": notes["other_format"], "other_format_samples": notes["other_format_samples"],
                "refused": notes["refused"], "undecodable": notes["undecodable"],
                "rejected_by_recorder": notes["rejected"]}
     if st:
@@ -188,9 +192,17 @@ def report_notes(summary: dict) -> list[str]:
         out.append(f"{sum(rej.values())} samples the recorder marked rejected (they do not validate against their "
                    "topic's declaration; " + ", ".join(f"{k} {n}" for k, n in sorted(rej.items())[:6])
                    + "): among those above")
+    for gone in summary.get("missing_files", []):
+        out.append(f"{gone} is missing from the rotated series: its samples are not in the figures")
     for k, lacks in summary.get("other_format", {}).items():
-        out.append(f"{k}: its samples lack {', '.join(lacks[:6])}{' ...' if len(lacks) > 6 else ''} "
-                   "(a recording of another format): not drawn")
+        n = summary.get("other_format_samples", {}).get(k)
+        drawn = summary.get("topics", {}).get(k, 0)
+        what = f"{', '.join(lacks[:6])}{' ...' if len(lacks) > 6 else ''}"
+        if drawn and n:     # a few odd samples among valid ones (forged, or another tool's)
+            out.append(f"{k}: {n} of its samples lack {what} (another format, or forged): not drawn; "
+                       f"its other {drawn} are")
+        else:
+            out.append(f"{k}: its samples lack {what} (a recording of another format): not drawn")
     return out
 
 

@@ -128,3 +128,42 @@ def test_a_recorder_killed_mid_run_is_named_with_how_to_recover_its_file(tmp_pat
     assert p.returncode == 3, err[-3000:]
     assert "role recorder died (exit code -9)" in err
     assert f"its recording in {tmp_path / 'rec'} may be unfinished (no footer): `hil recording recover FILE`" in err
+
+
+def test_a_recorder_killed_after_ctrl_c_is_not_reported_alive(tmp_path):
+    """Ctrl-C with the recorder stalled (SIGSTOP stands in for a hung disk): the
+    supervisor SIGKILLs it after stop_grace and its file lacks its last seconds and
+    its footer. That is said, with how to recover the file, and the report does not
+    call the recorder alive (before: 'recorder alive', died false, no word)."""
+    from services.base.deploy import DEFAULT_CONFIG
+    from tests.integration.conftest import descendants, wait_until
+
+    cfg = tmp_path / "local.toml"
+    text = DEFAULT_CONFIG.read_text()
+    assert "stop_grace = 3.0" in text
+    cfg.write_text(text.replace("stop_grace = 3.0", "stop_grace = 1.0"))
+    (tmp_path / "dive.toml").write_text(SHORT_DIVE.format(duration=60.0))
+    p = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--headless", "--config", str(cfg),
+                          "--scenario", "dive.toml", "--record", "rec", "--run-dir", "rd", "--report", "r.json"],
+                         cwd=str(tmp_path), env=user_env(tmp_path), stdout=subprocess.DEVNULL,
+                         stderr=subprocess.PIPE, text=True)
+    rec = None
+    try:
+        base_log = tmp_path / "rd" / "base.log"                  # the run is under way
+        assert wait_until(lambda: base_log.exists() and "plan delivered" in base_log.read_text(), 90), "no run"
+        (rec,) = [e[0] for e in descendants(p.pid) if "services.recorder" in e[5] and e[4] != "Z"]
+        os.kill(rec, signal.SIGSTOP)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if rec is not None:
+            try:
+                os.kill(rec, signal.SIGCONT)      # (killed by then; if not, let it end)
+            except ProcessLookupError:
+                pass
+        end_tree(p)
+    assert p.returncode == 130, err[-3000:]
+    assert "role recorder was ended by SIGKILL (SIGKILL: not stopped 1 s after SIGTERM) as the run was stopped" in err
+    assert f"its recording in {tmp_path / 'rec'} may be unfinished (no footer): `hil recording recover FILE`" in err
+    r = json.loads((tmp_path / "r.json").read_text())["roles"]["recorder"]
+    assert r["alive"] is False and r["died"] is True and r["exit_code"] == -9, r
