@@ -411,7 +411,8 @@ class Subscriber:
         self._waiting: int | None = None    # token of the blocking wait in progress
         self._deadline = 0.0                # its deadline (time.perf_counter()), when it has one
         self._armed_at: float | None = None # the earliest waker entry for this subscriber (_Waker)
-        self._overflow = False
+        self._overflow = False              # the batch _pump is decoding followed a full ring
+        self._overflow_seen: set[str] = set()   # keys counted since (their first sample said the loss)
         self._closed = False
         self._node = node
         self._decoder = codec.Decoder(self.topic) if self.topic is not None else None
@@ -519,15 +520,20 @@ class Subscriber:
 
     def _count(self, key: str, seq: int, guest: bool = False) -> None:
         """Count a delivered sample and check its sequence number against the last one
-        (``guest``: a key of no declared topic of this vehicle, see _decode)."""
+        (``guest``: a key of no declared topic of this vehicle, see _decode).  After the
+        ring overflowed, each key's first sample of the batch says what the ring threw
+        away of that key (a subscription over several keys loses some of each)."""
         last_seq = self._last_seq
         last = last_seq.get(key)
         self._received += 1
+        over = self._overflow and key not in self._overflow_seen
+        if over:
+            self._overflow_seen.add(key)
         if last is not None:
             if seq != last + 1:
-                self._seq_jump(seq, last)
+                self._seq_jump(seq, last, over)
         else:
-            if self._overflow and 0 < seq <= MAX_GAP:
+            if over and 0 < seq <= MAX_GAP:
                 # the ring overflowed before this key's first sample was taken: what it threw away
                 # were this publisher's samples before this one (counted from its first, seq 0; the
                 # probe takes a first sample soon after it comes, so that a subscriber that joined a
@@ -538,7 +544,6 @@ class Subscriber:
                 if len(guests) >= MAX_SEQ_KEYS:
                     self._forget_key()
                 guests[key] = None
-        self._overflow = False
         last_seq[key] = seq
 
     def _forget_key(self) -> None:
@@ -553,8 +558,9 @@ class Subscriber:
                         "role name's health, another vehicle); the seq of the oldest of them is no longer "
                         "followed (their gaps are not counted)", self.key, MAX_SEQ_KEYS)
 
-    def _seq_jump(self, seq: int, last: int) -> None:
-        """Count a sequence number that does not follow the last one."""
+    def _seq_jump(self, seq: int, last: int, overflow: bool = False) -> None:
+        """Count a sequence number that does not follow the last one (``overflow``: the
+        first of its key after the ring overflowed: the samples missing were lost here)."""
         if seq > last + 1 + MAX_GAP:
             # more samples than a publisher sends in a quarter of an hour at 1 kHz, lost
             # between two of them: not a loss but another publisher (or a forged sample)
@@ -565,7 +571,7 @@ class Subscriber:
                 log.warning("%s: seq jumped from %d to %d: counted as a new publisher, not as %d lost samples",
                             self.key, last, seq, seq - last - 1)
         elif seq > last + 1:
-            if self._overflow:       # the ring channel was full: lost here, not upstream
+            if overflow:             # the ring channel was full: lost here, not upstream
                 self._dropped += seq - last - 1
             else:
                 self._gaps += seq - last - 1
@@ -636,11 +642,16 @@ class Subscriber:
             log.debug("subscriber %s: %s", self.key, e)
             return
         if len(got) >= cap:
-            self._overflow = True
-        for zs in got:
-            it = self._decode(zs)
-            if it is not None and type(it) is not int:   # not rejected, not a wake-up
-                self._keep(it)
+            self._overflow = True        # (for this batch: each key's first sample in it, see _count)
+        try:
+            for zs in got:
+                it = self._decode(zs)
+                if it is not None and type(it) is not int:   # not rejected, not a wake-up
+                    self._keep(it)
+        finally:
+            if self._overflow:
+                self._overflow = False
+                self._overflow_seen.clear()
 
     def _probe(self) -> bool:
         """The probe's look (_Probe): True once this subscriber follows a seq, is closed, or was

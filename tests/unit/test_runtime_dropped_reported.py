@@ -214,3 +214,34 @@ def test_hz_prints_undecodable_samples(mesh, capsys):
     assert lines and all("undecodable" in ln for ln in lines), out
     hz = float(lines[-1].split(":")[1].split("Hz")[0])
     assert 25 < hz < 60, out                                      # ~50 Hz of clock, not ~100 with the bad ones
+
+
+@pytest.mark.parametrize("second_seen_first", [True, False])
+def test_an_overflow_of_a_subscription_over_two_keys_counts_each_keys_loss_as_dropped(pair, second_seen_first):
+    """One ring over two keys (a wildcard, as the wire proxy's platform/sensors/**) that
+    overflows: what it threw away of each key is dropped here, not lost on the bus (before:
+    the second key's loss was counted as bus gaps or, for a key first seen in the batch, not
+    at all)."""
+    a, b = pair
+    sub = a.subscribe("hil/pirajuba/platform/sensors/**", maxlen=1024)
+    seen = [0]
+    a.subscribe("hil/pirajuba/platform/sensors/**", callback=lambda s: seen.__setitem__(0, seen[0] + 1))
+    imu, comp = b.publisher(topics.PLATFORM_IMU, block=True), b.publisher(topics.PLATFORM_COMPASS, block=True)
+    matched(imu)
+    matched(comp)
+    from services.runtime.probe import blank
+    f_imu = {k: v for k, v in blank(topics.PLATFORM_IMU).items() if k not in ("t", "seq")}
+    f_comp = {k: v for k, v in blank(topics.PLATFORM_COMPASS).items() if k not in ("t", "seq")}
+    imu.put(f_imu, 0.0)
+    if second_seen_first:
+        comp.put(f_comp, 0.0)
+    assert wait_until(lambda: seen[0] == (2 if second_seen_first else 1), 10)
+    assert len(sub.drain()) == (2 if second_seen_first else 1)        # both keys (or one) followed
+    for k in range(1, 3001):                                            # the loop stalls meanwhile
+        imu.put(f_imu, 0.01 * k)
+        comp.put(f_comp, 0.01 * k)
+    sent = 6002 if second_seen_first else 6001
+    assert wait_until(lambda: seen[0] == sent, 20)
+    got = sub.drain()
+    assert len(got) == 1024
+    assert sub.received + sub.dropped == sent and sub.gaps == 0, (sub.received, sub.dropped, sub.gaps)
