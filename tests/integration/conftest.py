@@ -110,3 +110,11 @@ def left_in(ids: set[int]) -> list[tuple[int, str]]:
     """Live (not zombie) processes whose session or process group is one of ``ids``."""
     return [(pid, cmd) for pid, _, pgid, sid, state, cmd, _ in procs()
             if (sid in ids or pgid in ids) and state != "Z" and pid != os.getpid()]
+
+
+def recording_state(stats: Path, more_than: int = 10) -> bool:
+    """A recorder's --stats file counts more than ``more_than`` simulator states: it records the run."""
+    try:
+        return json.loads(stats.read_text())["counts"].get("hil/pirajuba/simulator/state", 0) > more_than
+    except (OSError, ValueError, KeyError):
+        return False

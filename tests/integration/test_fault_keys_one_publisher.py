@@ -18,7 +18,7 @@ import sys
 import pytest
 
 from tests.conftest import wait_until
-from tests.integration.conftest import ROOT, role_argv
+from tests.integration.conftest import ROOT, recording_state, role_argv
 
 pytestmark = pytest.mark.integration
 
@@ -41,12 +41,7 @@ def test_the_operators_faults_and_hil_faults_between_them_make_no_seq_gap(spawn,
         health = node.subscribe(topics.HEALTH["simulator"], maxlen=1000)
         assert node.wait_for(["simulator", "recorder"], 60), sim.log()[-2000:] + rec.log()[-2000:]
 
-        def recording():
-            try:
-                return json.loads(stats.read_text())["counts"].get("hil/pirajuba/simulator/state", 0) > 10
-            except (OSError, ValueError, KeyError):
-                return False
-        assert wait_until(recording, 60, interval=0.05), rec.log()[-2000:]
+        assert wait_until(lambda: recording_state(stats), 60, interval=0.05), rec.log()[-2000:]
         base = spawn(role_argv("base", "--no-status"), env=m.env("base"), stdin=subprocess.PIPE)
         assert node.wait_for(["base"], 60), base.log()[-3000:]
 

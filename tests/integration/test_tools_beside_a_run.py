@@ -16,7 +16,7 @@ import pytest
 
 from services.recorder.reading import Recording
 from tests.conftest import wait_until
-from tests.integration.conftest import ROOT, simulator_beside
+from tests.integration.conftest import ROOT, recording_state, simulator_beside
 
 pytestmark = pytest.mark.integration
 FAULT_KEY = "hil/pirajuba/tools/fault"     # hil fault's own key (the base's: base/fault)
@@ -36,12 +36,7 @@ def test_a_fault_sent_beside_a_run_is_recorded_and_echoed_by_the_tools_beside_it
             echo = spawn.python(["-m", "services.cli", "topic", "echo", FAULT_KEY, "-n", "1", "--timeout", "60"],
                                 env=env)
 
-            def recording():
-                try:
-                    return json.loads(stats.read_text())["counts"].get("hil/pirajuba/simulator/state", 0) > 10
-                except (OSError, ValueError, KeyError):
-                    return False
-            assert wait_until(recording, 60, interval=0.05), rec.log()[-2000:]
+            assert wait_until(lambda: recording_state(stats), 60, interval=0.05), rec.log()[-2000:]
             assert wait_until(lambda: "echo" in echo.log() or "connects to" in echo.log(), 30), echo.log()[-2000:]
             r = subprocess.run([sys.executable, "-m", "services.cli", "fault", "gps", "dropout", "duration=1",
                                 "--timeout", "20"], cwd=str(ROOT), capture_output=True, text=True, timeout=90,

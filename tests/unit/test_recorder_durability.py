@@ -17,18 +17,13 @@ from protocols import topics as T
 from protocols.schema import encode
 from services.recorder.reading import recording_files
 from services.recorder.writer import SYNC_INTERVAL_S, McapRecorder, run_metadata
+from tests.unit.test_recorder_rejects_and_rotation_faults import _blank
 
 V = "pirajuba"
 K_STATE = T.STATE.key(V)
 K_ACT = T.ACTUATOR_CMD.key(V)
 T0 = 1_800_000_000_000_000_000
 MS = 1_000_000
-
-
-def _blank(topic, **kw) -> dict:
-    s = {f.name: {"float": 0.0, "int": 0, "bool": False, "str": "x"}[f.kind] for f in topic.fields if not f.optional}
-    s.update(kw)
-    return s
 
 
 def _state(k: int) -> bytes:
