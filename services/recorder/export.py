@@ -53,11 +53,12 @@ def export_rrd(path: str | Path, out: str | Path, *, all_fields: bool = False, f
     dash.send_blueprint(None)
     n = bad = 0
     fields: dict[str, tuple[list, list]] = {}
-    unfinished = []
+    unfinished, problems = [], []
     for f in files:
         part = Recording(f)
         if not part.complete:
             unfinished.append(str(f))
+        problems += [f"{f}: {w}" for w in part.problems]
         for m in part.messages():
             if m.encoding != "msgpack":
                 continue
@@ -102,7 +103,8 @@ def export_rrd(path: str | Path, out: str | Path, *, all_fields: bool = False, f
     st = dash.stats
     return {"drawn": st.samples, "rejected": st.rejected + bad, "ignored": st.ignored,
             "rows": st.rows, "fields": len(fields), "out": str(out),
-            "unfinished": unfinished, "missing_parts": [str(x) for x in missing_parts(files)]}
+            "unfinished": unfinished, "problems": problems,
+            "missing_parts": [str(x) for x in missing_parts(files)]}
 
 
 def cmd_export(args) -> int:
@@ -132,6 +134,8 @@ def cmd_export(args) -> int:
     for f in r["unfinished"]:
         print(f"hil export: {f} is unfinished (no footer: its recorder was killed or its disk filled): exported "
               "the samples of its complete chunks; `hil recording recover` makes it a valid file", file=sys.stderr)
+    for w in r["problems"]:
+        print(f"hil export: {w}", file=sys.stderr)
     for f in r["missing_parts"]:
         print(f"hil export: {f} is missing from the rotated series: its samples are not exported", file=sys.stderr)
     print(f"exported {r['drawn']} samples ({r['rejected']} rejected, {r['ignored']} not drawn) -> {r['out']}")

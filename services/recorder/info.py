@@ -91,6 +91,7 @@ def info(path: str | Path) -> dict:
     return {
         "file": str(rec.path),
         "complete": rec.complete,
+        "problems": rec.problems,       # what reading an unfinished file left out
         "messages": n,
         "start_ns": t_first or 0,
         "duration_s": ((t_last - t_first) / 1e9) if n else 0.0,
@@ -131,6 +132,7 @@ def format_info(d: dict) -> str:
              *([f"series:    part 1 of {len(d['series'])} files ({', '.join(Path(x).name for x in d['series'][1:4])}"
                  f"{' ...' if len(d['series']) > 4 else ''} follow): the figures below are this file's; "
                  "hil report and export read the series"] if len(d.get("series", [])) > 1 else []),
+             *[f"damaged:   {w}" for w in d.get("problems", [])],
              *([f"missing:   {len(d['missing_parts'])} part(s) of the series are not there "
                 f"({', '.join(Path(x).name for x in d['missing_parts'][:4])}"
                 f"{' ...' if len(d['missing_parts']) > 4 else ''}): their samples are in no figure"]

@@ -64,6 +64,20 @@ class Recording:
         if not self.complete:
             self._scan = scan(self.path)
 
+    @property
+    def problems(self) -> list[str]:
+        """What reading an unfinished file left out, each in a line (empty for a finished
+        file): chunks the scan dropped (CRC or decoding errors), a truncated tail, and
+        messages of a channel whose record was lost (they cannot be told apart)."""
+        if self._scan is None:
+            return []
+        r = self._scan
+        out = list(r.problems)
+        orphans = sum(1 for m in r.messages if m.channel_id not in r.channels)
+        if orphans:
+            out.append(f"{orphans} messages of channels whose definition was lost: left out")
+        return out
+
     # -- contents --------------------------------------------------------------
     def metadata(self) -> dict[str, dict[str, str]]:
         if self._scan is not None:

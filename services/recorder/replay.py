@@ -205,10 +205,13 @@ def cmd_replay(args) -> int:
         print(f"hil replay: {gone} is missing from the rotated series of {files[0]}: its samples are not "
               "replayed (the rest are)", file=sys.stderr)
     for f in files:
-        if not Recording(f).complete:
+        part = Recording(f)
+        if not part.complete:
             print(f"hil replay: {f} is unfinished (no footer: its recorder was killed or its disk filled): "
                   "replaying the samples of its complete chunks; `hil recording recover` makes it a valid file",
                   file=sys.stderr)
+        for w in part.problems:
+            print(f"hil replay: {f}: {w}", file=sys.stderr)
     try:
         _matcher(args.only, vehicle)
     except ValueError as e:

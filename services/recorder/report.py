@@ -47,9 +47,11 @@ def load_series(path: str | Path, notes: dict | None = None) -> tuple[dict, dict
     rejected: dict[str, int] = {}      # samples the recorder marked rejected (of those above), by topic
     types: dict = {}
     complete = True
+    problems: list[str] = []           # what reading an unfinished file left out (damaged chunks ...)
     for f in files:
         rec = Recording(f)
         complete = complete and rec.complete
+        problems += [f"{f}: {w}" for w in rec.problems]
         for m in rec.messages():
             if m.encoding != "msgpack" or not m.topic.startswith("hil/"):
                 continue
@@ -120,7 +122,7 @@ def load_series(path: str | Path, notes: dict | None = None) -> tuple[dict, dict
     if notes is not None:
         notes.update(gaps=gaps, other_format=other, other_format_samples=other_n, complete=complete,
                      refused=refused, undecodable=undecodable, rejected=rejected,
-                     missing_files=[str(f) for f in missing_parts(files)])
+                     missing_files=[str(f) for f in missing_parts(files)], problems=problems)
     return out, md
 
 
@@ -154,7 +156,8 @@ def make_report(path: str | Path, out: str | Path, dpi: int = 120) -> dict:
     st = series.get("simulator/state", {})
     summary = {"file": str(path), "figures": files, "metadata": {k: v for k, v in md.items() if k != "config"},
                "topics": {k: int(len(v["_rx"])) for k, v in series.items()},
-               "complete": notes["complete"], "missing_files": notes["missing_files"], "gaps": notes["gaps"],
+               "complete": notes["complete"], "missing_files": notes["missing_files"],
+               "problems": notes["problems"], "gaps": notes["gaps"],
                "other_format": notes["other_format"], "other_format_samples": notes["other_format_samples"],
                "refused": notes["refused"], "undecodable": notes["undecodable"],
                "rejected_by_recorder": notes["rejected"]}
@@ -192,6 +195,8 @@ def report_notes(summary: dict) -> list[str]:
         out.append(f"{sum(rej.values())} samples the recorder marked rejected (they do not validate against their "
                    "topic's declaration; " + ", ".join(f"{k} {n}" for k, n in sorted(rej.items())[:6])
                    + "): among those above")
+    for w in summary.get("problems", []):
+        out.append(f"{w} (the figures show the rest)")
     for gone in summary.get("missing_files", []):
         out.append(f"{gone} is missing from the rotated series: its samples are not in the figures")
     for k, lacks in summary.get("other_format", {}).items():

@@ -107,3 +107,48 @@ def test_export_says_an_unfinished_file_and_a_missing_part(tmp_path):
     assert r["missing_parts"] == [str(files[1])]
     assert r["unfinished"] == [str(last)]
     assert Path(r["out"]).stat().st_size > 0
+
+
+def _damage_first_chunk(src: Path, dst: Path) -> None:
+    """A copy of an unfinished file with one byte of its first chunk's records flipped
+    (bit rot, a bad sector): the chunk that holds the channel records too."""
+    import struct
+
+    data = bytearray(src.read_bytes())
+    pos = 8
+    while pos + 9 <= len(data):
+        op, ln = struct.unpack_from("<BQ", data, pos)
+        if op == 0x06:                                   # a Chunk record
+            data[pos + 9 + 60] ^= 0xFF
+            break
+        pos += 9 + ln
+    else:
+        raise AssertionError("no chunk")
+    dst.write_bytes(bytes(data))
+
+
+def test_what_a_damaged_chunk_cost_is_said_by_every_reader(tmp_path):
+    """Before, only `hil recording recover` named a chunk the scan dropped: info, report and
+    export left it (and the messages of the channels it defined) out without a word."""
+    from services.recorder.export import export_rrd
+    from services.recorder.reading import Recording
+    from services.recorder.report import make_report
+
+    whole = tmp_path / "whole.mcap"
+    rec = McapRecorder(whole, metadata=run_metadata(vehicle=V), flush_interval=0.05, compression="none")
+    for k in range(300):
+        rec.write(T.STATE.key(V), encode(T.STATE, state_sample(k)), T0_NS + k * 1_000_000)
+    rec.flush()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(whole.read_bytes())                   # before close: no footer, as after a SIGKILL
+    rec.close()
+    bad = tmp_path / "bad.mcap"
+    _damage_first_chunk(cut, bad)
+    assert Recording(cut).problems == []                  # unfinished but whole: nothing left out
+    probs = Recording(bad).problems
+    assert any("dropped" in w for w in probs) and any("definition was lost" in w for w in probs), probs
+    assert any(line.startswith("damaged:   chunk at offset") for line in format_info(info(bad)).splitlines())
+    s = make_report(bad, tmp_path / "rep")
+    assert s["problems"] and all(w.startswith(f"{bad}: ") for w in s["problems"])
+    assert any("(the figures show the rest)" in n for n in report_notes(s))
+    assert export_rrd(bad, tmp_path / "bad.rrd")["problems"] == s["problems"]
