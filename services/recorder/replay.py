@@ -145,7 +145,8 @@ def add_replay_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--beside-live", action="store_true",
                    help="replay a role's topics even while that role is alive on the bus (both then publish them)")
     p.add_argument("--replace", nargs="+", metavar="ROLE", default=[],
-                   help="keep the recorded output of these roles off the bus (a live role replaces it)")
+                   help="keep the recorded output of these roles off the bus (a live role replaces it; "
+                        "'tools': the hil fault commands recorded)")
     p.add_argument("--vehicle-name", default=None, help="vehicle prefix for --only suffixes (default: the recording's)")
     p.add_argument("--wait-for", nargs="+", metavar="ROLE", default=[],
                    help="wait until these roles are alive before starting")
@@ -181,10 +182,13 @@ def cmd_replay(args) -> int:
     if not path.is_file():
         print(f"hil replay: {path}: no such file", file=sys.stderr)
         return 2
-    for opt, names in (("--replace", args.replace), ("--wait-for", args.wait_for)):
+    from protocols.topics import TOOLS
+
+    # --replace also takes the tools' keys (hil fault's tools/fault), which no role answers for
+    for opt, names, known in (("--replace", args.replace, (*ROLES, TOOLS)), ("--wait-for", args.wait_for, ROLES)):
         for r in names:
-            if r not in ROLES:
-                print(f"hil replay: {opt} {r!r}: unknown role; expected one of {', '.join(ROLES)}", file=sys.stderr)
+            if r not in known:
+                print(f"hil replay: {opt} {r!r}: unknown role; expected one of {', '.join(known)}", file=sys.stderr)
                 return 2
     for name in ("settle", "match_timeout"):
         v = getattr(args, name)

@@ -152,3 +152,28 @@ def test_what_a_damaged_chunk_cost_is_said_by_every_reader(tmp_path):
     assert s["problems"] and all(w.startswith(f"{bad}: ") for w in s["problems"])
     assert any("(the figures show the rest)" in n for n in report_notes(s))
     assert export_rrd(bad, tmp_path / "bad.rrd")["problems"] == s["problems"]
+
+
+def test_replay_can_keep_the_recorded_hil_fault_commands_off_the_bus(tmp_path):
+    """hil fault's commands are on tools/fault, which no role answers for: --replace tools
+    withholds them (as --replace base does the operator's); --wait-for tools is refused."""
+    import subprocess
+    import sys
+
+    from services.recorder.replay import replay_keys
+    from services.runtime.probe import blank
+
+    p = tmp_path / "faults.mcap"
+    rec = McapRecorder(p, metadata=run_metadata(vehicle=V), flush_interval=0.05)
+    for i, topic in enumerate((T.FAULT, T.TOOL_FAULT)):
+        rec.write(topic.key(V), encode(topic, {**blank(topic), "t": 0.0, "seq": 0}), T0_NS + i)
+    rec.write(T.STATE.key(V), encode(T.STATE, state_sample(0)), T0_NS + 5)
+    rec.close()
+    keys = replay_keys([p], vehicle=V)
+    assert T.TOOL_FAULT.key(V) in keys and T.FAULT.key(V) in keys
+    assert replay_keys([p], replace=["tools"], vehicle=V) == sorted([T.FAULT.key(V), T.STATE.key(V)])
+    base = [sys.executable, "-m", "services.cli", "replay", str(p), "--connect", "tcp/127.0.0.1:9"]
+    r = subprocess.run(base + ["--wait-for", "tools"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--wait-for 'tools': unknown role" in r.stderr, r.stderr
+    r = subprocess.run(base + ["--replace", "tool"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "expected one of" in r.stderr and "tools" in r.stderr, r.stderr
