@@ -1080,7 +1080,9 @@ class VehicleModel:
         self._dx = np.zeros(NX)
         self._gam = self.F[:, FGAM].copy()
         g = self._gam
-        self._demix = np.linalg.pinv(np.column_stack([np.cos(g), -np.sin(g), np.ones(len(g))]))
+        # fin i about its own outward shaft: delta_i = cos(g_i) delta_r - sin(g_i) delta_e + delta_a
+        self._mix = np.column_stack([np.cos(g), -np.sin(g), np.ones(len(g))])
+        self._demix = np.linalg.pinv(self._mix)
         self._out = np.zeros(O_SIZE)
         self._dx = np.zeros(NX)
         self._wrk = np.zeros(work_width(self.st))
@@ -1237,6 +1239,11 @@ class VehicleModel:
 
     def actuator_dict(self, x, cmd, env=None) -> dict:
         return self.sample(x, cmd, self._still if env is None else env)[1]
+
+    def mix(self, delta_r: float, delta_e: float, delta_a: float) -> np.ndarray:
+        """(rudder, elevator, roll) -> each fin's angle about its own outward shaft (rad),
+        as the servos are commanded (the dynamics mix alike; demix is its inverse)."""
+        return self._mix @ np.array([delta_r, delta_e, delta_a], dtype=float)
 
     def demix(self, fins):
         """Achieved fin angles -> (rudder, elevator, roll): the least-squares inverse
