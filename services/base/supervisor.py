@@ -930,6 +930,8 @@ class Supervisor:
                            f"ended with exit code {base.exit_code}"
                            + (" (an internal error)" if base.exit_code == EXIT_INTERNAL else ""))
                     log.error(f"base {how}:\n" + self.log_tail("base"))
+        if rc == 0:
+            rc = self._no_command_reached(rc)
         report = self.report(result, alive_end, rc, time.monotonic() - t0)
         if self.report_path:
             try:
@@ -1018,6 +1020,22 @@ class Supervisor:
     def _drain_health(self, hsub) -> None:
         for item in hsub.drain_items():
             self._on_health(item)
+
+    def _no_command_reached(self, rc: int) -> int:
+        """A run whose controller_proxy was started but from which no actuator command ever
+        reached the simulator (a realtime run: its steps ran on the starting command, then the
+        failsafe's; a lockstep run stops on its own) tested no controller, whatever its criteria
+        say: it fails (EXIT_FAILED), said with where to look."""
+        if "controller_proxy" not in self.procs:
+            return rc
+        cl = (self.configs.get("simulator") or {}).get("command_lateness")
+        if not isinstance(cl, dict) or cl.get("commands") != 0 or not _count(cl.get("steps")) or cl["steps"] <= 1:
+            return rc
+        log.error(f"no actuator command reached the simulator in the run's {cl['steps']} steps: the controller "
+                  "never answered (they ran on the command the run started with, then the failsafe's), so the run "
+                  f"tested no controller; see {self.run_dir / 'controller_proxy.log'} (a wire controller's address "
+                  "not on an endpoint's allow list, a controller that is not running, its messages refused)")
+        return EXIT_FAILED
 
     def _recording_hint(self, role: str) -> None:
         """After the recorder died: its file may lack its footer; how to make it valid."""

@@ -267,3 +267,31 @@ def test_a_silent_external_controller_is_named_behind_the_live_proxy(tmp_path):
     assert "alive: the external controller behind it sent no answer over the wire" in log, log[-2000:]
     plog = (tmp_path / "run" / "controller_proxy.log").read_text()
     assert "the controller has not answered for 1." in plog, plog[-2000:]      # the proxy says so too
+
+
+def test_a_realtime_run_no_command_reached_fails_though_its_criteria_pass(tmp_path):
+    """controller = "external" and nobody at the addresses, in realtime: the simulator runs
+    on the failsafe from the command timeout on. A scenario whose criteria the failsafe
+    happens to meet (here: none that a drifting vehicle misses) used to end "OK (exit 0)"; a
+    run in which no command reached the simulator tested no controller: it fails, and says
+    where to look."""
+    from protocols.wire import load_profile
+
+    names = list(load_profile("pirajuba").endpoints)
+    cfg = _config(tmp_path)
+    text = cfg.read_text().replace('controller = "stand_in"', 'controller = "external"')
+    for n in names:
+        text += (f'\n[controller_proxy.wire.endpoints.{n}]\nlocal = "127.0.0.1:{_free_udp_port()}"\n'
+                 f'remote = "127.0.0.1:{_free_udp_port()}"\n')
+    cfg.write_text(text)
+    sc = tmp_path / "hold.toml"
+    sc.write_text('name = "hold"\nduration = 3.0\n[initial]\ndepth = 3.0\nspeed = 1.0\n'
+                  '[[commands]]\nt = 0.0\nmode = "auto"\nheading_deg = 0.0\ndepth = 3.0\nspeed = 1.0\n'
+                  '[[criteria]]\nquantity = "depth"\nof = 3.0\nwithin = 2.0\n')
+    rc, out, report, run_dir = _hil_up(tmp_path, cfg, sc, "realtime")
+    assert rc == 1, out[-3000:]
+    rep = json.loads(report.read_text())
+    assert rep["scenario"]["passed"] is True and rep["ok"] is False, rep["scenario"]
+    assert "no actuator command reached the simulator in the run's" in out, out[-3000:]
+    assert f"see {run_dir / 'controller_proxy.log'}" in out
+    assert "failsafe: ENGAGED at the end of the run" in out
