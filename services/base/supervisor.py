@@ -485,9 +485,19 @@ def wire_line(wire) -> str | None:
     un = un if _count(un) else 0
     sk = sk if _count(sk) else 0
     lost = [(wire[k], one, many, why) for k, one, many, why in _WIRE_LOST if _count(wire.get(k)) and wire[k]]
-    if not un and not sk and not lost:
+    # the datagrams it refused, by kind (protocols/wire/errors.py; every key that is not an event)
+    from services.controller_proxy.wire_io import EVENTS
+    refused = sorted(((k, v) for k, v in wire.items() if isinstance(k, str) and k not in EVENTS and _count(v) and v
+                      and len(k) <= 40), key=lambda kv: -kv[1])
+    if not un and not sk and not lost and not refused:
         return None
     parts = []
+    if refused:
+        n = sum(v for _, v in refused)
+        parts.append(f"{n} refused whole (" + ", ".join(f"{k} {v}" for k, v in refused[:8])
+                     + (", ..." if len(refused) > 8 else "")
+                     + ": datagrams from the controller by kind, and the operator commands and samples it could "
+                       "not send; each kind said in the controller_proxy's log)")
     if sk:
         parts.append(f"{sk} clock step{'s were' if sk != 1 else ' was'} never ticked (the proxy had fallen "
                      "behind and ticked only the newest of those waiting, or the step's clock sample never came)")
