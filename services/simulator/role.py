@@ -773,6 +773,11 @@ def _run_realtime(node, sim, publish, cmd_sub, k_end, d, dt, cmd_timeout, low_la
     # when it is here before step k + 1 is taken; later, step k + 1 ran on the older command
     deadline = CommandDeadline()
     lateness = deadline.as_dict
+    # the state at t = 0 with its sensors, as in lockstep: each sensor's samples start on its own
+    # grid, k / rate (from the first step, t = dt, a 1 Hz GPS went 0.11, 1.10, 2.10 s: one step
+    # off, and the wire's pacing then held back its second sample); the controller's answer
+    # to it is the first step's command when it comes in time
+    publish(0, sim.cmd, False)
     try:
         for kc in clock.steps():
             if stopper.stop:
