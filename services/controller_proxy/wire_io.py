@@ -413,13 +413,21 @@ class StreamFramer:
 
 class SeqTracker:
     """Duplicates and reordering of a sequence number that wraps at ``modulus``.
-    A jump back by more than ``restart`` is taken as a sender restart (resync)."""
 
-    def __init__(self, modulus: int, restart: int = 64):
+    A seq a few behind the last (at most ``reorder``) was reordered by the network. One far
+    behind is a sender that restarted when it is near 0 (below ``restart``: a controller
+    counts from 0 again), or when the next message follows it (a restart from anywhere);
+    otherwise it is an old datagram come late, refused as reordered like the rest (before,
+    any jump back of more than 64 was taken as a restart, so a datagram a second old was
+    applied as the newest command)."""
+
+    def __init__(self, modulus: int, restart: int = 64, reorder: int = 8):
         self.mod = int(modulus)
         self.restart = restart
+        self.reorder = reorder
         self.last = None
         self.last_seen = None       # the seq before the last resync
+        self.pending = None         # a far-back seq not near 0: a restart if the next one follows it
 
     def check(self, seq: int) -> str | None:
         if self.last is None:
@@ -429,12 +437,16 @@ class SeqTracker:
         if d == 0:
             return "duplicate"
         if d > self.mod // 2:
-            back = self.mod - d
-            if back <= self.restart:
+            pending, self.pending = self.pending, None
+            if self.mod - d <= self.reorder:
                 return "reordered"
-            self.last_seen = self.last
-            self.last = seq
-            return "resync"
+            if seq < self.restart or (pending is not None and (seq - pending) % self.mod == 1):
+                self.last_seen = self.last
+                self.last = seq
+                return "resync"
+            self.pending = seq
+            return "reordered"
+        self.pending = None
         self.last = seq
         return None
 
@@ -477,7 +489,8 @@ class Inbox:
         if m.seq_field is not None:
             f = m.seq_field
             mod = int(f.max) + 1 if f.max is not None else 1 << 16
-            tr = self.seq.setdefault((m.name, addr), SeqTracker(mod))
+            # per sending host, not per (host, port): the same seq from a second port is a duplicate
+            tr = self.seq.setdefault((m.name, addr[0]), SeqTracker(mod))
             r = tr.check(int(values[f.name]))
             if r in ("duplicate", "reordered"):
                 self._reject(r, f"message {m.name!r} seq {values[f.name]} after {tr.last} (from {addr[0]}:{addr[1]})")

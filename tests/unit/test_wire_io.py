@@ -298,3 +298,41 @@ def test_what_the_proxy_itself_dropped_is_not_a_rejection():
     assert c.rejected == 0
     c.add("checksum")
     assert c.rejected == 1
+
+
+def test_a_datagram_come_late_is_not_a_restart():
+    """A seq far behind that is not near 0 is an old datagram come late, refused, unless the
+    next message follows it (a sender restarted from there); one near 0 is a restart at once,
+    also when the sender had sent fewer than the restart window (before: 30 commands after
+    such a restart were refused as reordered, and a datagram a second old was applied)."""
+    t = SeqTracker(65536)
+    for s in range(2190, 2299):
+        assert t.check(s) is None
+    assert t.check(2199) == "reordered"         # 99 behind, a second old at 100 Hz: late, refused
+    assert t.check(2299) is None                 # the sender goes on
+    assert t.check(2292) == "reordered"          # a few behind: reordered
+    assert t.check(1000) == "reordered"          # far behind, not near 0: late ...
+    assert t.check(1001) == "resync"             # ... unless the next follows it: a restart from there
+    assert t.check(1002) is None
+    r = SeqTracker(65536)
+    for s in range(30):
+        r.check(s)
+    assert r.check(0) == "resync"                # a controller restarted after 30 messages: from 0 again
+    assert [r.check(s) for s in (1, 2, 3)] == [None, None, None]
+
+
+def test_the_same_seq_from_a_second_port_of_one_host_is_a_duplicate(node):
+    ep, inbox, tx, c = node
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other.bind(("127.0.0.1", 0))
+    try:
+        tx.sendto(act(40), ep.address)
+        other.sendto(act(40), ep.address)
+        tx.sendto(act(41), ep.address)
+        got = _drain(inbox, 2)
+        time.sleep(0.05)
+        got += inbox.poll()
+    finally:
+        other.close()
+    assert [a.values["seq"] for a in got] == [40, 41]
+    assert c["duplicate"] == 1
