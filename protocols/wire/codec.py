@@ -286,6 +286,7 @@ class Message:
         self.mix_in: list[str] = []
         self.mix_out: list[str] = []
         self.mix_m = None
+        self.mix_residual = 0.0         # of the last to_sample (see there)
         self.mix_pinv = None
         if mix is None:
             return
@@ -400,15 +401,23 @@ class Message:
         return plan
 
     def to_sample(self, wire: dict) -> dict:
-        """Sample fields (SI) from decoded wire values; mix inputs recovered by least squares."""
+        """Sample fields (SI) from decoded wire values; mix inputs recovered by least squares
+        (``mix_residual``: how far, at most, an output of the mix is from what came: the part
+        of a command the inputs cannot express, e.g. four fins set in no rudder, elevator and
+        roll, which the fit leaves out; 0 for a message without a mix)."""
         out = {}
         for name, key, offset, scale in self._to_plan:
             v = wire[name]
             out[key] = v if isinstance(v, str) else (v - offset) / scale
+        self.mix_residual = 0.0
         if self.mix_m is not None:
             vout = [float(out.pop(n)) for n in self.mix_out]
+            vin = []
             for n, row in zip(self.mix_in, self._pinv_rows):
                 out[n] = sum([c * x for c, x in zip(row, vout)])
+                vin.append(out[n])
+            self.mix_residual = max(abs(sum([c * x for c, x in zip(row, vin)]) - v)
+                                    for row, v in zip(self._mix_rows, vout))
         for k, v in out.items():
             kind = self.sample_kinds.get(k, "float")
             if isinstance(v, str):

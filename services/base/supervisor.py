@@ -472,6 +472,8 @@ _WIRE_LOST = (
                                                       "socket's buffer was full)"),
     ("dropped", "simulator sample was", "simulator samples were",
      "dropped by the proxy unsent (no clock step came for them for a long while: the newest kept)"),
+    ("mix_residual", "command had", "commands had", "a part its mix cannot give (four fins set in no rudder, "
+                                                    "elevator and roll): the nearest was applied, the rest left out"),
 )
 
 

@@ -35,7 +35,8 @@ log = logging.getLogger("hil.wire")
 # (a resync, a send that failed, a line-time queue that overflowed, simulator samples dropped
 # for want of a clock step: said on the wire line, each by name, not in ``rejected``)
 EVENTS = ("accepted", "sent", "resync", "send_error", "overflow", "send_only", "ticks", "ticks_unanswered",
-          "ticks_skipped", "dropped")
+          "ticks_skipped", "dropped", "mix_residual")
+MIX_RESIDUAL = 0.5 * 3.141592653589793 / 180   # rad (0.5 deg; a PWM microsecond is 0.1 deg): beyond, said
 
 
 class Counters(dict):
@@ -486,6 +487,13 @@ class Inbox:
         except WireError as e:
             self._reject(e.kind, f"{str(e)} (from {addr[0]}:{addr[1]})")
             return None
+        if m.mix_residual > MIX_RESIDUAL:
+            # taken (the nearest command the mix can give), but not all of it: counted and said
+            self.counters.add("mix_residual")
+            self.log.warn("mix_residual", f"message {m.name!r}: its {', '.join(m.mix_out)} are no "
+                                          f"{', '.join(m.mix_in)} the mix can give (up to {m.mix_residual:.3g} rad, "
+                                          f"{m.mix_residual * 180 / 3.141592653589793:.1f} deg, off): the nearest, "
+                                          f"by least squares, applied (from {addr[0]}:{addr[1]})")
         if m.seq_field is not None:
             f = m.seq_field
             mod = int(f.max) + 1 if f.max is not None else 1 << 16

@@ -135,6 +135,7 @@ def test_the_wire_summary_line_says_the_skipped_clock_steps():
     assert "; 3 of 2989 ticks had no answer before the next tick" in line
     assert wire_line({"ticks": 10, "ticks_skipped": 1}).startswith("controller (wire): 1 clock step was never")
     assert wire_line({"ticks": 10, "ticks_unanswered": 0}) is None and wire_line("forged") is None
+    assert "2 commands had a part its mix cannot give" in wire_line({"ticks": 10, "mix_residual": 2})
     # the refusals by kind (not the events: accepted, sent, ticks ...), most first
     line = wire_line({"ticks": 10, "accepted": 9, "sent": 40, "foreign": 800, "checksum": 2})
     assert line == ("controller (wire): 802 refused whole (foreign 800, checksum 2: datagrams from the controller "

@@ -336,3 +336,17 @@ def test_the_same_seq_from_a_second_port_of_one_host_is_a_duplicate(node):
         other.close()
     assert [a.values["seq"] for a in got] == [40, 41]
     assert c["duplicate"] == 1
+
+
+def test_fins_set_in_no_rudder_elevator_or_roll_are_taken_nearest_and_said(node):
+    """Four fins carry one degree of freedom more than rudder, elevator and roll: a command
+    with a part the three cannot express (fin 1 alone) is applied as the nearest by least
+    squares, counted (mix_residual, an event: not a rejection) and said; one the mix can
+    give, to the PWM's microsecond, is not."""
+    ep, inbox, tx, c = node
+    tx.sendto(act(50, pwm=(1600, 1500, 1600, 1500), rpm=600), ep.address)     # 10 deg of rudder
+    tx.sendto(act(51, pwm=(1600, 1500, 1500, 1500), rpm=600), ep.address)     # fin 1 alone
+    got = _drain(inbox, 2)
+    assert [a.values["seq"] for a in got] == [50, 51]                 # both taken
+    assert c["mix_residual"] == 1 and c.rejected == 0
+    assert abs(got[1].sample["delta_r"] - math.radians(5.0)) < 1e-3   # fin 1 at +10: half of it a rudder
