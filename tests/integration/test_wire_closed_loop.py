@@ -196,6 +196,21 @@ def _free_udp_port() -> int:
     return free_port(socket.SOCK_DGRAM)     # never one handed out before in this session
 
 
+def _external_config(tmp_path: Path, local: dict | None = None, remote: dict | None = None) -> Path:
+    """_config with controller = "external" and each endpoint's local / remote port (None: a
+    free port each; a free remote port is one nobody answers on)."""
+    from protocols.wire import load_profile
+
+    cfg = _config(tmp_path)
+    text = cfg.read_text().replace('controller = "stand_in"', 'controller = "external"')
+    for n in load_profile("pirajuba").endpoints:
+        lp = local[n] if local else _free_udp_port()
+        rp = remote[n] if remote else _free_udp_port()
+        text += f'\n[controller_proxy.wire.endpoints.{n}]\nlocal = "127.0.0.1:{lp}"\nremote = "127.0.0.1:{rp}"\n'
+    cfg.write_text(text)
+    return cfg
+
+
 def test_an_external_controller_is_a_change_of_addresses(tmp_path):
     """controller = "external": the proxy starts nothing and talks to whatever
     embedded computer listens at the configured addresses - here the wire
@@ -216,12 +231,7 @@ def test_an_external_controller_is_a_change_of_addresses(tmp_path):
         line = ctl.stdout.readline() if r else ""
         assert line.startswith("WIRE-READY "), line
         remote = json.loads(line.split(" ", 1)[1])
-        cfg = _config(tmp_path)
-        text = cfg.read_text().replace('controller = "stand_in"', 'controller = "external"')
-        for n in names:
-            text += (f'\n[controller_proxy.wire.endpoints.{n}]\nlocal = "127.0.0.1:{local[n]}"\n'
-                     f'remote = "127.0.0.1:{remote[n]["udp"][1]}"\n')
-        cfg.write_text(text)
+        cfg = _external_config(tmp_path, local, {n: remote[n]["udp"][1] for n in names})
         sc = tmp_path / "scenario.toml"
         sc.write_text(SCENARIO)
         report = tmp_path / "report.json"
@@ -248,15 +258,7 @@ def test_a_silent_external_controller_is_named_behind_the_live_proxy(tmp_path):
     """controller = "external" and no embedded computer at the addresses: the lockstep
     run stops (the simulator's lockstep timeout, 2 s) with a message that says the
     proxy is alive and the controller behind it is the silent one."""
-    from protocols.wire import load_profile
-
-    names = list(load_profile("pirajuba").endpoints)
-    cfg = _config(tmp_path)
-    text = cfg.read_text().replace('controller = "stand_in"', 'controller = "external"')
-    for n in names:       # our sockets on free ports; the remote ones, free ports nobody answers on
-        text += (f'\n[controller_proxy.wire.endpoints.{n}]\nlocal = "127.0.0.1:{_free_udp_port()}"\n'
-                 f'remote = "127.0.0.1:{_free_udp_port()}"\n')
-    cfg.write_text(text)
+    cfg = _external_config(tmp_path)     # our sockets on free ports; the remote ones, free ports nobody answers on
     sc = tmp_path / "scenario.toml"
     sc.write_text(SCENARIO)
     r = run([sys.executable, "-m", "services.cli", "up", "--config", cfg, "--scenario", sc,
@@ -275,15 +277,7 @@ def test_a_realtime_run_no_command_reached_fails_though_its_criteria_pass(tmp_pa
     happens to meet (here: none that a drifting vehicle misses) used to end "OK (exit 0)"; a
     run in which no command reached the simulator tested no controller: it fails, and says
     where to look."""
-    from protocols.wire import load_profile
-
-    names = list(load_profile("pirajuba").endpoints)
-    cfg = _config(tmp_path)
-    text = cfg.read_text().replace('controller = "stand_in"', 'controller = "external"')
-    for n in names:
-        text += (f'\n[controller_proxy.wire.endpoints.{n}]\nlocal = "127.0.0.1:{_free_udp_port()}"\n'
-                 f'remote = "127.0.0.1:{_free_udp_port()}"\n')
-    cfg.write_text(text)
+    cfg = _external_config(tmp_path)     # nobody at the remote ports
     sc = tmp_path / "hold.toml"
     sc.write_text('name = "hold"\nduration = 3.0\n[initial]\ndepth = 3.0\nspeed = 1.0\n'
                   '[[commands]]\nt = 0.0\nmode = "auto"\nheading_deg = 0.0\ndepth = 3.0\nspeed = 1.0\n'
