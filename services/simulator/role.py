@@ -678,18 +678,22 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _lockstep_low_latency(node, log):
-    """The low-latency mode of a lockstep run (clock.lockstep_low_latency: the machine's
-    idle CPUs held awake for the run), said in the log and the config as the realtime
-    mode's is; the release."""
-    from services.runtime.clock import lockstep_low_latency
-
-    report, release = lockstep_low_latency()
+def _say_low_latency(node, log, report: dict) -> None:
+    """What the low-latency mode got, in the log and the config (hil up's summary reads it)."""
     log.info(f"low-latency mode: {report}")
     try:
         node.set_config({**node.config, "low_latency": report})
     except (TypeError, ValueError):
         pass
+
+
+def _lockstep_low_latency(node, log):
+    """The low-latency mode of a lockstep run (clock.lockstep_low_latency: the machine's
+    idle CPUs held awake for the run), said as the realtime mode's is; the release."""
+    from services.runtime.clock import lockstep_low_latency
+
+    report, release = lockstep_low_latency()
+    _say_low_latency(node, log, report)
     return release
 
 
@@ -757,11 +761,7 @@ def _run_realtime(node, sim, publish, cmd_sub, k_end, d, dt, cmd_timeout, low_la
     health = node.health
     clock = RealtimeClock(period=dt, health=health, low_latency=low_lat)
     if low_lat:
-        log.info(f"low-latency mode: {clock.report}")
-        try:
-            node.set_config({**node.config, "low_latency": clock.report})
-        except (TypeError, ValueError):
-            pass
+        _say_low_latency(node, log, clock.report)
     last_cmd = time.monotonic()
     failsafe = False
     episodes: collections.deque = collections.deque(maxlen=FAILSAFE_KEEP)   # {engaged, released} times, s
