@@ -10,6 +10,11 @@
   (``proc.log()`` returns both as text); at teardown the group gets SIGTERM,
   3 s grace, then SIGKILL.  ``spawn.python(args, ...)`` runs the venv's python.
 - ``mesh``: ``mesh(members) -> services.runtime.session.Mesh`` on free ports.
+
+Before the first test, the session compiles the vehicle model as a simulator role
+does at its start (numba, cached beside the sources): on a fresh clone that takes
+20 s to over a minute, which a role started by a test with a 60 s "alive" wait
+must not pay (the first tests of a fresh clone failed on a slow machine).
 """
 from __future__ import annotations
 
@@ -264,3 +269,24 @@ def wait_until(pred, timeout: float, interval: float = 0.01) -> bool:
             return True
         time.sleep(interval)
     return bool(pred())
+
+
+def pytest_sessionstart(session) -> None:
+    """Compile (or load from numba's cache) what a simulator role compiles at its start,
+    and the waves' hull sums, once, before any test starts a role (see the module's text)."""
+    import logging
+
+    t0 = time.monotonic()
+    from services.base.deploy import load_deploy
+    from services.base.scenario import load_scenario
+    from services.simulator.environment import Environment
+    from services.simulator.model import ENV
+    from services.simulator.role import Simulation
+
+    Simulation(load_deploy(), load_scenario(), 0.01, logging.getLogger("tests.warm_up"))
+    import numpy as np
+    waves = Environment.from_config({"waves": {"spectrum": "pm", "hs_m": 1.0, "tp_s": 6.0}}, 1)
+    waves.fill(np.zeros(ENV.SIZE), 0.0, (0.0, 0.0, 1.0))
+    took = time.monotonic() - t0
+    if took > 5.0:
+        print(f"\n(the vehicle model compiled for this clone in {took:.0f} s: numba's cache, once)", file=sys.stderr)
