@@ -5,10 +5,12 @@
   through simulator, controller_proxy, platform, interface (headless) and
   base; the figure is simulated time / wall time of the stepping phase
   (goal: at least 20x real time).  Three times: with the reference controller
-  on the bus (the five processes), the same with the low-latency mode (in
-  lockstep: /dev/cpu_dma_latency held, so that an idle CPU wakes without an
-  interrupt), and through the vehicle's wire protocol (the default of ``hil
-  up``: a sixth process, the stand-in controller, behind ASCII/binary UDP);
+  on the bus (the five processes) in the default config (which in lockstep
+  holds /dev/cpu_dma_latency at 0 where the machine permits, so that an idle
+  CPU wakes without halting: clock.lockstep_cpu_dma_latency), the same without
+  that hold (what the machine's halting idle CPUs cost), and through the
+  vehicle's wire protocol (the default of ``hil up``: a sixth process, the
+  stand-in controller, behind ASCII/binary UDP);
 * realtime: the simulator's TET p50/p99/max and overruns at 100 Hz and
   1 kHz, with and without the low-latency mode (SCHED_FIFO, CPU pinning,
   /dev/cpu_dma_latency: whatever the machine permits, reported).
@@ -43,24 +45,28 @@ speed = 1.0
 """
 
 
-def _config(workdir: Path, transport: str) -> Path:
-    """deploy/local.toml with the controller_proxy's transport set."""
+def _config(workdir: Path, transport: str, hold: bool = True) -> Path:
+    """deploy/local.toml with the controller_proxy's transport set, and clock.lockstep_cpu_dma_latency
+    (the lockstep default: true) set to ``hold``."""
     from services.base.deploy import DEFAULT_CONFIG
 
     text = DEFAULT_CONFIG.read_text()
-    text, n = re.subn(r'(?m)^transport = "\w+"', f'transport = "{transport}"', text)
-    if n != 1:
-        raise RuntimeError(f"{DEFAULT_CONFIG}: expected one 'transport =' line under [controller_proxy]")
-    p = workdir / f"deploy-{transport}.toml"
+    for pat, to, what in ((r'(?m)^transport = "\w+"', f'transport = "{transport}"', "'transport =' line under [controller_proxy]"),
+                          (r'(?m)^lockstep_cpu_dma_latency = \w+', f"lockstep_cpu_dma_latency = {str(hold).lower()}",
+                           "'lockstep_cpu_dma_latency =' line under [clock]")):
+        text, n = re.subn(pat, to, text)
+        if n != 1:
+            raise RuntimeError(f"{DEFAULT_CONFIG}: expected one {what}")
+    p = workdir / f"deploy-{transport}{'' if hold else '-nohold'}.toml"
     p.write_text(text)
     return p
 
 
 def _run(clock: str, rate: float, duration: float | None, scenario: str | None, low_latency: bool,
-         workdir: Path, tag: str, transport: str = "bus") -> dict:
+         workdir: Path, tag: str, transport: str = "bus", hold: bool = True) -> dict:
     from services.base.supervisor import Supervisor
 
-    d = load_deploy(_config(workdir, transport))
+    d = load_deploy(_config(workdir, transport, hold))
     d.rate = rate
     d.low_latency = low_latency
     extra = {"simulator": ["--rate", repr(rate)] + (["--low-latency"] if low_latency else []),
@@ -75,9 +81,12 @@ def _run(clock: str, rate: float, duration: float | None, scenario: str | None, 
     simlog = (run_dir / "simulator.log").read_text(errors="replace")
     m = re.search(r"end of run: (\d+) steps, ([0-9.]+) s simulated in ([0-9.]+) s wall", simlog)
     ll = re.search(r"low-latency mode: (.*)", simlog)
+    held = re.search(r"lockstep: /dev/cpu_dma_latency: (.*?)(?: for the run|;|$)", simlog, re.M)
     h = rep["roles"]["simulator"]["health"] or {}
     out = {"clock": clock, "rate_hz": rate, "low_latency": low_latency, "transport": transport, "exit": rc,
            "wall_total_s": round(time.monotonic() - t0, 2)}
+    if held:
+        out["cpu_dma_latency"] = held.group(1)
     if m:
         steps, simt, wall = int(m.group(1)), float(m.group(2)), float(m.group(3))
         out.update(steps=steps, sim_s=simt, wall_s=wall, speedup=round(simt / wall, 2) if wall else None)
@@ -112,7 +121,7 @@ def main(args) -> int:
     rt_dur = 5.0 if quick else 10.0
     from benchmarks import machine
 
-    results = {"machine": machine.describe(), "lockstep": None, "lockstep_low_latency": None,
+    results = {"machine": machine.describe(), "lockstep": None, "lockstep_no_hold": None,
                "lockstep_wire": None, "realtime": []}
     if not as_json:
         print(machine.line(results["machine"]))
@@ -122,11 +131,11 @@ def main(args) -> int:
         sc = w / "rt.toml"
         sc.write_text(RT_SCENARIO.format(duration=rt_dur))
         results["lockstep"] = _run("lockstep", 100.0, ls_dur, None, False, w, "lockstep")
-        results["lockstep_low_latency"] = _run("lockstep", 100.0, ls_dur, None, True, w, "lockstep-ll")
+        results["lockstep_no_hold"] = _run("lockstep", 100.0, ls_dur, None, False, w, "lockstep-nohold", hold=False)
         results["lockstep_wire"] = _run("lockstep", 100.0, ls_dur, None, False, w,
                                         "lockstep-wire", transport="wire")
         if not as_json:
-            for key in ("lockstep", "lockstep_low_latency", "lockstep_wire"):
+            for key in ("lockstep", "lockstep_no_hold", "lockstep_wire"):
                 _print_lockstep(results[key])
         for rate in (100.0, 1000.0):
             for ll in (False, True):
@@ -134,22 +143,21 @@ def main(args) -> int:
                 results["realtime"].append(r)
                 if not as_json:
                     _print_rt(r)
-    ls, ll = results["lockstep"], results["lockstep_low_latency"]
+    ls, nh = results["lockstep"], results["lockstep_no_hold"]
     results["goal_lockstep_20x"] = bool(ls.get("speedup") and ls["speedup"] >= 20.0)
     if as_json:
         print(json.dumps(results, indent=2))
     else:
-        print(f"goal >= 20x real time in lockstep (five processes, the default mode): "
-              f"{'met' if results['goal_lockstep_20x'] else 'NOT met'} ({ls.get('speedup', '?')}x; "
-              f"{ll.get('speedup', '?')}x with the low-latency mode)")
+        print(f"goal >= 20x real time in lockstep (five processes, the default config): "
+              f"{'met' if results['goal_lockstep_20x'] else 'NOT met'} ({ls.get('speedup', '?')}x, "
+              f"cpu_dma_latency {ls.get('cpu_dma_latency', '?')}; {nh.get('speedup', '?')}x without the hold)")
     return 0
 
 
 def _print_lockstep(r: dict) -> None:
     how = ("five processes, controller on the bus" if r["transport"] == "bus"
            else "six processes, controller behind the wire protocol")
-    if r["low_latency"]:
-        how += ", low-latency mode: cpu_dma_latency " + (r.get("cpu_dma_latency") or "?")
+    how += ", cpu_dma_latency " + (r.get("cpu_dma_latency") or "?")
     print(f"lockstep 100 Hz, {how}: {r.get('sim_s', '?')} s simulated in {r.get('wall_s', '?')} s wall "
           f"= {r.get('speedup', '?')}x real time (simulator step TET p50 {r.get('tet_p50_ms', '?')} ms, "
           f"p99 {r.get('tet_p99_ms', '?')} ms; exit {r['exit']}"

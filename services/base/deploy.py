@@ -42,6 +42,9 @@ def rate_error(rate, what: str = "--rate") -> str | None:
     return None
 
 
+CLOCK_KEYS = ("mode", "rate", "low_latency", "lockstep_cpu_dma_latency", "lockstep_timeout", "health_interval")
+
+
 @dataclass
 class Deploy:
     path: str
@@ -50,6 +53,7 @@ class Deploy:
     clock: str = "realtime"
     rate: float = 100.0                 # Hz
     low_latency: bool = False
+    lockstep_cpu_dma_latency: bool = True   # lockstep: /dev/cpu_dma_latency held at 0 for the run, where permitted
     lockstep_timeout: float = 2.0       # s without the controller's answer -> error
     command_timeout: float = 0.5        # s without commands (realtime) -> failsafe
     failsafe_fins: str = "neutral"      # neutral | hold
@@ -59,7 +63,7 @@ class Deploy:
     start: list[str] = field(default_factory=lambda: list(HIL_ROLES))
     alive_timeout: float = 30.0         # s for every role to come up
     stop_grace: float = 3.0             # s between SIGTERM and SIGKILL
-    nice_followers: int = 5             # niceness of the roles outside the simulator-controller loop
+    nice_followers: int = 19            # niceness of the roles outside the simulator-controller loop
     roles: dict = field(default_factory=dict)   # per-role tables: [simulator], [controller_proxy.gains], ...
     hosts: dict = field(default_factory=dict)   # lab manifest: host -> {address, roles}
     raw: dict = field(default_factory=dict, repr=False)
@@ -157,18 +161,19 @@ def parse_deploy(data: dict, source: str = "<config>") -> Deploy:
 
     c = _table(data, "clock", w)
     for k in c:
-        if k not in ("mode", "rate", "low_latency", "lockstep_timeout", "health_interval"):
-            raise ConfigError(f"{w}clock.{k}: unknown key; expected mode, rate, low_latency, lockstep_timeout, health_interval")
+        if k not in CLOCK_KEYS:
+            raise ConfigError(f"{w}clock.{k}: unknown key; expected {', '.join(CLOCK_KEYS)}")
     if "mode" in c:
         d.clock = _choice(c["mode"], f"{w}clock.mode", CLOCKS)
     if "rate" in c:
         d.rate = _num(c["rate"], f"{w}clock.rate", positive=True)
         if d.rate > MAX_RATE:
             raise ConfigError(f"{w}clock.rate = {d.rate:g}: expected at most {MAX_RATE:g} Hz")
-    if "low_latency" in c:
-        if not isinstance(c["low_latency"], bool):
-            raise ConfigError(f"{w}clock.low_latency = {c['low_latency']!r}: expected true or false")
-        d.low_latency = c["low_latency"]
+    for k in ("low_latency", "lockstep_cpu_dma_latency"):
+        if k in c:
+            if not isinstance(c[k], bool):
+                raise ConfigError(f"{w}clock.{k} = {c[k]!r}: expected true or false")
+            setattr(d, k, c[k])
     if "lockstep_timeout" in c:
         d.lockstep_timeout = _num(c["lockstep_timeout"], f"{w}clock.lockstep_timeout", positive=True)
     if "health_interval" in c:

@@ -273,6 +273,8 @@ def _deliver_plan(node, scenario, pub, stopper, timeout: float, log) -> bool | s
 
 def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, args, show,
                   stopper, presence, log) -> int:
+    from services.runtime.clock import TakePacer
+
     t_wall0 = time.monotonic()
     log.info(f"scenario {scenario.name!r}: {len(scenario.commands)} commands, "
              f"{len(scenario.criteria)} criteria, {scenario.duration:g} s")
@@ -342,7 +344,9 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
     recheck_run, last_recheck = False, 0.0   # the simulator came (back) up: ask its run_id
     rc = None
     h = node.health
+    pacer = TakePacer.for_clock(d.clock)  # lockstep: the states of many steps per wake-up
     while not stopper.stop:
+        pacer.wait(stopper.event)
         h.begin()                         # TET: taking (decoding) the states too, not the wait
         got = states.drain()
         if not got:

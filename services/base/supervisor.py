@@ -43,6 +43,7 @@ log = logging.getLogger("hil.up")
 
 EXIT_FAILED, EXIT_CONFIG, EXIT_DIED, EXIT_NOT_UP = 1, 2, 3, 4
 LOOP_ROLES = ("simulator", "controller_proxy")   # the closed loop's critical path
+RECORDER_NICE_MAX = 5     # the recorder's niceness at most (supervisor.nice_followers: the others')
 
 
 def scenario_vehicle(path: str | None) -> str | None:
@@ -674,7 +675,9 @@ class Supervisor:
         operator = role == "base" and self.interactive
         if operator:
             stdout = None            # its prompts and status line: the operator's terminal
-        nice = 0 if role in LOOP_ROLES else self.d.nice_followers
+        # the recorder keeps every sample: never below RECORDER_NICE_MAX, whatever the followers get
+        nice = (0 if role in LOOP_ROLES else
+                min(self.d.nice_followers, RECORDER_NICE_MAX) if role == "recorder" else self.d.nice_followers)
 
         def pre():
             _die_with_parent()

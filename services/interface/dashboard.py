@@ -30,6 +30,7 @@ from dashboards import blueprint as bp
 from dashboards.headings import near_deg
 from protocols.schema import SampleError
 from protocols.topics import REGISTRY, ROLES, health_topic
+from services.runtime.codec import validate
 
 from .mesh import Geometry, Part, geometry_from, platform_mesh, vehicle_mesh
 
@@ -238,7 +239,7 @@ class Dashboard:
             self.stats.ignored += 1
             return False
         try:
-            s = topic.validate(sample)
+            s = validate(topic, sample)    # (the codec's C path for a clean sample: same result, same errors)
             if t is None:
                 t = s["t"]
             t = float(t)

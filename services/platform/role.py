@@ -150,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     cue = MotionCueing(lim, wo)
     schedule = PoseSchedule(rate)
 
+    from services.runtime.clock import TakePacer
     from services.runtime.node import Node
     stopper = Stopper()
     try:
@@ -191,7 +192,11 @@ def main(argv: list[str] | None = None) -> int:
         n = 0
         odd = Throttled(log)
         t_cfg = 0.0
+        # lockstep: the states of many steps per wake-up, a real platform's link excepted (its set-points
+        # go out as the states come)
+        pacer = TakePacer.for_clock(d.clock if link is None else "realtime")
         while not stopper.stop:
+            pacer.wait(stopper.event)
             t_begin = time.perf_counter()          # TET: taking (decoding) the states too, not the wait
             items = sub.drain()
             if not items:

@@ -306,3 +306,39 @@ class LockstepClock:
                 self._ahead.setdefault(key, []).append(s)
             else:
                 self.stale += 1
+
+
+FOLLOWER_TAKE_INTERVAL = 0.02   # s of wall time between a follower's takes in lockstep (TakePacer)
+
+
+class TakePacer:
+    """How often a follower of the loop (platform, base) takes its samples: in lockstep
+    at most once every ``interval`` s of wall time, the samples of many steps at a time,
+    in order (its subscriber's channel holds them: size it for interval x the steps per
+    second); with interval 0 (realtime), whenever one comes.
+
+    A lockstep step takes well under a millisecond of wall time, and a follower woken for
+    each sample takes, on a small machine, the CPU the simulator and its controller wait
+    for: `hil bench loop` measured 18-20x real time with followers woken per sample, 21x
+    paced, on 2 CPUs.  What a follower computes from the samples is the same either way;
+    it is later, which in lockstep no one waits for."""
+
+    def __init__(self, interval: float):
+        self.interval = max(0.0, float(interval))
+        self._last: float | None = None
+
+    @classmethod
+    def for_clock(cls, clock: str) -> "TakePacer":
+        return cls(FOLLOWER_TAKE_INTERVAL if clock == "lockstep" else 0.0)
+
+    def wait(self, event) -> None:
+        """Wait (on ``event``, Event-like: a stop ends it early) until the next take is due."""
+        if self.interval <= 0:
+            return
+        now = time.monotonic()
+        if self._last is not None:
+            rest = self._last + self.interval - now
+            if rest > 0:
+                event.wait(rest)
+                now = time.monotonic()
+        self._last = now

@@ -637,7 +637,7 @@ def main(argv: list[str] | None = None) -> int:
         run_info: dict = {}
         try:
             if mode == "lockstep":
-                release = _lockstep_low_latency(node, log) if low_lat else (lambda: None)
+                release = _lockstep_wake(node, log, low_lat, d.lockstep_cpu_dma_latency)
                 try:
                     rc = _run_lockstep(node, sim, publish, cmd_sub, k_end, d, stopper, presence, log, run_info,
                                        faults_from_bus, refused)
@@ -687,13 +687,33 @@ def _say_low_latency(node, log, report: dict) -> None:
         pass
 
 
-def _lockstep_low_latency(node, log):
-    """The low-latency mode of a lockstep run (clock.lockstep_low_latency: the machine's
-    idle CPUs held awake for the run), said as the realtime mode's is; the release."""
-    from services.runtime.clock import lockstep_low_latency
+def _lockstep_wake(node, log, low_lat: bool, hold: bool):
+    """How fast an idle CPU wakes in a lockstep run, where every step waits on another
+    process's answer; the release.  The low-latency mode: its report, as the realtime
+    mode's (clock.lockstep_low_latency).  Without it, clock.lockstep_cpu_dma_latency (on
+    by default) holds /dev/cpu_dma_latency alone, where the machine permits: said in one
+    line and in the config's ``cpu_dma_latency``."""
+    from services.runtime.clock import hold_cpu_dma_latency, lockstep_low_latency
 
-    report, release = lockstep_low_latency()
-    _say_low_latency(node, log, report)
+    if low_lat:
+        report, release = lockstep_low_latency()
+        _say_low_latency(node, log, report)
+        return release
+    if hold:
+        dma, release = hold_cpu_dma_latency()
+        if dma.startswith("ok"):
+            log.info(f"lockstep: /dev/cpu_dma_latency: {dma} for the run (clock.lockstep_cpu_dma_latency): "
+                     "an idle CPU wakes without halting")
+        else:
+            log.info(f"lockstep: /dev/cpu_dma_latency: {dma}; the run goes on, slower where idle CPUs "
+                     "halt between steps (root, or write access to it, lets it be held)")
+    else:
+        dma, release = "not held (clock.lockstep_cpu_dma_latency = false)", (lambda: None)
+        log.info(f"lockstep: /dev/cpu_dma_latency: {dma}")
+    try:
+        node.set_config({**node.config, "cpu_dma_latency": dma})
+    except (TypeError, ValueError):
+        pass
     return release
 
 

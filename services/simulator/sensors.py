@@ -136,6 +136,35 @@ class Channel:
         self.b_rw = np.zeros(m)
 
     def __call__(self, x, dt: float):
+        """(y, saturated) for the truth x (m values) over the interval dt.  Python floats on
+        the channel's few axes: the same IEEE operations in the same order as numpy's
+        elementwise ones (bit for bit the same y; Channel.reference is that numpy form), at a
+        quarter of numpy's cost on 1-3 elements, in every simulator step."""
+        n0, n1, n2 = self.rng.standard_normal((3, self.m)).tolist()
+        if self.gm_sigma > 0 and dt > 0:
+            phi = math.exp(-dt / self.gm_tau)
+            c = self.gm_sigma * math.sqrt(1 - phi * phi)
+            self.b_gm = np.array([phi * b + c * w for b, w in zip(self.b_gm.tolist(), n0)])
+        if self.rw > 0 and dt > 0:
+            c = self.rw * math.sqrt(dt)
+            self.b_rw = np.array([b + c * w for b, w in zip(self.b_rw.tolist(), n1)])
+        white, lo, hi = self.white, self.lo, self.hi
+        xs = x.tolist() if isinstance(x, np.ndarray) else [float(v) for v in x]
+        y = [xi * (1 + sc) + b0 + bg + br + white * w
+             for xi, sc, b0, bg, br, w in zip(xs, self.scale.tolist(), self.bias.tolist(), self.b_gm.tolist(),
+                                               self.b_rw.tolist(), n2)]
+        sat = any(v < lo or v > hi for v in y)
+        if sat:
+            y = [min(max(v, lo), hi) if v == v else v for v in y]      # (NaN stays NaN, as np.clip)
+        res = self.res
+        if res > 0:
+            # (np.round keeps the sign of a zero: -0.4 -> -0.0; copysign gives round's 0 that sign)
+            y = [math.copysign(round(q), q) * res if math.isfinite(q) else q * res for q in [v / res for v in y]]
+        return np.array(y), sat
+
+    def reference(self, x, dt: float):
+        """The numpy form of __call__ (the same draws, the same state updates): what the
+        Python-float form is tested against, bit for bit."""
         n = self.rng.standard_normal((3, self.m))
         if self.gm_sigma > 0 and dt > 0:
             phi = math.exp(-dt / self.gm_tau)

@@ -97,6 +97,8 @@ def test_lockstep_low_latency_mode_holds_only_the_idle_states(two_runs):
     assert "simulator low-latency mode: cpu_dma_latency" in text        # hil up's summary says it
     first = (two_runs[2].parent / "run0" / "simulator.log").read_text()
     assert "low-latency mode" not in first                             # (off in the first run)
+    # which in lockstep holds cpu_dma_latency by default all the same (clock.lockstep_cpu_dma_latency)
+    assert re.search(r"lockstep: /dev/cpu_dma_latency: (ok held at 0|refused)", first), first[-2000:]
 
 
 def test_lockstep_recording_shows_one_answer_per_step(two_runs):

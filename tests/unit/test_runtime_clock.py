@@ -150,3 +150,69 @@ def test_lockstep_low_latency_takes_the_idle_states_only():
     finally:
         release()
     release()                      # twice: nothing left to undo, no error
+
+
+def _dma_now() -> int | None:
+    """The machine's current /dev/cpu_dma_latency request (us), or None where unreadable."""
+    import os
+    import struct
+    try:
+        fd = os.open("/dev/cpu_dma_latency", os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        b = os.read(fd, 4)
+    finally:
+        os.close(fd)
+    return struct.unpack("i", b)[0] if len(b) == 4 else None
+
+
+@pytest.mark.parametrize("hold", [True, False])
+def test_lockstep_run_holds_cpu_dma_latency_by_its_config(pair, hold, caplog):
+    """clock.lockstep_cpu_dma_latency (the lockstep default: on): the simulator holds
+    /dev/cpu_dma_latency at 0 for the run where the machine lets it, says what it got in
+    its log and its config; off: says it is not held, and holds nothing."""
+    import logging
+
+    from services.simulator.role import _lockstep_wake
+    sim, _ = pair
+    log = logging.getLogger("test-wake")
+    with caplog.at_level(logging.INFO, logger="test-wake"):
+        release = _lockstep_wake(sim, log, low_lat=False, hold=hold)
+    try:
+        got = sim.config["cpu_dma_latency"]
+        if not hold:
+            assert got == "not held (clock.lockstep_cpu_dma_latency = false)"
+        else:
+            assert got.startswith(("ok held at 0", "refused"))
+            if got.startswith("ok"):
+                assert _dma_now() == 0          # while it is held, the machine's request is 0 us
+        assert f"lockstep: /dev/cpu_dma_latency: {got}" in caplog.text
+        assert "low-latency mode" not in caplog.text
+    finally:
+        release()
+    release()
+
+
+def test_take_pacer_takes_at_most_once_an_interval_in_lockstep_only():
+    import threading
+
+    from services.runtime.clock import FOLLOWER_TAKE_INTERVAL, TakePacer
+    ev = threading.Event()
+    p = TakePacer.for_clock("lockstep")
+    assert p.interval == FOLLOWER_TAKE_INTERVAL > 0
+    t0 = time.monotonic()
+    for _ in range(4):
+        p.wait(ev)
+    assert time.monotonic() - t0 >= 3 * FOLLOWER_TAKE_INTERVAL * 0.9   # the first take at once, then paced
+    rt = TakePacer.for_clock("realtime")
+    t0 = time.monotonic()
+    for _ in range(100):
+        rt.wait(ev)
+    assert time.monotonic() - t0 < 0.5                                  # never waits
+    ev.set()                                                            # a stop ends a wait at once
+    slow = TakePacer(30.0)
+    slow.wait(ev)
+    t0 = time.monotonic()
+    slow.wait(ev)
+    assert time.monotonic() - t0 < 5.0

@@ -150,6 +150,9 @@ def test_shipped_deploy_configs_load():
     ("colour = 'red'", r"unknown key 'colour'"),
     ("[supervisor]\nnice_followers = 40", r"supervisor\.nice_followers = 40: expected an integer 0\.\.19"),
     ("[clock]\nlow_latency = 'yes'", r"clock\.low_latency = 'yes': expected true or false"),
+    ("[clock]\nlockstep_cpu_dma_latency = 1", r"clock\.lockstep_cpu_dma_latency = 1: expected true or false"),
+    ("[clock]\nlockstep_dma = false", r"clock\.lockstep_dma: unknown key; expected mode, rate, low_latency, "
+                                      r"lockstep_cpu_dma_latency, lockstep_timeout, health_interval"),
     ("[roles]\nstart = ['simulator', 'base', 'simulator']", r"roles\.start: 'simulator' more than once"),
     ("seed = -1", r"seed = -1: expected an integer >= 0"),
     # role tables: a misspelt key was ignored (transprot: the real controller bypassed; lnk:
