@@ -71,6 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated roles to wait for before starting (default: simulator,controller_proxy "
                         "with a scenario; none when interactive, where typed commands wait for these)")
     p.add_argument("--alive-timeout", type=float, default=None, help="s to wait for them (default: config)")
+    p.add_argument("--clock", choices=("realtime", "lockstep"), default=None,
+                   help="the run's clock (default: the config's); in lockstep the states come in batches")
     p.add_argument("--stall-timeout", type=float, default=5.0,
                    help="s without a new state before the simulator counts as silent")
     p.add_argument("--status", action="store_true", default=None, help="live status line even when not on a TTY")
@@ -176,6 +178,8 @@ def main(argv: list[str] | None = None) -> int:
     d = load_config(args, ROLE, log)
     if d is None:
         return 2
+    if args.clock:
+        d.clock = args.clock
     scenario = None
     if args.scenario:
         try:
@@ -220,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     with node:
         presence = PresenceLog(node, log)
-        states = node.subscribe(topics.STATE, maxlen=200000)
+        states = node.subscribe(topics.STATE, maxlen=200000, batched=d.clock == "lockstep")   # (the simulator's batches)
         pub = node.publisher(topics.COMMAND, block=True)
         node.announce()      # alive once subscribed
         if scenario is not None:

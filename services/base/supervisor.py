@@ -626,9 +626,10 @@ class Supervisor:
                 a += ["--scenario", self.scenario]
             if self.duration is not None:
                 a += ["--duration", repr(self.duration)]
-        elif role in ("controller_proxy", "platform"):
+        elif role in ("controller_proxy", "platform", "interface"):
             a += ["--clock", self.clock]
         elif role == "base":
+            a += ["--clock", self.clock]
             if not self.interactive:
                 a += ["--scenario", self.scenario, "--result", str(self.run_dir / "base-result.json")]
             a += ["--wait-roles", ",".join(r for r in self.procs_planned if r != "base"),

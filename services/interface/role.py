@@ -75,6 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--window", type=float, default=None,
                    help="time-series window, s (default 0: the whole run)")
     d.add_argument("--duration", type=float, default=None, help="exit after S s of wall time")
+    d.add_argument("--clock", choices=("realtime", "lockstep"), default=None,
+                   help="the run's clock (default: the config's); in lockstep the state, the actuator "
+                        "states and the platform's pose come in their publishers' batches")
     return p
 
 
@@ -222,17 +225,22 @@ def open_sinks(rec, args, blueprint, say) -> list:
 
 
 # -- the role's inputs ----------------------------------------------------------------------
+# what the simulator (state, actuator states) and the platform (pose) batch in lockstep
+BATCHED_TOPICS = ("simulator/state", "simulator/actuators", "platform/pose")
+
+
 class Inputs:
     """Everything the interface draws: one subscription per drawn topic and one to
     every role's health (``hil/VEHICLE/*/health``; anybody can put there: the
     node's subscriber keeps bounded state per key, the dashboard draws up to its
-    cap of roles outside the registry and counts the rest)."""
+    cap of roles outside the registry and counts the rest).  ``batched`` (lockstep): the
+    topics published once a step (BATCHED_TOPICS) from their publishers' batches."""
 
-    def __init__(self, node, vehicle: str):
+    def __init__(self, node, vehicle: str, batched: bool = False):
         from .dashboard import DRAWN_TOPICS
 
-        self.subs = [node.subscribe(topics.REGISTRY[s], maxlen=4096) for s in DRAWN_TOPICS
-                     if not s.endswith("/health")]
+        self.subs = [node.subscribe(topics.REGISTRY[s], maxlen=4096, batched=batched and s in BATCHED_TOPICS)
+                     for s in DRAWN_TOPICS if not s.endswith("/health")]
         self.health = node.subscribe(f"hil/{vehicle}/*/health", maxlen=1024)
         self.subs.append(self.health)
         self.t_sim = 0.0
@@ -308,6 +316,8 @@ def main(argv: list[str] | None = None) -> int:
     d = load_config(args, ROLE, lg)
     if d is None:
         return EXIT_CONFIG
+    if args.clock:
+        d.clock = args.clock
     try:
         st = _settings(args, d.role(ROLE))
     except ValueError as e:
@@ -356,7 +366,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_CONFIG
     rc = 0
     try:
-        inputs = Inputs(node, d.vehicle)
+        inputs = Inputs(node, d.vehicle, batched=d.clock == "lockstep")
         node.announce()      # alive once subscribed
         presence = PresenceLog(node, lg, watch=topics.ROLES)
         node.health.period = period

@@ -150,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     cue = MotionCueing(lim, wo)
     schedule = PoseSchedule(rate)
 
-    from services.runtime.clock import TakePacer
+    from services.runtime.clock import FOLLOWER_TAKE_INTERVAL, TakePacer
     from services.runtime.node import Node
     stopper = Stopper()
     try:
@@ -164,12 +164,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     with node:
         presence = PresenceLog(node, log)
-        sub = node.subscribe(topics.STATE, maxlen=8192)
+        # lockstep (the model, no real platform): the simulator's state in its batches, the poses in ours
+        paced = d.clock == "lockstep" and "link" not in cfg
+        sub = node.subscribe(topics.STATE, maxlen=8192, batched=paced)
         imu = node.subscribe(topics.IMU, maxlen=64) if wo.tilt else None   # surge cue only for tilt
         # lockstep: a pose per state, none dropped (the run goes as fast as the loop, ~28x real time,
         # and a dropping publisher lost bursts of poses to every subscriber); realtime: the newest
         # wins, a slow subscriber never holds the platform's set-points back
-        pub = node.publisher(topics.PLATFORM_POSE, block=d.clock == "lockstep")
+        pub = node.publisher(topics.PLATFORM_POSE, block=d.clock == "lockstep",
+                             batch=FOLLOWER_TAKE_INTERVAL if paced else 0.0)
         link = None
         if "link" in cfg:   # [platform.link]: set-points to the platform computer, its sensors back (services/platform/link.py)
             from services.platform.link import PlatformBridge
@@ -194,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         t_cfg = 0.0
         # lockstep: the states of many steps per wake-up, a real platform's link excepted (its set-points
         # go out as the states come)
-        pacer = TakePacer.for_clock(d.clock if link is None else "realtime")
+        pacer = TakePacer.for_clock("lockstep" if paced else "realtime")
         while not stopper.stop:
             pacer.wait(stopper.event)
             t_begin = time.perf_counter()          # TET: taking (decoding) the states too, not the wait

@@ -142,8 +142,30 @@ class _Queue:
         return self._q.qsize()
 
 
+BATCH_CHUNK = "@batch"       # the batch key of a key: KEY/@batch (a verbatim chunk: ** never matches it)
+BATCH_MAX_ITEMS = 256        # samples in one batch at most
+BATCH_MAX_BYTES = 48 * 1024  # payload bytes in one batch at most
+_BATCH_ENCODE = msgspec.msgpack.Encoder().encode          # a msgpack array of bin payloads
+_BATCH_DECODE = msgspec.msgpack.Decoder(list[bytes]).decode
+
+
+def batch_key(key: str) -> str:
+    """The key on which a batching publisher of ``key`` also sends its samples, many in one
+    message (Publisher's ``batch``).  Zenoh's verbatim chunk: a wildcard subscriber
+    (``hil/pirajuba/**``: the recorder, hil topic) never sees it, only one that names it."""
+    return f"{key}/{BATCH_CHUNK}"
+
+
 class Publisher:
-    def __init__(self, node: "Node", topic: Topic, block: bool = False, express: bool = True):
+    """Puts samples of one topic.  ``batch`` > 0 (lockstep: the simulator's state, the
+    platform's pose): every sample also goes into a batch, and the batch goes out on
+    batch_key(key) as one message, each sample in it as its own payload, once ``batch`` s
+    of wall time have passed since the last one (or BATCH_MAX_ITEMS/BYTES are reached):
+    a follower subscribed with ``batched=True`` is woken once per batch, not per sample.
+    flush() sends what is pending (the run's end; close() does too)."""
+
+    def __init__(self, node: "Node", topic: Topic, block: bool = False, express: bool = True,
+                 batch: float = 0.0):
         self.topic = topic
         self.key = topic.key(node.vehicle)
         self.seq = 0
@@ -153,6 +175,13 @@ class Publisher:
         self._encode = codec.Encoder(topic)
         self._put = self._pub.put
         self._fast = self._encode.fast   # (struct type, packer) of the C path, or None
+        self.batch = max(0.0, float(batch))
+        self.batches = 0                 # batches sent
+        self._pending: list[bytes] = []
+        self._pending_bytes = 0
+        self._flush_at = 0.0
+        self._bpub = (node.session.declare_publisher(batch_key(self.key), congestion_control=cc, express=False)
+                      if self.batch > 0 else None)
 
     def put(self, fields: dict, t: float) -> int:
         seq = self.seq
@@ -172,7 +201,26 @@ class Publisher:
         self._put(payload)
         self.seq = seq + 1
         self.sent += 1
+        if self._bpub is not None:
+            pend = self._pending
+            pend.append(payload)
+            self._pending_bytes += len(payload)
+            if (len(pend) >= BATCH_MAX_ITEMS or self._pending_bytes >= BATCH_MAX_BYTES
+                    or time.perf_counter() >= self._flush_at):
+                self.flush()
         return seq
+
+    def flush(self) -> None:
+        """Send the pending batch now (nothing when none is pending or batch is 0)."""
+        if not self._pending or self._bpub is None:
+            return
+        pend, self._pending, self._pending_bytes = self._pending, [], 0
+        self._flush_at = time.perf_counter() + self.batch
+        try:
+            self._bpub.put(_BATCH_ENCODE(pend))
+            self.batches += 1
+        except Exception as e:          # (the session closed)
+            log.debug("publisher %s: batch not sent: %s", self.key, e)
 
     @property
     def matching(self) -> bool:
@@ -181,10 +229,13 @@ class Publisher:
         return bool(self._pub.matching_status.matching)
 
     def close(self) -> None:
-        try:
-            self._pub.undeclare()
-        except Exception:
-            pass
+        self.flush()
+        for p in (self._pub, self._bpub):
+            try:
+                if p is not None:
+                    p.undeclare()
+            except Exception:
+                pass
 
 
 _WAKE = b"\x00hil-runtime-wake:"   # attachment of a session-local wake-up sample (never data)
@@ -383,13 +434,18 @@ class Subscriber:
     """
 
     def __init__(self, node: "Node", what: Topic | str, maxlen: int = 1024,
-                 callback: Callable[[dict], Any] | None = None):
+                 callback: Callable[[dict], Any] | None = None, batched: bool = False):
         if isinstance(what, Topic):
             self.topic: Topic | None = what
             self.key = what.key(node.vehicle)
         else:
             self.topic = None
             self.key = str(what)
+        if batched and (self.topic is None or callback is not None):
+            raise ValueError(f"subscriber {self.key}: batched takes a declared topic, in queue mode (no callback)")
+        # batched: the topic's batches (Publisher's batch), each sample of one taken as if it came alone
+        self.batched = bool(batched)
+        zkey = batch_key(self.key) if batched else self.key
         self._callback = callback
         self._received = 0
         self._rejected = 0
@@ -418,18 +474,20 @@ class Subscriber:
         self._decoder = codec.Decoder(self.topic) if self.topic is not None else None
         self._decoders: dict[int, codec.Decoder] = {}
         # (map header, payload -> dict) of the decoder's C path, or None (see codec._dict_path)
-        self._fast = self._decoder.fast_dict if self._decoder is not None else None
+        self._fast = self._decoder.fast_dict if self._decoder is not None and not batched else None
         self._unsettled: tuple[str, int] | None = None   # see get_item's hot path
-        self._wake_key = None if callback is not None else _wake_key(self.key)
+        self._wake_key = None if callback is not None else _wake_key(zkey)
+        if batched:
+            self._decode = self._decode_batch
         if callback is not None or self._wake_key is None:
             # callback mode, or a key expression no wake-up key fits: decode on Zenoh's thread
             self._ring = None
             self._queue = _Queue(maxlen)
-            self._sub = node.session.declare_subscriber(self.key, self._on_sample)
+            self._sub = node.session.declare_subscriber(zkey, self._on_sample)
         else:
             self._queue = None
             self._cap = max(self._maxlen, _RING_MIN)
-            self._ring = node.session.declare_subscriber(self.key, zenoh.handlers.RingChannel(self._cap))
+            self._ring = node.session.declare_subscriber(zkey, zenoh.handlers.RingChannel(self._cap))
             self._sub = self._ring
             self._try_recv = self._ring.try_recv
             self._recv = self._ring.recv
@@ -518,6 +576,36 @@ class Subscriber:
             self._reject(f"{self.key}: error handling a sample: {type(e).__name__}: {e}")
             return None
 
+    def _decode_batch(self, zs, b: bytes | None = None):
+        """A batched subscriber's _decode: a batch's samples as a list of Received, each
+        decoded, validated and counted as _decode does one that came alone (a rejected one
+        is counted and left out, the rest kept); a batch that is not a msgpack array of
+        payloads is rejected whole, by name; a wake-up token or a non-PUT as _decode."""
+        if b is None:
+            try:
+                b = zs.payload.to_bytes()
+            except Exception:
+                b = None
+        if not b:
+            return Subscriber._decode(self, zs, b)
+        try:
+            payloads = _BATCH_DECODE(b)
+        except Exception as e:           # (msgspec's DecodeError, ValidationError)
+            self._reject(f"{self.key}/{BATCH_CHUNK}: not a batch of samples (a msgpack array of payloads): "
+                         f"{type(e).__name__}: {e}")
+            return None
+        out = []
+        one = Subscriber._decode
+        for p in payloads:
+            it = one(self, zs, p) if p else None
+            if it is None:
+                if not p:
+                    self._reject(f"{self.key}/{BATCH_CHUNK}: an empty payload in a batch")
+                continue
+            if type(it) is not int:
+                out.append(it)
+        return out or None
+
     def _count(self, key: str, seq: int, guest: bool = False) -> None:
         """Count a delivered sample and check its sequence number against the last one
         (``guest``: a key of no declared topic of this vehicle, see _decode).  After the
@@ -589,6 +677,9 @@ class Subscriber:
             except Exception as e:
                 with self._lock:
                     self._reject(f"{self.key}: error handling a sample: {type(e).__name__}: {e}")
+        elif type(it) is list:                  # (a batch's samples)
+            for x in it:
+                self._queue.push(x)
         else:
             self._queue.push(it)
 
@@ -647,7 +738,11 @@ class Subscriber:
             for zs in got:
                 it = self._decode(zs)
                 if it is not None and type(it) is not int:   # not rejected, not a wake-up
-                    self._keep(it)
+                    if type(it) is list:                     # a batch's samples (batched)
+                        for x in it:
+                            self._keep(x)
+                    else:
+                        self._keep(it)
         finally:
             if self._overflow:
                 self._overflow = False
@@ -732,6 +827,10 @@ class Subscriber:
                         return _received(Received, (key, sample, _pc()))
                 it = self._decode(zs, b)
                 if it is not None:
+                    if type(it) is list:         # a batch's samples (batched): the first now, the rest next
+                        for x in it[1:]:
+                            self._keep(x)
+                        return it[0]
                     if type(it) is not int:
                         return it
                     if it == tok:                # our deadline
@@ -928,15 +1027,20 @@ class Node:
         self.close()
 
     # -- pub/sub -----------------------------------------------------------
-    def publisher(self, topic: Topic, block: bool = False, express: bool = True) -> Publisher:
+    def publisher(self, topic: Topic, block: bool = False, express: bool = True, batch: float = 0.0) -> Publisher:
         check_key_expr(topic.key(self.vehicle))      # KeyExprError (a ValueError), not Zenoh's ZError
-        p = Publisher(self, topic, block=block, express=express)
+        p = Publisher(self, topic, block=block, express=express, batch=batch)
         self._pubs.append(p)
         return p
 
-    def subscribe(self, what: Topic | str, maxlen: int = 1024, callback=None) -> Subscriber:
+    def flush_batches(self) -> None:
+        """Send every batching publisher's pending batch (Publisher.flush)."""
+        for p in self._pubs:
+            p.flush()
+
+    def subscribe(self, what: Topic | str, maxlen: int = 1024, callback=None, batched: bool = False) -> Subscriber:
         check_key_expr(what.key(self.vehicle) if isinstance(what, Topic) else str(what))
-        s = Subscriber(self, what, maxlen=maxlen, callback=callback)
+        s = Subscriber(self, what, maxlen=maxlen, callback=callback, batched=batched)
         self._subs.append(s)
         return s
 
@@ -1048,6 +1152,8 @@ class Node:
         if self._closed:
             return
         self._closed = True
+        for p in self._pubs:              # what batching publishers hold: out before the session goes
+            p.flush()
         try:
             self.health.publish_final()   # final counters, for a supervisor's report
         except Exception as e:

@@ -520,7 +520,11 @@ def main(argv: list[str] | None = None) -> int:
     with node:
         presence = PresenceLog(node, log)
         crit = mode == "lockstep"
-        pubs = {t.suffix: node.publisher(t, block=crit) for t in
+        from services.runtime.clock import FOLLOWER_TAKE_INTERVAL
+        # lockstep: the state and the actuator states in batches too, for the followers (platform,
+        # interface, base: subscribed batched), woken once per batch instead of once per step
+        fbatch = FOLLOWER_TAKE_INTERVAL if crit else 0.0
+        pubs = {t.suffix: node.publisher(t, block=crit, batch=fbatch if t is not topics.CLOCK else 0.0) for t in
                 (topics.STATE, topics.CLOCK, topics.ACTUATOR_STATE)}
         from protocols.topics import REGISTRY
         for t in REGISTRY:
@@ -652,6 +656,7 @@ def main(argv: list[str] | None = None) -> int:
         if rc != 0:
             return rc
         # --- hold at the end until terminated -------------------------------
+        node.flush_batches()                   # the run's last states, to the followers now
         wall = time.monotonic() - t_started
         steps = run_info.get("steps", 0)
         t_reached = steps * dt                 # (not the planned end: a run can be cut short)

@@ -66,6 +66,10 @@ def test_lockstep_dive_and_turn_through_the_five_roles(two_runs):
     assert rep["roles"]["simulator"]["samples_in"] >= steps
     assert rep["roles"]["controller_proxy"]["samples_out"] >= steps
     assert rep["roles"]["platform"]["samples_out"] > 0
+    # the followers took every state, from the simulator's batches (lockstep), none lost
+    for r in ("platform", "base"):
+        assert rep["roles"][r]["samples_in"] >= steps, (r, rep["roles"][r])
+        assert rep["roles"][r]["health"]["gaps"] == 0, (r, rep["roles"][r]["health"])
     fs = rep["final_state"]
     assert abs(fs["z"] - 5.0) < 0.5
     heading = math.degrees(fs["psi"]) % 360.0
