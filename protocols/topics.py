@@ -227,3 +227,9 @@ REGISTRY = Registry([
     ACTUATOR_CMD, COMMAND, PLATFORM_POSE, FAULT, TOOL_FAULT, *HEALTH.values(),
     PLATFORM_IMU, PLATFORM_COMPASS,
 ])
+
+
+# Published once a simulation step (the pose: once per state at most) and taken by the followers
+# of the loop (platform, interface, base) from their publishers' batches in lockstep (the
+# runtime's Publisher batch / Subscriber batched: KEY/@batch); a replay batches them too.
+LOCKSTEP_BATCHED = (STATE, ACTUATOR_STATE, PLATFORM_POSE)

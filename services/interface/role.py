@@ -226,7 +226,7 @@ def open_sinks(rec, args, blueprint, say) -> list:
 
 # -- the role's inputs ----------------------------------------------------------------------
 # what the simulator (state, actuator states) and the platform (pose) batch in lockstep
-BATCHED_TOPICS = ("simulator/state", "simulator/actuators", "platform/pose")
+BATCHED_TOPICS = tuple(t.suffix for t in topics.LOCKSTEP_BATCHED)
 
 
 class Inputs:

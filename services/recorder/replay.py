@@ -91,6 +91,46 @@ def replay_keys(files: list[Path], *, only: Iterable[str] | None = None, replace
     return sorted(keys)
 
 
+class _Batches:
+    """The lockstep followers' view of a replay: the samples of the topics a lockstep run
+    batches (topics.LOCKSTEP_BATCHED: state, actuator states, pose) also go out on their
+    batch keys (KEY/@batch, as the runtime's batching Publisher sends them), so that a
+    platform, dashboard or base started in lockstep (subscribed batched) follows a replay
+    as one in realtime does.  No wildcard sees a batch key: nothing is seen twice."""
+
+    def __init__(self, put_pub, vehicle: str):
+        from protocols import topics
+        from services.runtime.clock import FOLLOWER_TAKE_INTERVAL
+        from services.runtime.node import BATCH_MAX_ITEMS, batch_key
+
+        self._put_pub, self._max = put_pub, BATCH_MAX_ITEMS
+        self._keys = {t.key(vehicle): batch_key(t.key(vehicle)) for t in topics.LOCKSTEP_BATCHED}
+        self._every = FOLLOWER_TAKE_INTERVAL
+        self._pend: dict[str, list[bytes]] = {}
+        self._due: dict[str, float] = {}
+
+    def add(self, key: str, payload: bytes) -> None:
+        bkey = self._keys.get(key)
+        if bkey is None:
+            return
+        pend = self._pend.setdefault(bkey, [])
+        pend.append(payload)
+        if len(pend) >= self._max or time.perf_counter() >= self._due.get(bkey, 0.0):
+            self._send(bkey)
+
+    def _send(self, bkey: str) -> None:
+        from services.runtime.node import encode_batch
+
+        pend = self._pend.pop(bkey, None)
+        self._due[bkey] = time.perf_counter() + self._every
+        if pend:
+            self._put_pub(bkey).put(encode_batch(pend))
+
+    def flush(self) -> None:
+        for bkey in list(self._pend):
+            self._send(bkey)
+
+
 def replay(files: list[Path], put: Callable[[str, bytes], None], *, speed: float = 1.0,
            only: Iterable[str] | None = None, replace: Iterable[str] = (), loop: bool = False,
            vehicle: str = "pirajuba", stop: threading.Event | None = None,
@@ -252,8 +292,11 @@ def cmd_replay(args) -> int:
                 key, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
         return p
 
+    batches = _Batches(put_pub, vehicle)
+
     def put(key: str, payload: bytes) -> None:
         put_pub(key).put(payload)
+        batches.add(key, payload)
 
     try:
         if args.wait_for and not node.wait_for(args.wait_for, args.wait_timeout):
@@ -284,6 +327,7 @@ def cmd_replay(args) -> int:
         t0 = time.perf_counter()
         st = replay(files, put, speed=args.speed, only=args.only, replace=args.replace, loop=args.loop,
                     vehicle=vehicle, stop=stop)
+        batches.flush()
         wall = time.perf_counter() - t0
         time.sleep(0.2)   # let the last puts leave
     finally:

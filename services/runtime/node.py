@@ -145,8 +145,8 @@ class _Queue:
 BATCH_CHUNK = "@batch"       # the batch key of a key: KEY/@batch (a verbatim chunk: ** never matches it)
 BATCH_MAX_ITEMS = 256        # samples in one batch at most
 BATCH_MAX_BYTES = 48 * 1024  # payload bytes in one batch at most
-_BATCH_ENCODE = msgspec.msgpack.Encoder().encode          # a msgpack array of bin payloads
-_BATCH_DECODE = msgspec.msgpack.Decoder(list[bytes]).decode
+encode_batch = msgspec.msgpack.Encoder().encode          # a msgpack array of bin payloads
+decode_batch = msgspec.msgpack.Decoder(list[bytes]).decode
 
 
 def batch_key(key: str) -> str:
@@ -217,7 +217,7 @@ class Publisher:
         pend, self._pending, self._pending_bytes = self._pending, [], 0
         self._flush_at = time.perf_counter() + self.batch
         try:
-            self._bpub.put(_BATCH_ENCODE(pend))
+            self._bpub.put(encode_batch(pend))
             self.batches += 1
         except Exception as e:          # (the session closed)
             log.debug("publisher %s: batch not sent: %s", self.key, e)
@@ -589,7 +589,7 @@ class Subscriber:
         if not b:
             return Subscriber._decode(self, zs, b)
         try:
-            payloads = _BATCH_DECODE(b)
+            payloads = decode_batch(b)
         except Exception as e:           # (msgspec's DecodeError, ValidationError)
             self._reject(f"{self.key}/{BATCH_CHUNK}: not a batch of samples (a msgpack array of payloads): "
                          f"{type(e).__name__}: {e}")

@@ -167,6 +167,42 @@ def test_replay_recorded_again_gives_the_same_samples(spawn, mesh, tmp_path):
     assert abs(sb - sa) / sa < 0.5, (sa, sb)
 
 
+def test_replay_reaches_a_lockstep_follower_through_the_batch_keys(spawn, mesh, tmp_path):
+    """A platform, dashboard or base in lockstep takes the state from its batches
+    (KEY/@batch): a replay sends those too, so such a follower gets every replayed state,
+    once, in order, as one subscribed to the key does; the recorder (a wildcard) never
+    sees a batch key."""
+    from protocols import topics as T
+    from services.runtime.node import Node
+
+    m = mesh(["recorder", "benchpub"])
+    a = tmp_path / "a.mcap"
+    rec = _recorder(spawn, m, a, "--stats", str(tmp_path / "a.json"))
+    sent = _sent(_publisher(spawn, m, 10, 100.0, 1.0, "--block"))
+    _recorded(tmp_path / "a.json", sent)
+    _stop(spawn, rec)
+    key = T.STATE.key(V)
+    assert sent.get(key, 0) > 50, sent
+
+    m2 = mesh(["platform", "replay"])
+    node = Node("platform", vehicle=V, zenoh=m2.options("platform"))
+    try:
+        batched = node.subscribe(T.STATE, maxlen=100000, batched=True)
+        single = node.subscribe(T.STATE, maxlen=100000)
+        wide = node.subscribe_raw(f"hil/{V}/**")
+        rp = spawn.python(["-m", "services.cli", "replay", str(a), "--wait-for", "platform", *m2.args("replay")])
+        assert rp.wait(timeout=60) == 0, rp.log()
+        assert wait_until(lambda: batched.received >= sent[key] and single.received >= sent[key], 10), \
+            (batched.received, single.received, sent[key])
+        want = [x.sequence for x in _by_key(a)[key]]
+        assert [s["seq"] for s in batched.drain()] == want
+        assert [s["seq"] for s in single.drain()] == want
+        assert batched.gaps == batched.rejected == 0
+        assert not [r.key for r in wide.drain() if "@batch" in r.key]
+    finally:
+        node.close()
+
+
 def test_bad_samples_on_the_bus_are_recorded_counted_and_do_not_stop_the_recorder(spawn, mesh, tmp_path):
     from protocols import topics as T
     from services.runtime.node import Node
