@@ -254,7 +254,8 @@ class PresenceLog:
         self.outages: list[dict] = []    # every loss of a watched role: {role, lost, back (None: not back)}
         self.run_over = False            # the simulator's latest health says it holds after its run
         self.sim_health: dict | None = None   # the simulator's latest health sample
-        node.on_presence(lambda role, alive: self.q.put((role, alive, time.time())))
+        # (current: a role up before this log began is said up too, not missed)
+        node.on_presence(lambda role, alive: self.q.put((role, alive, time.time())), current=True)
         # on the session itself, not a Node subscription: not the role's input, so not in its
         # health's counts (a role that reads the simulator's health counts it, and its rejections,
         # in its own subscription)

@@ -1107,9 +1107,19 @@ class Node:
         with self._alive_cv:
             return self._alive_cv.wait_for(lambda: not (want & self._alive), timeout)
 
-    def on_presence(self, callback: Callable[[str, bool], Any]) -> None:
+    def on_presence(self, callback: Callable[[str, bool], Any], current: bool = False) -> None:
+        """callback(role, up) at every change of a role's presence (on Zenoh's thread).
+        ``current``: first callback(role, True) for each role up now, under the lock the
+        changes take, so that a role that came up before the callback was given (a token
+        that reached the session as it opened) is not missed, nor told out of order."""
         with self._alive_cv:
             self._presence_cbs.append(callback)
+            if current:
+                for role in sorted(self._alive):
+                    try:
+                        callback(role, True)
+                    except Exception as e:
+                        log.warning("presence callback failed: %s: %s", type(e).__name__, e)
 
     # -- config ------------------------------------------------------------
     def _on_config_query(self, query) -> None:

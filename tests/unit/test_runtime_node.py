@@ -296,3 +296,22 @@ def test_health_of_many_role_names_keeps_bounded_state(pair, monkeypatch):
     assert wait_until(lambda: sub.rejected == 1 and sub.received == n + 3, 5)
     assert sub.gaps == 2 + 4                       # forged399's 2, and the simulator's 4 after the flood
     assert sub.last_error.startswith("hil/pirajuba/bad_one/health: ") and "cpu" in sub.last_error
+
+
+def test_presence_callback_given_late_is_told_who_is_up_already(mesh):
+    """on_presence(current=True): the roles up before the callback was given come first, as
+    up (the interface's PresenceLog, made after its session opened, missed a simulator that
+    came up in between: its dashboard had no 'simulator up' event, only 'lost')."""
+    m = mesh(["base", "platform"])
+    with Node("base", zenoh=m.options("base")) as base:
+        p = Node("platform", zenoh=m.options("platform"))
+        try:
+            assert base.wait_for(["platform"], 10)
+            late, old = [], []
+            base.on_presence(lambda role, up: old.append((role, up)))            # as before: changes only
+            base.on_presence(lambda role, up: late.append((role, up)), current=True)
+            assert ("platform", True) in late and ("base", True) in late and old == []
+        finally:
+            p.close()
+        assert base.wait_gone(["platform"], 5)
+        assert late[-1] == ("platform", False) and old == [("platform", False)]
