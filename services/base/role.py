@@ -421,8 +421,10 @@ def _run_scenario(node, d, scenario, states, pub, wait_roles, alive_timeout, arg
         if now - last_new > args.stall_timeout:
             where = "" if last is None else f" after t={last['t']:.2f} s"
             alive = "alive" if "simulator" in node.alive() else "not alive"
+            hint = ("; in lockstep the states come in the simulator's batches: is it in lockstep too "
+                    "([clock] mode, hil up --clock)?" if states.batched and last is None and alive == "alive" else "")
             log.error(f"the simulator is silent: no new state for {args.stall_timeout:g} s{where} "
-                      f"(simulator {alive})")
+                      f"(simulator {alive}){hint}")
             rc = EXIT_SILENT
             break
     if show:

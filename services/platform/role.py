@@ -171,8 +171,9 @@ def main(argv: list[str] | None = None) -> int:
         # lockstep: a pose per state, none dropped (the run goes as fast as the loop, ~28x real time,
         # and a dropping publisher lost bursts of poses to every subscriber); realtime: the newest
         # wins, a slow subscriber never holds the platform's set-points back
+        # (in lockstep batched as well, a real platform's link or not: the dashboard takes the batches)
         pub = node.publisher(topics.PLATFORM_POSE, block=d.clock == "lockstep",
-                             batch=FOLLOWER_TAKE_INTERVAL if paced else 0.0)
+                             batch=FOLLOWER_TAKE_INTERVAL if d.clock == "lockstep" else 0.0)
         link = None
         if "link" in cfg:   # [platform.link]: set-points to the platform computer, its sensors back (services/platform/link.py)
             from services.platform.link import PlatformBridge

@@ -164,6 +164,8 @@ class Publisher:
     a follower subscribed with ``batched=True`` is woken once per batch, not per sample.
     flush() sends what is pending (the run's end; close() does too)."""
 
+    _bpub = None                         # (no batches: also for a subclass that builds its own put path)
+
     def __init__(self, node: "Node", topic: Topic, block: bool = False, express: bool = True,
                  batch: float = 0.0):
         self.topic = topic
