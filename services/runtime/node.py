@@ -214,7 +214,7 @@ class Publisher:
 
     def flush(self) -> None:
         """Send the pending batch now (nothing when none is pending or batch is 0)."""
-        if not self._pending or self._bpub is None:
+        if self._bpub is None or not self._pending:
             return
         pend, self._pending, self._pending_bytes = self._pending, [], 0
         self._flush_at = time.perf_counter() + self.batch
