@@ -63,7 +63,8 @@ class Deploy:
     start: list[str] = field(default_factory=lambda: list(HIL_ROLES))
     alive_timeout: float = 30.0         # s for every role to come up
     stop_grace: float = 3.0             # s between SIGTERM and SIGKILL
-    nice_followers: int = 19            # niceness of the roles outside the simulator-controller loop
+    nice_followers: int = 5             # niceness of the roles outside the simulator-controller loop (realtime)
+    nice_followers_lockstep: int = 19   # the same in lockstep (no deadline: they take what the loop leaves)
     roles: dict = field(default_factory=dict)   # per-role tables: [simulator], [controller_proxy.gains], ...
     hosts: dict = field(default_factory=dict)   # lab manifest: host -> {address, roles}
     raw: dict = field(default_factory=dict, repr=False)
@@ -200,17 +201,19 @@ def parse_deploy(data: dict, source: str = "<config>") -> Deploy:
 
     s = _table(data, "supervisor", w)
     for k in s:
-        if k not in ("alive_timeout", "stop_grace", "nice_followers"):
-            raise ConfigError(f"{w}supervisor.{k}: unknown key; expected alive_timeout, stop_grace, nice_followers")
+        if k not in ("alive_timeout", "stop_grace", "nice_followers", "nice_followers_lockstep"):
+            raise ConfigError(f"{w}supervisor.{k}: unknown key; expected alive_timeout, stop_grace, nice_followers, "
+                              "nice_followers_lockstep")
     if "alive_timeout" in s:
         d.alive_timeout = _num(s["alive_timeout"], f"{w}supervisor.alive_timeout", positive=True)
     if "stop_grace" in s:
         d.stop_grace = _num(s["stop_grace"], f"{w}supervisor.stop_grace", positive=True)
-    if "nice_followers" in s:
-        v = s["nice_followers"]
-        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 19:
-            raise ConfigError(f"{w}supervisor.nice_followers = {v!r}: expected an integer 0..19")
-        d.nice_followers = v
+    for k in ("nice_followers", "nice_followers_lockstep"):
+        if k in s:
+            v = s[k]
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 19:
+                raise ConfigError(f"{w}supervisor.{k} = {v!r}: expected an integer 0..19")
+            setattr(d, k, v)
 
     for role in (*HIL_ROLES, "recorder"):
         if role in data:

@@ -677,8 +677,8 @@ class Supervisor:
         if operator:
             stdout = None            # its prompts and status line: the operator's terminal
         # the recorder keeps every sample: never below RECORDER_NICE_MAX, whatever the followers get
-        nice = (0 if role in LOOP_ROLES else
-                min(self.d.nice_followers, RECORDER_NICE_MAX) if role == "recorder" else self.d.nice_followers)
+        fn = self.d.nice_followers_lockstep if self.clock == "lockstep" else self.d.nice_followers
+        nice = 0 if role in LOOP_ROLES else min(fn, RECORDER_NICE_MAX) if role == "recorder" else fn
 
         def pre():
             _die_with_parent()

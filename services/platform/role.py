@@ -16,6 +16,7 @@ the first state at or after its time.
 from __future__ import annotations
 
 import argparse
+import collections
 import math
 import sys
 import time
@@ -167,13 +168,14 @@ def main(argv: list[str] | None = None) -> int:
         # lockstep (the model, no real platform): the simulator's state in its batches, the poses in ours
         paced = d.clock == "lockstep" and "link" not in cfg
         sub = node.subscribe(topics.STATE, maxlen=8192, batched=paced)
-        imu = node.subscribe(topics.IMU, maxlen=64) if wo.tilt else None   # surge cue only for tilt
+        imu = node.subscribe(topics.IMU, maxlen=8192) if wo.tilt else None   # surge cue only for tilt
+        imus: collections.deque = collections.deque()     # IMU samples not yet applied, oldest first
         # lockstep: a pose per state, none dropped (the run goes as fast as the loop, ~28x real time,
         # and a dropping publisher lost bursts of poses to every subscriber); realtime: the newest
         # wins, a slow subscriber never holds the platform's set-points back
-        # (in lockstep batched as well, a real platform's link or not: the dashboard takes the batches)
-        pub = node.publisher(topics.PLATFORM_POSE, block=d.clock == "lockstep",
-                             batch=FOLLOWER_TAKE_INTERVAL if d.clock == "lockstep" else 0.0)
+        # in batches too, while a follower takes them so (a dashboard in lockstep), a real platform's link or not
+        pub = node.publisher(topics.PLATFORM_POSE, block=d.clock == "lockstep", batch=FOLLOWER_TAKE_INTERVAL,
+                             batch_always=d.clock == "lockstep")
         link = None
         if "link" in cfg:   # [platform.link]: set-points to the platform computer, its sensors back (services/platform/link.py)
             from services.platform.link import PlatformBridge
@@ -207,9 +209,8 @@ def main(argv: list[str] | None = None) -> int:
                 s = sub.get(timeout=0.05)
                 items = [s] if s is not None else []
                 t_begin = time.perf_counter()
-            lat = imu.latest() if imu is not None else None
-            if lat is not None:
-                fx = lat["ax"]
+            if imu is not None:
+                imus.extend(imu.drain())
             n += 1
             if n % 10 == 0:
                 presence.poll(last_t)
@@ -220,6 +221,7 @@ def main(argv: list[str] | None = None) -> int:
                     node.set_config({**node.config, "readings": link.readings,
                                      "link_counters": dict(link.link.counters)})
             if not items:
+                pub.flush(due_only=True)   # idle: the last take's poses out (batch s after it at most)
                 continue
             for s in items:
                 t = s["t"]
@@ -228,9 +230,18 @@ def main(argv: list[str] | None = None) -> int:
                     cue.reset()
                     last_t = None
                     schedule.reset()
+                    imus.clear()                  # (the old run's, and what of the new came with them)
                 if last_t is not None and t <= last_t:
                     continue                      # a re-sent state
                 dt = 0.0 if last_t is None else t - last_t
+                # the surge specific force of the latest IMU sample up to this state's time (a batch of
+                # states in lockstep: each its own, not the batch's last; a sample still on its way when
+                # the batch is taken is the next state's); realtime: the newest that came
+                while imus and imus[0]["t"] <= t + 1e-9:
+                    fx = imus.popleft()["ax"]
+                if len(imus) > 4096:       # far ahead of the states (a time jump): keep the newest only
+                    fx = imus[-1]["ax"]
+                    imus.clear()
                 pose = cue.step(dt, s["phi"], s["theta"], s["psi"], s["z"], fx)
                 if not all(math.isfinite(v) for v in pose.values() if isinstance(v, float)):
                     # a state no vehicle reaches (a forged or broken sample): never a set-point
@@ -246,6 +257,7 @@ def main(argv: list[str] | None = None) -> int:
                     pub.put(pose, t)
                     if link is not None:
                         link.exchange(pose, t)
+            pub.flush(due_only=True)       # a take's poses out with it, not with the next take's first
             h.record(time.perf_counter() - t_begin)
     return 0
 

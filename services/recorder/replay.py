@@ -98,19 +98,30 @@ class _Batches:
     platform, dashboard or base started in lockstep (subscribed batched) follows a replay
     as one in realtime does.  No wildcard sees a batch key: nothing is seen twice."""
 
-    def __init__(self, put_pub, vehicle: str):
+    def __init__(self, put_pub):
         from protocols import topics
         from services.runtime.clock import FOLLOWER_TAKE_INTERVAL
-        from services.runtime.node import BATCH_MAX_ITEMS, batch_key
+        from services.runtime.node import BATCH_MAX_ITEMS
 
         self._put_pub, self._max = put_pub, BATCH_MAX_ITEMS
-        self._keys = {t.key(vehicle): batch_key(t.key(vehicle)) for t in topics.LOCKSTEP_BATCHED}
+        self._suffixes = {t.suffix for t in topics.LOCKSTEP_BATCHED}
+        self._keys: dict[str, str | None] = {}       # key -> its batch key, or None (not batched)
         self._every = FOLLOWER_TAKE_INTERVAL
         self._pend: dict[str, list[bytes]] = {}
         self._due: dict[str, float] = {}
 
+    def batch_key(self, key: str) -> str | None:
+        """KEY/@batch for a key of a batched topic (hil/{any vehicle}/simulator/state, ...), else None."""
+        if key not in self._keys:
+            from services.runtime.node import batch_key
+
+            parts = key.split("/", 2)
+            self._keys[key] = (batch_key(key) if len(parts) == 3 and parts[0] == "hil"
+                               and parts[2] in self._suffixes else None)
+        return self._keys[key]
+
     def add(self, key: str, payload: bytes) -> None:
-        bkey = self._keys.get(key)
+        bkey = self.batch_key(key)
         if bkey is None:
             return
         pend = self._pend.setdefault(bkey, [])
@@ -200,12 +211,16 @@ def add_replay_args(p: argparse.ArgumentParser) -> None:
                         "still without one are named and replayed anyway (default 2)")
 
 
-def wait_matched(pubs: dict, timeout: float, stop: threading.Event, poll: float = 0.01) -> list[str]:
+def wait_matched(pubs: dict, timeout: float, stop: threading.Event, poll: float = 0.01,
+                 also: dict | None = None) -> list[str]:
     """Wait up to ``timeout`` s until every publisher in ``pubs`` (key -> zenoh
-    publisher) has a matching subscriber; the keys still without one."""
+    publisher) has a matching subscriber, on its key or on the one in ``also`` (key ->
+    the publisher of its batch key); the keys still without one."""
+    also = also or {}
     end = time.monotonic() + max(0.0, timeout)
     while True:
-        left = sorted(k for k, p in pubs.items() if not p.matching_status.matching)
+        left = sorted(k for k, p in pubs.items() if not p.matching_status.matching
+                      and not (k in also and also[k].matching_status.matching))
         if not left or stop.is_set() or time.monotonic() >= end:
             return left
         stop.wait(poll)
@@ -292,7 +307,7 @@ def cmd_replay(args) -> int:
                 key, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
         return p
 
-    batches = _Batches(put_pub, vehicle)
+    batches = _Batches(put_pub)
 
     def put(key: str, payload: bytes) -> None:
         put_pub(key).put(payload)
@@ -317,9 +332,11 @@ def cmd_replay(args) -> int:
             return 2
         for k in keys:
             put_pub(k)
+        # a key whose batches a follower takes (one in lockstep) has its subscriber there
+        also = {k: put_pub(b) for k in keys if (b := batches.batch_key(k)) is not None}
         stop.wait(args.settle)
         node.settle_links()      # linked to the tools beside the run (a hil record) before the first put
-        unmatched = wait_matched(pubs, args.match_timeout, stop)
+        unmatched = wait_matched({k: pubs[k] for k in keys}, args.match_timeout, stop, also=also)
         if unmatched and not stop.is_set():
             print(f"hil replay: no subscriber for {len(unmatched)} of {len(keys)} keys "
                   f"({', '.join(unmatched[:3])}{', ...' if len(unmatched) > 3 else ''}): replaying them anyway",
@@ -331,6 +348,10 @@ def cmd_replay(args) -> int:
         wall = time.perf_counter() - t0
         time.sleep(0.2)   # let the last puts leave
     finally:
+        try:
+            batches.flush()          # (a replay cut short: what is pending still goes)
+        except Exception:
+            pass
         for p in pubs.values():
             try:
                 p.undeclare()

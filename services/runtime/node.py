@@ -157,17 +157,22 @@ def batch_key(key: str) -> str:
 
 
 class Publisher:
-    """Puts samples of one topic.  ``batch`` > 0 (lockstep: the simulator's state, the
-    platform's pose): every sample also goes into a batch, and the batch goes out on
-    batch_key(key) as one message, each sample in it as its own payload, once ``batch`` s
-    of wall time have passed since the last one (or BATCH_MAX_ITEMS/BYTES are reached):
-    a follower subscribed with ``batched=True`` is woken once per batch, not per sample.
-    flush() sends what is pending (the run's end; close() does too)."""
+    """Puts samples of one topic.  ``batch`` > 0 (topics.LOCKSTEP_BATCHED: the simulator's
+    state and actuator states, the platform's pose): every sample also goes into a batch,
+    and the batch goes out on batch_key(key) as one message, each sample in it as its own
+    payload, once ``batch`` s of wall time have passed since the last one (or
+    BATCH_MAX_ITEMS/BYTES are reached): a follower subscribed with ``batched=True`` (in
+    lockstep) is woken once per batch, not per sample.  ``batch_always`` (lockstep): from
+    the first sample, whoever subscribes (a follower whose subscription is still on its way
+    misses none); else only while a subscriber of the batch key matches (a realtime
+    publisher, nothing batched unless a follower in lockstep takes them).  flush() sends
+    what is pending (the run's end; close() does too)."""
 
     _bpub = None                         # (no batches: also for a subclass that builds its own put path)
+    _batching = False
 
     def __init__(self, node: "Node", topic: Topic, block: bool = False, express: bool = True,
-                 batch: float = 0.0):
+                 batch: float = 0.0, batch_always: bool = False):
         self.topic = topic
         self.key = topic.key(node.vehicle)
         self.seq = 0
@@ -182,8 +187,19 @@ class Publisher:
         self._pending: list[bytes] = []
         self._pending_bytes = 0
         self._flush_at = 0.0
+        self._batching = False           # a subscriber of the batch key matches (Zenoh's matching listener)
         self._bpub = (node.session.declare_publisher(batch_key(self.key), congestion_control=cc, express=False)
                       if self.batch > 0 else None)
+        self._always = bool(batch_always)
+        if self._bpub is not None:
+            if self._always:
+                self._batching = True
+            else:
+                self._blisten = self._bpub.declare_matching_listener(self._on_batch_matching)
+                self._batching = bool(self._bpub.matching_status.matching)
+
+    def _on_batch_matching(self, status) -> None:     # (Zenoh's thread: one assignment)
+        self._batching = bool(status.matching)
 
     def put(self, fields: dict, t: float) -> int:
         seq = self.seq
@@ -203,7 +219,7 @@ class Publisher:
         self._put(payload)
         self.seq = seq + 1
         self.sent += 1
-        if self._bpub is not None:
+        if self._batching:
             pend = self._pending
             pend.append(payload)
             self._pending_bytes += len(payload)
@@ -212,9 +228,10 @@ class Publisher:
                 self.flush()
         return seq
 
-    def flush(self) -> None:
-        """Send the pending batch now (nothing when none is pending or batch is 0)."""
-        if self._bpub is None or not self._pending:
+    def flush(self, due_only: bool = False) -> None:
+        """Send the pending batch now (``due_only``: only if ``batch`` s have passed since the
+        last; nothing when none is pending or batch is 0)."""
+        if self._bpub is None or not self._pending or (due_only and time.perf_counter() < self._flush_at):
             return
         pend, self._pending, self._pending_bytes = self._pending, [], 0
         self._flush_at = time.perf_counter() + self.batch
@@ -232,7 +249,7 @@ class Publisher:
 
     def close(self) -> None:
         self.flush()
-        for p in (self._pub, self._bpub):
+        for p in (getattr(self, "_blisten", None), self._pub, self._bpub):
             try:
                 if p is not None:
                     p.undeclare()
@@ -1029,9 +1046,10 @@ class Node:
         self.close()
 
     # -- pub/sub -----------------------------------------------------------
-    def publisher(self, topic: Topic, block: bool = False, express: bool = True, batch: float = 0.0) -> Publisher:
+    def publisher(self, topic: Topic, block: bool = False, express: bool = True, batch: float = 0.0,
+                  batch_always: bool = False) -> Publisher:
         check_key_expr(topic.key(self.vehicle))      # KeyExprError (a ValueError), not Zenoh's ZError
-        p = Publisher(self, topic, block=block, express=express, batch=batch)
+        p = Publisher(self, topic, block=block, express=express, batch=batch, batch_always=batch_always)
         self._pubs.append(p)
         return p
 
@@ -1113,7 +1131,9 @@ class Node:
         """callback(role, up) at every change of a role's presence (on Zenoh's thread).
         ``current``: first callback(role, True) for each role up now, under the lock the
         changes take, so that a role that came up before the callback was given (a token
-        that reached the session as it opened) is not missed, nor told out of order."""
+        that reached the session as it opened) is not missed, nor told out of order.  The
+        callback must not block (a queue put, an assignment): it runs on Zenoh's thread,
+        and for ``current`` under that lock."""
         with self._alive_cv:
             self._presence_cbs.append(callback)
             if current:

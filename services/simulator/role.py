@@ -521,11 +521,12 @@ def main(argv: list[str] | None = None) -> int:
         presence = PresenceLog(node, log)
         crit = mode == "lockstep"
         from services.runtime.clock import FOLLOWER_TAKE_INTERVAL
-        # lockstep: the state and the actuator states in batches too, for the followers (platform,
-        # interface, base: subscribed batched), woken once per batch instead of once per step
-        fbatch = FOLLOWER_TAKE_INTERVAL if crit else 0.0
-        pubs = {t.suffix: node.publisher(t, block=crit, batch=fbatch if t is not topics.CLOCK else 0.0) for t in
-                (topics.STATE, topics.CLOCK, topics.ACTUATOR_STATE)}
+        # the state and the actuator states in batches too, while a follower takes them so (platform,
+        # interface, base in lockstep: subscribed batched, woken once per batch instead of once per step)
+        # (lockstep: from the first step; realtime: while a follower in lockstep takes them)
+        pubs = {t.suffix: node.publisher(t, block=crit, batch=FOLLOWER_TAKE_INTERVAL if t in topics.LOCKSTEP_BATCHED
+                                         else 0.0, batch_always=crit)
+                for t in (topics.STATE, topics.CLOCK, topics.ACTUATOR_STATE)}
         from protocols.topics import REGISTRY
         for t in REGISTRY:
             if t.role == ROLE and t.name.startswith("sensors/"):

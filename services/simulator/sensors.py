@@ -150,6 +150,8 @@ class Channel:
             self.b_rw = np.array([b + c * w for b, w in zip(self.b_rw.tolist(), n1)])
         white, lo, hi = self.white, self.lo, self.hi
         xs = x.tolist() if isinstance(x, np.ndarray) else [float(v) for v in x]
+        if len(xs) != self.m:          # (numpy would broadcast a scalar or refuse; zip would cut short)
+            raise ValueError(f"Channel of {self.m} axes given {len(xs)} values")
         y = [xi * (1 + sc) + b0 + bg + br + white * w
              for xi, sc, b0, bg, br, w in zip(xs, self.scale.tolist(), self.bias.tolist(), self.b_gm.tolist(),
                                                self.b_rw.tolist(), n2)]

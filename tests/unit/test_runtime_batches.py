@@ -98,3 +98,34 @@ def test_batched_needs_a_declared_topic_in_queue_mode(pair):
     with pytest.raises(ValueError, match="batched takes a declared topic"):
         a.subscribe(topics.STATE, batched=True, callback=lambda s: None)
 
+
+
+def test_a_publisher_batches_only_while_a_batched_subscriber_listens_unless_always(pair):
+    """batch_always=False (a realtime simulator): nothing is batched with per-sample
+    subscribers only; a follower in lockstep that subscribes batched gets batches from then
+    on (a clock mismatch no longer leaves it with nothing).  batch_always=True (lockstep):
+    batched from the first sample."""
+    a, b = pair
+    single = a.subscribe(topics.ACTUATOR_CMD, maxlen=10000)
+    pub = b.publisher(topics.ACTUATOR_CMD, block=True, batch=0.001)
+    matched(pub)
+    for k in range(50):
+        pub.put(cmd(k), k * 0.01)
+    pub.flush()
+    assert pub.batches == 0 and not pub._pending          # nobody takes batches: none made
+    late = a.subscribe(topics.ACTUATOR_CMD, maxlen=10000, batched=True)
+    assert wait_until(lambda: pub._batching, 5)
+    for k in range(50, 100):
+        pub.put(cmd(k), k * 0.01)
+        time.sleep(0.0005)
+    pub.flush()
+    assert wait_until(lambda: late.received == 50, 5), late.received
+    assert [s["k"] for s in late.drain()] == list(range(50, 100)) and pub.batches >= 1
+    assert wait_until(lambda: single.received == 100, 5)
+    late.close()
+    assert wait_until(lambda: not pub._batching, 5)        # the follower went: batching stops
+
+    always = b.publisher(topics.ACTUATOR_CMD, block=True, batch=3600.0, batch_always=True)
+    always.put(cmd(0), 0.0)
+    always.put(cmd(1), 0.01)
+    assert always._batching and always.batches == 1 and len(always._pending) == 1

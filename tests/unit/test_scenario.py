@@ -149,6 +149,7 @@ def test_shipped_deploy_configs_load():
     ("[hosts.a]\naddress = 3\nroles = ['base']", r"hosts\.a\.address = 3"),
     ("colour = 'red'", r"unknown key 'colour'"),
     ("[supervisor]\nnice_followers = 40", r"supervisor\.nice_followers = 40: expected an integer 0\.\.19"),
+    ("[supervisor]\nnice_followers_lockstep = -1", r"supervisor\.nice_followers_lockstep = -1: expected an integer 0\.\.19"),
     ("[clock]\nlow_latency = 'yes'", r"clock\.low_latency = 'yes': expected true or false"),
     ("[clock]\nlockstep_cpu_dma_latency = 1", r"clock\.lockstep_cpu_dma_latency = 1: expected true or false"),
     ("[clock]\nlockstep_dma = false", r"clock\.lockstep_dma: unknown key; expected mode, rate, low_latency, "
