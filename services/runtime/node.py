@@ -198,8 +198,11 @@ class Publisher:
                 self._blisten = self._bpub.declare_matching_listener(self._on_batch_matching)
                 self._batching = bool(self._bpub.matching_status.matching)
 
-    def _on_batch_matching(self, status) -> None:     # (Zenoh's thread: one assignment)
-        self._batching = bool(status.matching)
+    def _on_batch_matching(self, status) -> None:     # (Zenoh's thread: assignments only)
+        on = bool(status.matching)
+        if not on:       # nobody to send them to; a follower that comes later starts at its first batch
+            self._pending, self._pending_bytes = [], 0
+        self._batching = on
 
     def put(self, fields: dict, t: float) -> int:
         seq = self.seq

@@ -127,13 +127,19 @@ def test_killed_recorder_recovered_keeps_what_it_had_received(spawn, mesh, tmp_p
         assert seqs == list(range(len(seqs))), k
 
 
-def test_replay_recorded_again_gives_the_same_samples(spawn, mesh, tmp_path):
+def _recorded_run(spawn, mesh, tmp_path, seconds: float) -> tuple[Path, dict]:
+    """A recording a.mcap of 10 topics at 100 Hz for ``seconds``, every sample in it: (path, sent)."""
     m = mesh(["recorder", "benchpub"])
     a = tmp_path / "a.mcap"
     rec = _recorder(spawn, m, a, "--stats", str(tmp_path / "a.json"))
-    sent = _sent(_publisher(spawn, m, 10, 100.0, 1.5, "--block"))
+    sent = _sent(_publisher(spawn, m, 10, 100.0, seconds, "--block"))
     _recorded(tmp_path / "a.json", sent)
     _stop(spawn, rec)
+    return a, sent
+
+
+def test_replay_recorded_again_gives_the_same_samples(spawn, mesh, tmp_path):
+    a, sent = _recorded_run(spawn, mesh, tmp_path, 1.5)
     assert f"hil/{V}/controller_proxy/actuators" in sent
 
     m2 = mesh(["recorder", "replay"])
@@ -175,12 +181,7 @@ def test_replay_reaches_a_lockstep_follower_through_the_batch_keys(spawn, mesh, 
     from protocols import topics as T
     from services.runtime.node import Node
 
-    m = mesh(["recorder", "benchpub"])
-    a = tmp_path / "a.mcap"
-    rec = _recorder(spawn, m, a, "--stats", str(tmp_path / "a.json"))
-    sent = _sent(_publisher(spawn, m, 10, 100.0, 1.0, "--block"))
-    _recorded(tmp_path / "a.json", sent)
-    _stop(spawn, rec)
+    a, sent = _recorded_run(spawn, mesh, tmp_path, 1.0)
     key = T.STATE.key(V)
     assert sent.get(key, 0) > 50, sent
 

@@ -122,8 +122,18 @@ def test_a_publisher_batches_only_while_a_batched_subscriber_listens_unless_alwa
     assert wait_until(lambda: late.received == 50, 5), late.received
     assert [s["k"] for s in late.drain()] == list(range(50, 100)) and pub.batches >= 1
     assert wait_until(lambda: single.received == 100, 5)
+    pub._flush_at = time.perf_counter() + 3600.0           # the next batch not due for an hour:
+    pub.put(cmd(100), 1.0)                                 # this one stays pending
     late.close()
-    assert wait_until(lambda: not pub._batching, 5)        # the follower went: batching stops
+    assert wait_until(lambda: not pub._batching, 5)        # the follower went: batching stops,
+    assert not pub._pending                                # and what was pending for it is dropped
+    again = a.subscribe(topics.ACTUATOR_CMD, maxlen=10000, batched=True)
+    assert wait_until(lambda: pub._batching, 5)
+    for k in range(101, 110):
+        pub.put(cmd(k), k * 0.01)
+    pub.flush()
+    assert wait_until(lambda: again.received == 9, 5), again.received
+    assert again.gaps == 0 and [s["k"] for s in again.drain()] == list(range(101, 110))   # from its first batch
 
     always = b.publisher(topics.ACTUATOR_CMD, block=True, batch=3600.0, batch_always=True)
     always.put(cmd(0), 0.0)
