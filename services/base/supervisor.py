@@ -676,7 +676,7 @@ class Supervisor:
         operator = role == "base" and self.interactive
         if operator:
             stdout = None            # its prompts and status line: the operator's terminal
-        # the recorder keeps every sample: never below RECORDER_NICE_MAX, whatever the followers get
+        # the recorder keeps every sample: niced RECORDER_NICE_MAX at most, whatever the followers get
         fn = self.d.nice_followers_lockstep if self.clock == "lockstep" else self.d.nice_followers
         nice = 0 if role in LOOP_ROLES else min(fn, RECORDER_NICE_MAX) if role == "recorder" else fn
 

@@ -138,8 +138,11 @@ class Channel:
     def __call__(self, x, dt: float):
         """(y, saturated) for the truth x (m values) over the interval dt.  Python floats on
         the channel's few axes: the same IEEE operations in the same order as numpy's
-        elementwise ones (bit for bit the same y; Channel.reference is that numpy form), at a
-        quarter of numpy's cost on 1-3 elements, in every simulator step."""
+        elementwise ones (bit for bit the same y; Channel.reference is that numpy form), at
+        less than half numpy's cost on 1-3 elements (5.9 against 13.5 us), in every step."""
+        xs = x.tolist() if isinstance(x, np.ndarray) else [float(v) for v in x]
+        if len(xs) != self.m:          # (numpy would broadcast a scalar or refuse; zip would cut short)
+            raise ValueError(f"Channel of {self.m} axes given {len(xs)} values")
         n0, n1, n2 = self.rng.standard_normal((3, self.m)).tolist()
         if self.gm_sigma > 0 and dt > 0:
             phi = math.exp(-dt / self.gm_tau)
@@ -149,9 +152,6 @@ class Channel:
             c = self.rw * math.sqrt(dt)
             self.b_rw = np.array([b + c * w for b, w in zip(self.b_rw.tolist(), n1)])
         white, lo, hi = self.white, self.lo, self.hi
-        xs = x.tolist() if isinstance(x, np.ndarray) else [float(v) for v in x]
-        if len(xs) != self.m:          # (numpy would broadcast a scalar or refuse; zip would cut short)
-            raise ValueError(f"Channel of {self.m} axes given {len(xs)} values")
         y = [xi * (1 + sc) + b0 + bg + br + white * w
              for xi, sc, b0, bg, br, w in zip(xs, self.scale.tolist(), self.bias.tolist(), self.b_gm.tolist(),
                                                self.b_rw.tolist(), n2)]
