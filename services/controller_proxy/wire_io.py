@@ -17,6 +17,7 @@ import collections
 import errno
 import ipaddress
 import logging
+import math
 import os
 import socket
 import termios
@@ -36,7 +37,7 @@ log = logging.getLogger("hil.wire")
 # for want of a clock step: said on the wire line, each by name, not in ``rejected``)
 EVENTS = ("accepted", "sent", "resync", "send_error", "overflow", "send_only", "ticks", "ticks_unanswered",
           "ticks_skipped", "dropped", "mix_residual")
-MIX_RESIDUAL = 0.5 * 3.141592653589793 / 180   # rad (0.5 deg; a PWM microsecond is 0.1 deg): beyond, said
+MIX_RESIDUAL = math.radians(0.5)   # rad (0.5 deg; a PWM microsecond is 0.1 deg): beyond, said
 
 
 class Counters(dict):
@@ -492,7 +493,7 @@ class Inbox:
             self.counters.add("mix_residual")
             self.log.warn("mix_residual", f"message {m.name!r}: its {', '.join(m.mix_out)} are no "
                                           f"{', '.join(m.mix_in)} the mix can give (up to {m.mix_residual:.3g} rad, "
-                                          f"{m.mix_residual * 180 / 3.141592653589793:.1f} deg, off): the nearest, "
+                                          f"{math.degrees(m.mix_residual):.1f} deg, off): the nearest, "
                                           f"by least squares, applied (from {addr[0]}:{addr[1]})")
         if m.seq_field is not None:
             f = m.seq_field

@@ -101,14 +101,12 @@ class _Batches:
     def __init__(self, put_pub):
         from protocols import topics
         from services.runtime.clock import FOLLOWER_TAKE_INTERVAL
-        from services.runtime.node import BATCH_MAX_ITEMS
 
-        self._put_pub, self._max = put_pub, BATCH_MAX_ITEMS
+        self._put_pub = put_pub
         self._suffixes = {t.suffix for t in topics.LOCKSTEP_BATCHED}
         self._keys: dict[str, str | None] = {}       # key -> its batch key, or None (not batched)
         self._every = FOLLOWER_TAKE_INTERVAL
-        self._pend: dict[str, list[bytes]] = {}
-        self._due: dict[str, float] = {}
+        self._bufs: dict = {}                        # batch key -> its BatchBuffer
 
     def batch_key(self, key: str) -> str | None:
         """KEY/@batch for a key of a batched topic (hil/{any vehicle}/simulator/state, ...), else None."""
@@ -121,25 +119,23 @@ class _Batches:
         return self._keys[key]
 
     def add(self, key: str, payload: bytes) -> None:
+        from services.runtime.node import BatchBuffer
+
         bkey = self.batch_key(key)
         if bkey is None:
             return
-        pend = self._pend.setdefault(bkey, [])
-        pend.append(payload)
-        if len(pend) >= self._max or time.perf_counter() >= self._due.get(bkey, 0.0):
-            self._send(bkey)
-
-    def _send(self, bkey: str) -> None:
-        from services.runtime.node import encode_batch
-
-        pend = self._pend.pop(bkey, None)
-        self._due[bkey] = time.perf_counter() + self._every
-        if pend:
-            self._put_pub(bkey).put(encode_batch(pend))
+        buf = self._bufs.get(bkey)
+        if buf is None:
+            buf = self._bufs[bkey] = BatchBuffer(self._every)
+        b = buf.add(payload)
+        if b is not None:
+            self._put_pub(bkey).put(b)
 
     def flush(self) -> None:
-        for bkey in list(self._pend):
-            self._send(bkey)
+        for bkey, buf in self._bufs.items():
+            b = buf.take()
+            if b is not None:
+                self._put_pub(bkey).put(b)
 
 
 def replay(files: list[Path], put: Callable[[str, bytes], None], *, speed: float = 1.0,

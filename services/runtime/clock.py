@@ -321,8 +321,8 @@ class TakePacer:
     each sample takes, on a small machine, the CPU the simulator and its controller wait
     for.  Paced, and taking the samples from their publishers' batches (Subscriber
     batched), it is woken once a take; on a 2-CPU VM whose idle CPUs halt, the five roles
-    in lockstep went from 16-17x real time (woken per sample) to 18-19x (paced) and 31-33x
-    (paced, from batches; 2026-12-14).  What a follower computes from the samples is the
+    in lockstep (cpu_dma_latency held) went from 16-17x real time (woken per sample) to
+    18-19x (paced) and 31-33x (paced, from batches; 2026-12-14).  What a follower computes from the samples is the
     same either way; it is later, which in lockstep no one waits for."""
 
     def __init__(self, interval: float):

@@ -149,6 +149,42 @@ encode_batch = msgspec.msgpack.Encoder().encode          # a msgpack array of bi
 decode_batch = msgspec.msgpack.Decoder(list[bytes]).decode
 
 
+class BatchBuffer:
+    """The payloads pending for one batch key: add() gives the encoded batch once one is
+    due (``every`` s of wall time since the last, or BATCH_MAX_ITEMS / BATCH_MAX_BYTES
+    pending), take() what is pending now (None: nothing), clear() drops it.  The runtime's
+    Publisher and hil replay batch through it."""
+
+    def __init__(self, every: float):
+        self.every = every
+        self._items: list[bytes] = []
+        self._bytes = 0
+        self._due = 0.0
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def add(self, payload: bytes) -> bytes | None:
+        self._items.append(payload)
+        self._bytes += len(payload)
+        if len(self._items) >= BATCH_MAX_ITEMS or self._bytes >= BATCH_MAX_BYTES or self.due():
+            return self.take()
+        return None
+
+    def due(self) -> bool:
+        return time.perf_counter() >= self._due
+
+    def take(self) -> bytes | None:
+        if not self._items:
+            return None
+        items, self._items, self._bytes = self._items, [], 0
+        self._due = time.perf_counter() + self.every
+        return encode_batch(items)
+
+    def clear(self) -> None:
+        self._items, self._bytes = [], 0
+
+
 def batch_key(key: str) -> str:
     """The key on which a batching publisher of ``key`` also sends its samples, many in one
     message (Publisher's ``batch``).  Zenoh's verbatim chunk: a wildcard subscriber
@@ -184,9 +220,7 @@ class Publisher:
         self._fast = self._encode.fast   # (struct type, packer) of the C path, or None
         self.batch = max(0.0, float(batch))
         self.batches = 0                 # batches sent
-        self._pending: list[bytes] = []
-        self._pending_bytes = 0
-        self._flush_at = 0.0
+        self._buf = BatchBuffer(self.batch)   # what is pending for the next batch
         self._batching = False           # a subscriber of the batch key matches (Zenoh's matching listener)
         self._bpub = (node.session.declare_publisher(batch_key(self.key), congestion_control=cc, express=False)
                       if self.batch > 0 else None)
@@ -201,7 +235,7 @@ class Publisher:
     def _on_batch_matching(self, status) -> None:     # (Zenoh's thread: assignments only)
         on = bool(status.matching)
         if not on:       # nobody to send them to; a follower that comes later starts at its first batch
-            self._pending, self._pending_bytes = [], 0
+            self._buf.clear()
         self._batching = on
 
     def put(self, fields: dict, t: float) -> int:
@@ -223,23 +257,23 @@ class Publisher:
         self.seq = seq + 1
         self.sent += 1
         if self._batching:
-            pend = self._pending
-            pend.append(payload)
-            self._pending_bytes += len(payload)
-            if (len(pend) >= BATCH_MAX_ITEMS or self._pending_bytes >= BATCH_MAX_BYTES
-                    or time.perf_counter() >= self._flush_at):
-                self.flush()
+            b = self._buf.add(payload)
+            if b is not None:
+                self._send_batch(b)
         return seq
 
     def flush(self, due_only: bool = False) -> None:
         """Send the pending batch now (``due_only``: only if ``batch`` s have passed since the
         last; nothing when none is pending or batch is 0)."""
-        if self._bpub is None or not self._pending or (due_only and time.perf_counter() < self._flush_at):
+        if self._bpub is None or (due_only and not self._buf.due()):
             return
-        pend, self._pending, self._pending_bytes = self._pending, [], 0
-        self._flush_at = time.perf_counter() + self.batch
+        b = self._buf.take()
+        if b is not None:
+            self._send_batch(b)
+
+    def _send_batch(self, b: bytes) -> None:
         try:
-            self._bpub.put(encode_batch(pend))
+            self._bpub.put(b)
             self.batches += 1
         except Exception as e:          # (the session closed)
             log.debug("publisher %s: batch not sent: %s", self.key, e)

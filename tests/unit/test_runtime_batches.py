@@ -112,7 +112,7 @@ def test_a_publisher_batches_only_while_a_batched_subscriber_listens_unless_alwa
     for k in range(50):
         pub.put(cmd(k), k * 0.01)
     pub.flush()
-    assert pub.batches == 0 and not pub._pending          # nobody takes batches: none made
+    assert pub.batches == 0 and not len(pub._buf)         # nobody takes batches: none made
     late = a.subscribe(topics.ACTUATOR_CMD, maxlen=10000, batched=True)
     assert wait_until(lambda: pub._batching, 5)
     for k in range(50, 100):
@@ -122,11 +122,11 @@ def test_a_publisher_batches_only_while_a_batched_subscriber_listens_unless_alwa
     assert wait_until(lambda: late.received == 50, 5), late.received
     assert [s["k"] for s in late.drain()] == list(range(50, 100)) and pub.batches >= 1
     assert wait_until(lambda: single.received == 100, 5)
-    pub._flush_at = time.perf_counter() + 3600.0           # the next batch not due for an hour:
+    pub._buf._due = time.perf_counter() + 3600.0          # the next batch not due for an hour:
     pub.put(cmd(100), 1.0)                                 # this one stays pending
     late.close()
     assert wait_until(lambda: not pub._batching, 5)        # the follower went: batching stops,
-    assert not pub._pending                                # and what was pending for it is dropped
+    assert not len(pub._buf)                               # and what was pending for it is dropped
     again = a.subscribe(topics.ACTUATOR_CMD, maxlen=10000, batched=True)
     assert wait_until(lambda: pub._batching, 5)
     for k in range(101, 110):
@@ -138,4 +138,4 @@ def test_a_publisher_batches_only_while_a_batched_subscriber_listens_unless_alwa
     always = b.publisher(topics.ACTUATOR_CMD, block=True, batch=3600.0, batch_always=True)
     always.put(cmd(0), 0.0)
     always.put(cmd(1), 0.01)
-    assert always._batching and always.batches == 1 and len(always._pending) == 1
+    assert always._batching and always.batches == 1 and len(always._buf) == 1
